@@ -1,0 +1,146 @@
+import csv
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+from scipy.spatial.distance import pdist
+
+from jaxpose import sphere
+
+# A copy of shared/reference/thomson_energies.csv (best-known energies, as published).
+REFERENCE = Path(__file__).resolve().parent / "reference" / "thomson_energies.csv"
+
+
+def published_energies() -> dict[int, float]:
+    rows = csv.DictReader(line for line in REFERENCE.read_text().splitlines() if not line.startswith("#"))
+    return {int(r["n"]): float(r["energy"]) for r in rows}
+
+
+def brute_energy(x: np.ndarray) -> float:
+    return float(np.sum(1.0 / pdist(x)))
+
+
+def random_sphere(n: int, seed: int) -> np.ndarray:
+    x = np.random.default_rng(seed).normal(size=(n, 3))
+    return x / np.linalg.norm(x, axis=-1, keepdims=True)
+
+
+@pytest.mark.parametrize("n", [2, 7, 100])
+def test_energy_and_gradient_match_brute_force(n):
+    x = random_sphere(n, n)
+    np.testing.assert_allclose(float(sphere.thomson_energy(x)), brute_energy(x), rtol=1e-12)
+    diff = x[:, None, :] - x[None, :, :]
+    d = np.linalg.norm(diff, axis=-1)
+    np.fill_diagonal(d, np.inf)
+    want = -np.sum(diff / d[..., None] ** 3, axis=1)
+    e, g = sphere.thomson_energy_and_grad(x)
+    np.testing.assert_allclose(g, want, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(jax.grad(sphere.thomson_energy)(x), want, rtol=1e-10, atol=1e-12)
+
+
+def test_blockwise_energy_matches_brute_force_on_many_blocks():
+    n = 3000  # more than one block of rows (block * n <= 4M elements)
+    assert sphere._block_rows(n) < n
+    x = random_sphere(n, 1)
+    np.testing.assert_allclose(float(sphere.thomson_energy(x)), brute_energy(x), rtol=1e-11)
+
+
+def test_energy_rejects_bad_shapes():
+    with pytest.raises(ValueError, match=r"shape \(n, 3\)"):
+        sphere.thomson_energy(np.zeros((5, 2)))
+    with pytest.raises(ValueError, match="n >= 2"):
+        sphere.thomson_energy(np.zeros((1, 3)))
+
+
+@pytest.mark.parametrize("level,count", [(0, 12), (1, 42), (2, 162), (3, 642), (4, 2562), (5, 10242)])
+def test_icosphere_vertex_counts(level, count):
+    v, f = sphere.icosphere(level)
+    assert v.shape == (count, 3) and f.shape == (20 * 4**level, 3)
+    np.testing.assert_allclose(np.linalg.norm(v, axis=-1), 1.0, atol=1e-12)
+    assert sphere.icosphere_level(count) == level
+    # Euler characteristic of a closed triangulated sphere: V - E + F = 2, E = 3F/2.
+    assert count - 3 * len(f) // 2 + len(f) == 2
+
+
+def test_thomson_reaches_published_energies_up_to_64():
+    """Every n <= 64 in the reference table within 1e-8 relative (32 restarts each)."""
+    ref = published_energies()
+    ns = sorted(n for n in ref if n <= 64)
+    failures = []
+    for g in range(0, len(ns), 16):  # group by size: one compiled program per group of 16
+        group = ns[g : g + 16]
+        _, energies, _ = sphere.solve_many(group, seed=0, restarts=32, max_steps=3000)
+        for n, e in zip(group, energies, strict=True):
+            if abs(e - ref[n]) > 1e-8 * ref[n]:
+                failures.append((n, e, ref[n]))
+    assert not failures, failures
+
+
+@pytest.mark.parametrize("n,restarts", [(100, 16), (122, 128), (132, 32), (162, 32), (212, 32)])
+def test_thomson_reaches_published_energies_for_larger_n(n, restarts):
+    ref = published_energies()[n]
+    t0 = time.perf_counter()
+    points, energy, states = sphere.solve(n, seed=0, restarts=restarts)
+    assert abs(energy - ref) <= 1e-5 * ref, (energy, ref, time.perf_counter() - t0)
+    np.testing.assert_allclose(np.linalg.norm(points, axis=-1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(brute_energy(points), energy, rtol=1e-12)
+    assert states.energy.shape == (restarts,)
+
+
+def test_relaxed_icosphere_meshes_meet_the_energy_targets():
+    e162 = brute_energy(sphere.sphere_points(162, cache=False))
+    e642 = brute_energy(sphere.sphere_points(642, cache=False))
+    assert e162 <= 11984.5515
+    assert e642 <= 197100.3639
+    raw162 = brute_energy(sphere.icosphere(2)[0])
+    assert e162 < raw162  # relaxation helped
+
+
+@pytest.mark.parametrize("n", [6, 60, 500, 1601])
+def test_sphere_points_any_n_is_well_spread(n):
+    pts = sphere.sphere_points(n, seed=0)
+    assert pts.shape == (n, 3) and pts.dtype == np.float64
+    np.testing.assert_allclose(np.linalg.norm(pts, axis=-1), 1.0, atol=1e-12)
+    fib = sphere._fibonacci(n)
+    assert brute_energy(pts) <= brute_energy(fib)
+    # Nearest-neighbour distances are close to uniform: no clumps, no holes.
+    d = np.sqrt(np.maximum(2.0 - 2.0 * pts @ pts.T, 0.0))
+    np.fill_diagonal(d, np.inf)
+    nn = d.min(axis=1)
+    assert nn.min() > 0.8 * np.median(nn)
+    # Same seed, same bytes (also through the disk cache).
+    np.testing.assert_array_equal(pts, sphere.sphere_points(n, seed=0))
+    np.testing.assert_array_equal(pts, sphere.sphere_points(n, seed=0, cache=False))
+
+
+def test_sphere_points_octahedron_for_six():
+    pts = sphere.sphere_points(6)
+    np.testing.assert_allclose(brute_energy(pts), 9.985281374, rtol=1e-9)
+    d = np.sqrt(np.maximum(2.0 - 2.0 * pts @ pts.T, 0.0))
+    np.testing.assert_allclose(np.sort(d, axis=1)[:, 1:5], np.sqrt(2.0), atol=1e-6)
+
+
+@pytest.mark.parametrize("bad", [0, 1, -3, 2.5, True])
+def test_sphere_points_rejects_impossible_counts(bad):
+    with pytest.raises(ValueError, match="n >= 2"):
+        sphere.sphere_points(bad)
+
+
+def test_solve_rejects_bad_arguments():
+    with pytest.raises(ValueError, match="n >= 2"):
+        sphere.solve(1)
+    with pytest.raises(ValueError, match="restarts"):
+        sphere.solve(10, restarts=0)
+
+
+def test_corrupt_cache_entry_is_recomputed(tmp_path, monkeypatch):
+    monkeypatch.setenv("JAXPOSE_CACHE", str(tmp_path))
+    sphere._sphere_points_cached.cache_clear()
+    good = sphere.sphere_points(42)
+    (entry,) = (tmp_path / "sphere").glob("points_n42_*.npy")
+    entry.write_bytes(b"not a numpy file")
+    sphere._sphere_points_cached.cache_clear()
+    np.testing.assert_array_equal(sphere.sphere_points(42), good)
+    np.testing.assert_array_equal(np.load(entry), good)
