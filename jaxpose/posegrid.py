@@ -182,6 +182,38 @@ def nearest_attitude(
     return idx, 2.0 * jnp.arccos(jnp.clip(dot, 0.0, 1.0))
 
 
+@functools.partial(jax.jit, static_argnames=("m", "chunk"))
+def _nearest_grid_attitude(q: Array, base: Array, m: int, chunk: int) -> tuple[Array, Array]:
+    """Nearest of the ``n * m`` attitudes ``look_at(p_j, 2 pi k / m)`` without visiting all of them.
+
+    A roll turns a label about the camera boresight: ``q_jk = qz(-phi_k) * q_j``
+    with ``q_j = base[j]`` (roll 0). With ``d = q * conj(q_j)``,
+    ``<q, q_jk> = d_w cos(phi_k / 2) - d_z sin(phi_k / 2) = A cos(phi_k / 2 + psi)``,
+    ``A = |(d_w, d_z)|``, ``psi = atan2(d_z, d_w)``: the best roll is the grid
+    angle nearest ``-psi`` (modulo pi) and its ``|dot|`` is ``A cos(offset)``.
+    So the search costs ``n`` pairs per image, not ``n * m``. Ties between
+    sphere points go to the lower index; an image exactly half-way between
+    two rolls takes the even rounding of ``-psi m / pi``.
+    """
+    # d_w = <q, p> and d_z = <q, (-p_z, -p_y, p_x, p_w)> for every base attitude p.
+    pz = jnp.stack([-base[:, 3], -base[:, 2], base[:, 1], base[:, 0]], axis=-1)
+
+    def one(qi):
+        dw, dz = base @ qi, pz @ qi  # (n,)
+        if m == 1:
+            dots, k = jnp.abs(dw), jnp.zeros_like(dw, dtype=jnp.int32)
+        else:
+            u = -jnp.arctan2(dz, dw) * (m / jnp.pi)  # the continuous best roll, in roll steps
+            r = jnp.round(u)
+            dots = jnp.hypot(dw, dz) * jnp.cos((u - r) * (jnp.pi / m))
+            k = jnp.mod(r.astype(jnp.int32), m)
+        j = jnp.argmax(dots)
+        return (j * m + k[j]).astype(jnp.int32), dots[j]
+
+    idx, dot = jax.lax.map(one, so3.normalize(q), batch_size=chunk)
+    return idx, 2.0 * jnp.arccos(jnp.clip(dot, 0.0, 1.0))
+
+
 def _nearest_range_index(ranges: Array, radii: Array) -> Array:
     return jnp.argmin(jnp.abs(ranges[:, None] - radii[None, :]), axis=-1).astype(jnp.int32)
 
@@ -201,7 +233,8 @@ def assign_labels(
     ranges = jnp.broadcast_to(jnp.asarray(ranges, q.dtype), q.shape[:1])
     if not bool(jnp.all(jnp.isfinite(ranges) & (ranges > 0))):
         raise ValueError("ranges must be finite and > 0 m")
-    att_idx, _ = nearest_attitude(q, jnp.asarray(grid.attitudes(), q.dtype), chunk=chunk)
+    base = jnp.asarray(grid.attitudes()[:: grid.m], q.dtype)  # roll 0 of every sphere point
+    att_idx, _ = _nearest_grid_attitude(q, base, grid.m, chunk)
     r_idx = _nearest_range_index(ranges, jnp.asarray(grid.radii, q.dtype))
     return r_idx * grid.attitudes_per_range + att_idx
 

@@ -199,9 +199,7 @@ def angle_between(q1: Float[ArrayLike, "*batch 4"], q2: Float[ArrayLike, "*batch
     return 2.0 * jnp.arctan2(_safe_norm(z[..., 1:]), jnp.abs(z[..., 0]))
 
 
-def look_at(
-    position: Float[ArrayLike, "*batch 3"], roll: Float[ArrayLike, "*batch"] = 0.0
-) -> Float[Array, "*batch 4"]:
+def look_at(position: Float[ArrayLike, "*batch 3"], roll: Float[ArrayLike, "*batch"] = 0.0) -> Float[Array, "*batch 4"]:
     """Attitude ``q(R_BC)`` of a camera at ``position`` (body frame) looking at the origin.
 
     The boresight z points at the body origin, x is right and y down. The

@@ -178,9 +178,7 @@ def test_functions_work_under_jit_and_vmap():
     np.testing.assert_allclose(f(q, q[::-1]), so3.angle_between(q, so3.identity((16,))), atol=1e-9)
 
 
-quats = st.lists(st.floats(-1, 1, allow_nan=False), min_size=4, max_size=4).filter(
-    lambda v: np.linalg.norm(v) > 1e-3
-)
+quats = st.lists(st.floats(-1, 1, allow_nan=False), min_size=4, max_size=4).filter(lambda v: np.linalg.norm(v) > 1e-3)
 
 
 @settings(max_examples=60, deadline=None)
