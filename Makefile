@@ -11,6 +11,11 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $@
 
+# PyTorch (CPU) is a test-only reference for the imported AlexNet weights; its tests skip without it.
+$(VENV)/.torch: $(VENV)/.installed
+	$(PY) -m pip install --quiet torch==2.13.0 || echo "PyTorch not installable here: the reference-forward-pass tests will skip"
+	touch $@
+
 demo: $(VENV)/.installed
 	$(VENV)/bin/jaxpose demo
 
@@ -18,7 +23,7 @@ lint: $(VENV)/.installed
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
 
-test: lint
+test: lint $(VENV)/.torch
 	$(PY) -m pytest -q
 
 bench: $(VENV)/.installed

@@ -1,0 +1,321 @@
+"""AlexNet in Flax NNX, in the paper's form and torchvision's, with safe weight import.
+
+Variants (``PAPER_NOTES.md``, "Networks"):
+
+- ``"original"``: Krizhevsky et al. / Caffe ``bvlc_alexnet``: 96-256-384-384-256
+  channels, local response normalisation after conv1 and conv2, grouped
+  conv2/4/5 (2 groups), no padding on conv1; fc6 -> ReLU -> dropout ->
+  fc7 -> ReLU -> dropout -> fc8.
+- ``"torchvision"``: 64-192-384-256-256, no LRN, no groups; dropout -> fc6 ->
+  ReLU -> dropout -> fc7 -> ReLU -> fc8.
+
+Input is NHWC, 227 x 227 x 3. Both give a 6 x 6 x 256 pool5 map; the head
+flattens it in channel-major (NCHW) order, the order of torchvision's and
+Caffe's fc6 weights, so imported fc6 weights need no reordering.
+
+Weights load without executing code from the file: torchvision ``.pth``
+through ``torch.load(weights_only=True)``, and the ``bvlc_alexnet.npy`` dump
+(a pickled dict of layer name to ``[weights, biases]``, TensorFlow layout:
+HWIO kernels, fc6 rows in HWC order) through an unpickler that admits only
+numpy arrays, lists and dicts. A missing key, an extra key or a wrong shape
+stops with a message naming the tensor.
+"""
+
+from __future__ import annotations
+
+import io
+import pickle
+from collections.abc import Mapping
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import nnx
+
+__all__ = [
+    "TRUNK",
+    "AlexNet",
+    "WeightsError",
+    "load_bvlc_npy",
+    "load_torchvision_pth",
+    "local_response_norm",
+    "preprocess",
+    "set_weights",
+    "torchvision_to_params",
+    "bvlc_to_params",
+]
+
+_SPECS = {
+    # channels, groups, conv padding, LRN
+    "original": ((96, 256, 384, 384, 256), (1, 2, 1, 2, 2), (0, 2, 1, 1, 1), True),
+    "torchvision": ((64, 192, 384, 256, 256), (1, 1, 1, 1, 1), (2, 2, 1, 1, 1), False),
+}
+_KERNELS = (11, 5, 3, 3, 3)
+LAYERS = ("conv1", "conv2", "conv3", "conv4", "conv5", "fc6", "fc7", "fc8")
+
+# Per-channel normalisation of inputs in [0, 1] for each weight convention (RGB order;
+# a grayscale image replicated to three channels is the same in BGR).
+NORMALISATION = {
+    "torchvision": (np.array([0.485, 0.456, 0.406]), np.array([0.229, 0.224, 0.225])),
+    "caffe": (np.array([123.68, 116.779, 103.939]) / 255.0, np.full(3, 1.0 / 255.0)),
+}
+
+
+class WeightsError(ValueError):
+    """A weights file that does not fit the network: names the tensor and the fault."""
+
+
+def local_response_norm(x: jax.Array, size: int = 5, alpha: float = 1e-4, beta: float = 0.75, k: float = 1.0):
+    """Across-channel LRN (Caffe, torch): ``x / (k + alpha / size * sum_window x^2) ** beta``, NHWC."""
+    sq = jnp.pad(x * x, [(0, 0)] * (x.ndim - 1) + [(size // 2, (size - 1) // 2)])
+    window = sum(sq[..., i : i + x.shape[-1]] for i in range(size))
+    return x / (k + (alpha / size) * window) ** beta
+
+
+def _max_pool(x):
+    return nnx.max_pool(x, window_shape=(3, 3), strides=(2, 2), padding="VALID")
+
+
+class AlexNet(nnx.Module):
+    """AlexNet: ``features`` (the convolutional trunk, to pool5) and ``head`` (fc6-fc8)."""
+
+    def __init__(
+        self,
+        variant: str = "original",
+        num_classes: int = 1000,
+        hidden: int = 4096,
+        dropout: float = 0.5,
+        *,
+        rngs: nnx.Rngs,
+    ):
+        if variant not in _SPECS:
+            raise ValueError(f"unknown AlexNet variant {variant!r}; choose one of {sorted(_SPECS)}")
+        if num_classes < 1 or hidden < 1:
+            raise ValueError(f"num_classes and hidden must be >= 1, got {num_classes} and {hidden}")
+        channels, groups, pads, lrn = _SPECS[variant]
+        self.variant, self.lrn = variant, lrn
+        c_in = 3
+        for i, (c, g, p, kern) in enumerate(zip(channels, groups, pads, _KERNELS, strict=True)):
+            conv = nnx.Conv(
+                c_in,
+                c,
+                (kern, kern),
+                strides=4 if i == 0 else 1,
+                padding=[(p, p), (p, p)],
+                feature_group_count=g,
+                rngs=rngs,
+            )
+            setattr(self, f"conv{i + 1}", conv)
+            c_in = c
+        self.fc6 = nnx.Linear(channels[-1] * 36, hidden, rngs=rngs)
+        self.fc7 = nnx.Linear(hidden, hidden, rngs=rngs)
+        self.fc8 = nnx.Linear(hidden, num_classes, rngs=rngs)
+        self.dropout = nnx.Dropout(dropout, rngs=rngs)
+
+    def features(self, x: jax.Array) -> jax.Array:
+        """``(N, 227, 227, 3)`` normalised images to pool5 ``(N, 6, 6, C)``."""
+        relu = jax.nn.relu
+        x = relu(self.conv1(x))
+        if self.lrn:
+            x = local_response_norm(x)
+        x = _max_pool(x)
+        x = relu(self.conv2(x))
+        if self.lrn:
+            x = local_response_norm(x)
+        x = _max_pool(x)
+        x = relu(self.conv3(x))
+        x = relu(self.conv4(x))
+        x = _max_pool(relu(self.conv5(x)))
+        return x
+
+    def head(self, pool5: jax.Array, return_hidden: bool = False):
+        """pool5 ``(N, 6, 6, C)`` to logits; with ``return_hidden`` also the fc7 activations."""
+        x = jnp.transpose(pool5, (0, 3, 1, 2)).reshape(pool5.shape[0], -1)  # channel-major, as torch
+        relu = jax.nn.relu
+        if self.variant == "original":
+            x = self.dropout(relu(self.fc6(x)))
+            h = self.dropout(relu(self.fc7(x)))
+        else:
+            x = relu(self.fc6(self.dropout(x)))
+            h = relu(self.fc7(self.dropout(x)))
+        logits = self.fc8(h)
+        return (logits, h) if return_hidden else logits
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        return self.head(self.features(x))
+
+
+def preprocess(images, convention: str = "torchvision") -> jax.Array:
+    """Grayscale ``(N, H, W)`` (uint8, or float in [0, 1]) to normalised ``(N, H, W, 3)`` float32."""
+    if convention not in NORMALISATION:
+        raise ValueError(f"unknown normalisation {convention!r}; choose one of {sorted(NORMALISATION)}")
+    x = jnp.asarray(images)
+    x = x.astype(jnp.float32) / 255.0 if x.dtype == jnp.uint8 else x.astype(jnp.float32)
+    if x.ndim == 3:
+        x = jnp.repeat(x[..., None], 3, axis=-1)
+    mean, std = NORMALISATION[convention]
+    return (x - jnp.asarray(mean, jnp.float32)) / jnp.asarray(std, jnp.float32)
+
+
+# --- weight import -------------------------------------------------------------------------
+
+
+def _expected_shapes(model: AlexNet) -> dict[str, tuple[tuple[int, ...], tuple[int, ...]]]:
+    return {name: (getattr(model, name).kernel.shape, getattr(model, name).bias.shape) for name in LAYERS}
+
+
+TRUNK = LAYERS[:5]
+
+
+def set_weights(
+    model: AlexNet,
+    params: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    source: str = "weights",
+    layers: tuple[str, ...] = LAYERS,
+) -> None:
+    """Copy ``{layer: (kernel, bias)}`` in Flax layout into ``model``, checking every name and shape.
+
+    ``layers`` picks what to copy: ``alexnet.TRUNK`` takes only conv1..conv5,
+    for a head of another width or number of labels.
+    """
+    shapes = _expected_shapes(model)
+    want = {k: shapes[k] for k in layers}
+    missing = [k for k in want if k not in params]
+    extra = [k for k in params if k not in shapes]
+    if missing:
+        raise WeightsError(f"{source}: missing tensor(s) {', '.join(missing)}")
+    if extra:
+        raise WeightsError(f"{source}: unexpected tensor(s) {', '.join(extra)}")
+    for name, (k_shape, b_shape) in want.items():
+        kernel, bias = params[name]
+        for what, arr, shape in (("weight", kernel, k_shape), ("bias", bias, b_shape)):
+            if tuple(np.shape(arr)) != tuple(shape):
+                raise WeightsError(
+                    f"{source}: tensor {name}.{what} has shape {tuple(np.shape(arr))}, the network needs {shape}"
+                )
+            if not np.all(np.isfinite(arr)):
+                raise WeightsError(f"{source}: tensor {name}.{what} holds NaN or infinite values")
+    for name in want:
+        layer = getattr(model, name)
+        layer.kernel[...] = jnp.asarray(params[name][0], layer.kernel.dtype)
+        layer.bias[...] = jnp.asarray(params[name][1], layer.bias.dtype)
+
+
+_TORCHVISION_KEYS = {
+    "conv1": "features.0",
+    "conv2": "features.3",
+    "conv3": "features.6",
+    "conv4": "features.8",
+    "conv5": "features.10",
+    "fc6": "classifier.1",
+    "fc7": "classifier.4",
+    "fc8": "classifier.6",
+}
+
+
+def torchvision_to_params(state_dict: Mapping[str, np.ndarray], source: str = "state dict"):
+    """torchvision ``alexnet`` state dict (OIHW kernels, (out, in) matrices) to Flax layout."""
+    sd = {k: np.asarray(v) for k, v in state_dict.items()}
+    want = {f"{v}.{w}" for v in _TORCHVISION_KEYS.values() for w in ("weight", "bias")}
+    missing, extra = sorted(want - sd.keys()), sorted(sd.keys() - want)
+    if missing:
+        raise WeightsError(f"{source}: missing tensor(s) {', '.join(missing)}")
+    if extra:
+        raise WeightsError(f"{source}: unexpected tensor(s) {', '.join(extra)}")
+    params = {}
+    for name, key in _TORCHVISION_KEYS.items():
+        w, b = sd[f"{key}.weight"], sd[f"{key}.bias"]
+        if name.startswith("conv"):
+            if w.ndim != 4:
+                raise WeightsError(f"{source}: tensor {key}.weight has shape {w.shape}, expected a 4-D conv kernel")
+            w = np.transpose(w, (2, 3, 1, 0))  # OIHW -> HWIO
+        else:
+            if w.ndim != 2:
+                raise WeightsError(f"{source}: tensor {key}.weight has shape {w.shape}, expected a matrix")
+            w = w.T
+        params[name] = (w, b)
+    return params
+
+
+def bvlc_to_params(layers: Mapping[str, list], source: str = "bvlc_alexnet.npy"):
+    """The ``bvlc_alexnet.npy`` dict (HWIO kernels, (in, out) matrices, fc6 rows in HWC order) to Flax layout."""
+    params = {}
+    for name in layers:
+        if name not in LAYERS:
+            raise WeightsError(f"{source}: unexpected tensor(s) {name}")
+    for name in LAYERS:
+        if name not in layers:
+            raise WeightsError(f"{source}: missing tensor(s) {name}")
+        entry = layers[name]
+        if len(entry) != 2:
+            raise WeightsError(f"{source}: {name} must hold [weights, biases], got {len(entry)} arrays")
+        w, b = (np.asarray(a) for a in entry)
+        if name == "fc6":
+            if w.ndim != 2 or w.shape[0] % 36:
+                raise WeightsError(f"{source}: tensor fc6.weight has shape {w.shape}, expected (6*6*C, out)")
+            c = w.shape[0] // 36
+            w = w.reshape(6, 6, c, -1).transpose(2, 0, 1, 3).reshape(36 * c, -1)  # HWC rows -> CHW rows
+        params[name] = (w, b)
+    return params
+
+
+def load_torchvision_pth(path: str | Path) -> dict[str, np.ndarray]:
+    """Tensors of a torchvision ``.pth`` state dict, loaded with ``weights_only=True`` (needs torch)."""
+    path = Path(path)
+    if not path.is_file():
+        raise WeightsError(f"{path}: no such weights file")
+    try:
+        import torch
+    except ImportError as err:  # pragma: no cover - depends on the environment
+        raise WeightsError(f"{path}: reading .pth files needs PyTorch (pip install torch)") from err
+    try:
+        sd = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:
+        raise WeightsError(f"{path}: not a readable PyTorch weights file ({err})") from err
+    if not isinstance(sd, Mapping):
+        raise WeightsError(f"{path}: expected a state dict, found {type(sd).__name__}")
+    return {k: v.detach().cpu().numpy() for k, v in sd.items()}
+
+
+class _ArrayUnpickler(pickle.Unpickler):
+    """Admits numpy arrays, dicts and lists only: nothing in the file can run code."""
+
+    _ALLOWED = {
+        ("numpy.core.multiarray", "_reconstruct"),
+        ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy", "ndarray"),
+        ("numpy", "dtype"),
+        ("numpy.core.multiarray", "scalar"),
+        ("numpy._core.multiarray", "scalar"),
+    }
+
+    def find_class(self, module, name):
+        if (module, name) in self._ALLOWED:
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f"refusing to load {module}.{name}")
+
+
+def load_bvlc_npy(path: str | Path) -> dict[str, list[np.ndarray]]:
+    """The ``bvlc_alexnet.npy`` dict, read with a restricted unpickler (no code from the file runs)."""
+    path = Path(path)
+    if not path.is_file():
+        raise WeightsError(f"{path}: no such weights file")
+    with open(path, "rb") as f:
+        try:
+            major, _ = np.lib.format.read_magic(f)
+            read_header = np.lib.format.read_array_header_1_0 if major == 1 else np.lib.format.read_array_header_2_0
+            _, _, dtype = read_header(f, max_header_size=1 << 20)
+        except ValueError as err:
+            raise WeightsError(f"{path}: not a .npy file ({err})") from err
+        if dtype != np.dtype(object):
+            raise WeightsError(f"{path}: expected a pickled dict of layers, found a {dtype} array")
+        try:
+            obj = _ArrayUnpickler(io.BytesIO(f.read()), encoding="latin1").load()
+        except (pickle.UnpicklingError, EOFError, ValueError) as err:
+            raise WeightsError(f"{path}: unreadable or unsafe contents ({err})") from err
+    if isinstance(obj, np.ndarray) and obj.dtype == object and obj.shape == ():
+        obj = obj.item()
+    if not isinstance(obj, dict):
+        raise WeightsError(f"{path}: expected a dict of layer name to [weights, biases], found {type(obj).__name__}")
+    return obj
