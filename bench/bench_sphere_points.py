@@ -29,7 +29,7 @@ def main() -> None:
             e = float(sphere.thomson_energy(pts))
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
         d = np.sqrt(np.maximum(2 - 2 * pts[:2000] @ pts.T, 0))
-        d[d < 1e-12] = np.inf
+        d[np.arange(len(d)), np.arange(len(d))] = np.inf  # not its own neighbour
         nn = d.min(1)
         print(
             f"n={n:6d}  {dt:6.1f} s  energy {e:.6f}  nearest-neighbour min/median {nn.min():.4f}/{np.median(nn):.4f}"
