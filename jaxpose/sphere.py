@@ -13,8 +13,8 @@ while-loop, and :func:`solve` runs restarts side by side with ``vmap``.
 
 Energies and gradients are evaluated in row blocks (``lax.map``) and through
 ``|x_i - x_j|^2 = |x_i|^2 + |x_j|^2 - 2 x_i . x_j``, so memory grows as
-``block * n`` and no ``n x n x 3`` array is ever built: n = 10242 needs a few
-tens of MB.
+``block * n`` (blocks of at most 32 MiB) and no ``n x n x 3`` array is ever
+built: relaxing n = 10242 peaks at about 0.4 GiB of process memory.
 """
 
 from __future__ import annotations
@@ -28,6 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 import trimesh
 from jaxtyping import Array, ArrayLike, Float
+
+from jaxpose._cache import cache_dir, save_npy_atomic
 
 __all__ = [
     "DescentState",
@@ -50,13 +52,18 @@ def _block_rows(n: int) -> int:
     return max(1, min(n, _BLOCK_ELEMENTS // max(n, 1)))
 
 
+def _check_count(n, what: str) -> None:
+    if isinstance(n, bool) or int(n) != n or n < 2:
+        raise ValueError(f"{what} needs an integer n >= 2 points, got n={n!r}")
+
+
 def _check_points(x: Array) -> None:
     if x.ndim != 2 or x.shape[-1] != 3 or x.shape[0] < 2:
         raise ValueError(f"points must have shape (n, 3) with n >= 2, got {x.shape}")
 
 
 def _pair_terms(x: Array, count: Array | int | None = None) -> tuple[Array, Array]:
-    """Blockwise ``sum_{j != i} 1/d_ij`` per row and the gradient ``-sum_j (x_i - x_j) / d_ij^3``.
+    """Blockwise energy ``sum_{i<j} 1/d_ij`` and its gradient ``-sum_j (x_i - x_j) / d_ij^3``.
 
     Only the first ``count`` points take part (default: all): the rest are
     padding, with zero energy and zero gradient, so problems of several sizes
@@ -82,15 +89,14 @@ def _pair_terms(x: Array, count: Array | int | None = None) -> tuple[Array, Arra
         return jnp.sum(inv, -1), grad
 
     e_rows, grads = jax.lax.map(block, (xp.reshape(nb, b, 3), rows))
-    return e_rows.reshape(-1)[:n], grads.reshape(-1, 3)[:n]
+    return 0.5 * jnp.sum(e_rows), grads.reshape(-1, 3)[:n]
 
 
 def thomson_energy_and_grad(points: Float[ArrayLike, "n 3"]) -> tuple[Float[Array, ""], Float[Array, "n 3"]]:
     """Energy ``sum_{i<j} 1/|x_i - x_j|`` and its Euclidean gradient, in one blockwise pass."""
     x = jnp.asarray(points)
     _check_points(x)
-    e_rows, g = _pair_terms(x)
-    return 0.5 * jnp.sum(e_rows), g
+    return _pair_terms(x)
 
 
 @jax.custom_vjp
@@ -144,11 +150,10 @@ def thomson_descent(max_move: float = 0.1):
         x = _retract(jnp.asarray(points))
         _check_points(x)
         count = jnp.asarray(x.shape[0] if count is None else count, jnp.int32)
-        e_rows, g = _pair_terms(x, count)
+        e, g = _pair_terms(x, count)
         gt = _tangent(x, g)
         spacing = jnp.sqrt(4.0 * jnp.pi / count)
         alpha = 0.1 * spacing / jnp.maximum(jnp.max(jnp.linalg.norm(gt, axis=-1)), 1e-30)
-        e = 0.5 * jnp.sum(e_rows)
         return DescentState(x, count, e, gt, alpha.astype(x.dtype), jnp.zeros((), jnp.int32))
 
     def step_fn(state: DescentState) -> DescentState:
@@ -157,8 +162,7 @@ def thomson_descent(max_move: float = 0.1):
         gmax = jnp.maximum(jnp.max(jnp.linalg.norm(gt, axis=-1)), 1e-300)
         alpha = jnp.minimum(alpha, max_move * spacing / gmax)
         x_new = _retract(x - alpha * gt)
-        e_rows, g_new = _pair_terms(x_new, state.count)
-        e_new = 0.5 * jnp.sum(e_rows)
+        e_new, g_new = _pair_terms(x_new, state.count)
         gt_new = _tangent(x_new, g_new)
         s = (x_new - x).reshape(-1)
         y = (gt_new - gt).reshape(-1)
@@ -208,8 +212,7 @@ def _solve(seed, counts, n_pad: int, restarts: int, max_steps: int, gtol: float)
 
 def _check_solve_args(ns, restarts: int) -> None:
     for n in ns:
-        if int(n) != n or n < 2:
-            raise ValueError(f"the Thomson problem needs an integer n >= 2 points, got n={n!r}")
+        _check_count(n, "the Thomson problem")
     if restarts < 1:
         raise ValueError(f"restarts must be >= 1, got {restarts}")
 
@@ -298,10 +301,9 @@ def sphere_points(n: int, seed: int = 0, cache: bool = True) -> np.ndarray:
 
     Always computed in float64, whatever ``jax_enable_x64`` says, and kept in
     memory and (``cache=True``) under ``$JAXPOSE_CACHE/sphere``: n = 10242
-    takes a minute or two the first time.
+    takes about 14 s the first time (``bench/bench_sphere_points.py``).
     """
-    if isinstance(n, bool) or int(n) != n or n < 2:
-        raise ValueError(f"sphere_points needs an integer n >= 2, got n={n!r}")
+    _check_count(n, "sphere_points")
     return _sphere_points_cached(int(n), int(seed), bool(cache)).copy()
 
 
@@ -309,8 +311,6 @@ def sphere_points(n: int, seed: int = 0, cache: bool = True) -> np.ndarray:
 def _sphere_points_cached(n: int, seed: int, cache: bool) -> np.ndarray:
     path = None
     if cache:
-        from jaxpose._cache import cache_dir
-
         path = cache_dir("sphere") / f"points_n{n}_seed{seed}_v{_SPHERE_POINTS_VERSION}.npy"
         if path.exists():
             try:
@@ -322,8 +322,6 @@ def _sphere_points_cached(n: int, seed: int, cache: bool) -> np.ndarray:
     with jax.enable_x64(True):
         pts = _compute_sphere_points(n, seed)
     if path is not None:
-        from jaxpose._cache import save_npy_atomic
-
         save_npy_atomic(path, pts)
     return pts
 
