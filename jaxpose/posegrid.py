@@ -179,7 +179,18 @@ def nearest_attitude(
         return i.astype(jnp.int32), d[i]
 
     idx, dot = jax.lax.map(one, q, batch_size=chunk)
-    return idx, 2.0 * jnp.arccos(jnp.clip(dot, 0.0, 1.0))
+    return idx, _angle_from_dot(dot)
+
+
+def _angle_from_dot(dot: Array) -> Array:
+    """Rotation angle between unit quaternions from ``|<q1, q2>|``."""
+    return 2.0 * jnp.arccos(jnp.clip(dot, 0.0, 1.0))
+
+
+def _nearest_label_attitude(q: Array, grid: PoseGrid, chunk: int = 4096) -> tuple[Array, Array]:
+    """Index (within one sphere) and angle of each attitude's nearest label attitude on ``grid``."""
+    base = jnp.asarray(grid.attitudes()[:: grid.m], q.dtype)  # roll 0 of every sphere point
+    return _nearest_grid_attitude(q, base, grid.m, chunk)
 
 
 @functools.partial(jax.jit, static_argnames=("m", "chunk"))
@@ -211,7 +222,7 @@ def _nearest_grid_attitude(q: Array, base: Array, m: int, chunk: int) -> tuple[A
         return (j * m + k[j]).astype(jnp.int32), dots[j]
 
     idx, dot = jax.lax.map(one, so3.normalize(q), batch_size=chunk)
-    return idx, 2.0 * jnp.arccos(jnp.clip(dot, 0.0, 1.0))
+    return idx, _angle_from_dot(dot)
 
 
 def _nearest_range_index(ranges: Array, radii: Array) -> Array:
@@ -233,8 +244,7 @@ def assign_labels(
     ranges = jnp.broadcast_to(jnp.asarray(ranges, q.dtype), q.shape[:1])
     if not bool(jnp.all(jnp.isfinite(ranges) & (ranges > 0))):
         raise ValueError("ranges must be finite and > 0 m")
-    base = jnp.asarray(grid.attitudes()[:: grid.m], q.dtype)  # roll 0 of every sphere point
-    att_idx, _ = _nearest_grid_attitude(q, base, grid.m, chunk)
+    att_idx, _ = _nearest_label_attitude(q, grid, chunk)
     r_idx = _nearest_range_index(ranges, jnp.asarray(grid.radii, q.dtype))
     return r_idx * grid.attitudes_per_range + att_idx
 
@@ -249,8 +259,8 @@ def quantisation_error(
     uniformly random directions with zero roll (what ``m = 1`` datasets such
     as clean-648 contain).
 
-    The attitude search is a ``vmap`` over the samples (``lax.map`` in chunks);
-    the grid sets the shape, so sweep levels with a Python loop::
+    The search is the one :func:`assign_labels` uses, a ``vmap`` over the
+    samples (``lax.map`` in chunks); the grid sets the shape, so sweep levels with a Python loop::
 
         for name in ["6", "18", "648", "3000", "15000"]:
             print(name, quantisation_error(PoseGrid.preset(name)))
@@ -261,7 +271,7 @@ def quantisation_error(
         q = so3.look_at(d / jnp.linalg.norm(d, axis=-1, keepdims=True))
     else:
         q = so3.random_uniform(key, (samples,))
-    _, ang = nearest_attitude(q, jnp.asarray(grid.attitudes(), q.dtype))
+    _, ang = _nearest_label_attitude(q, grid)
     deg = np.degrees(np.asarray(ang, np.float64))
     return {
         "mean_deg": float(deg.mean()),

@@ -141,6 +141,19 @@ def test_nearest_attitude_angle_matches_scipy_brute_force():
     np.testing.assert_allclose(ang, mags.min(1), atol=1e-7)
 
 
+def test_grid_search_angles_match_scipy_brute_force_with_rolls():
+    """The closed-form roll search behind assign_labels and quantisation_error, on m = 10."""
+    from jaxpose.posegrid import _nearest_label_attitude
+
+    grid = PoseGrid((8.0,), n=12, m=10)
+    q = Rotation.random(400, random_state=8)
+    idx, ang = _nearest_label_attitude(jnp.asarray(q.as_quat(scalar_first=True)), grid)
+    labels = Rotation.from_quat(grid.attitudes(), scalar_first=True)
+    mags = np.stack([(q * labels[j].inv()).magnitude() for j in range(len(labels))], axis=1)
+    np.testing.assert_array_equal(idx, mags.argmin(1))
+    np.testing.assert_allclose(ang, mags.min(1), atol=1e-7)
+
+
 def test_quantisation_error_sweep_and_vmap_over_seeds():
     fine = quantisation_error(PoseGrid.preset("648"), samples=5000, roll_free=True)
     coarse = quantisation_error(PoseGrid.preset("6"), samples=5000, roll_free=True)
