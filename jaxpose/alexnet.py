@@ -168,6 +168,16 @@ def _expected_shapes(model: AlexNet) -> dict[str, tuple[tuple[int, ...], tuple[i
 TRUNK = LAYERS[:5]
 
 
+def _check_names(found, required, known, source: str) -> None:
+    """Stop on a required tensor that ``found`` lacks, or on one no layer takes."""
+    missing = sorted(k for k in required if k not in found)
+    extra = sorted(k for k in found if k not in known)
+    if missing:
+        raise WeightsError(f"{source}: missing tensor(s) {', '.join(missing)}")
+    if extra:
+        raise WeightsError(f"{source}: unexpected tensor(s) {', '.join(extra)}")
+
+
 def set_weights(
     model: AlexNet,
     params: Mapping[str, tuple[np.ndarray, np.ndarray]],
@@ -181,12 +191,7 @@ def set_weights(
     """
     shapes = _expected_shapes(model)
     want = {k: shapes[k] for k in layers}
-    missing = [k for k in want if k not in params]
-    extra = [k for k in params if k not in shapes]
-    if missing:
-        raise WeightsError(f"{source}: missing tensor(s) {', '.join(missing)}")
-    if extra:
-        raise WeightsError(f"{source}: unexpected tensor(s) {', '.join(extra)}")
+    _check_names(params, want, shapes, source)
     for name, (k_shape, b_shape) in want.items():
         kernel, bias = params[name]
         for what, arr, shape in (("weight", kernel, k_shape), ("bias", bias, b_shape)):
@@ -218,11 +223,7 @@ def torchvision_to_params(state_dict: Mapping[str, np.ndarray], source: str = "s
     """torchvision ``alexnet`` state dict (OIHW kernels, (out, in) matrices) to Flax layout."""
     sd = {k: np.asarray(v) for k, v in state_dict.items()}
     want = {f"{v}.{w}" for v in _TORCHVISION_KEYS.values() for w in ("weight", "bias")}
-    missing, extra = sorted(want - sd.keys()), sorted(sd.keys() - want)
-    if missing:
-        raise WeightsError(f"{source}: missing tensor(s) {', '.join(missing)}")
-    if extra:
-        raise WeightsError(f"{source}: unexpected tensor(s) {', '.join(extra)}")
+    _check_names(sd, want, want, source)
     params = {}
     for name, key in _TORCHVISION_KEYS.items():
         w, b = sd[f"{key}.weight"], sd[f"{key}.bias"]
@@ -240,13 +241,9 @@ def torchvision_to_params(state_dict: Mapping[str, np.ndarray], source: str = "s
 
 def bvlc_to_params(layers: Mapping[str, list], source: str = "bvlc_alexnet.npy"):
     """The ``bvlc_alexnet.npy`` dict (HWIO kernels, (in, out) matrices, fc6 rows in HWC order) to Flax layout."""
+    _check_names(layers, LAYERS, LAYERS, source)
     params = {}
-    for name in layers:
-        if name not in LAYERS:
-            raise WeightsError(f"{source}: unexpected tensor(s) {name}")
     for name in LAYERS:
-        if name not in layers:
-            raise WeightsError(f"{source}: missing tensor(s) {name}")
         entry = layers[name]
         if len(entry) != 2:
             raise WeightsError(f"{source}: {name} must hold [weights, biases], got {len(entry)} arrays")

@@ -153,6 +153,15 @@ def test_bad_weights_name_the_tensor(tmp_path):
         alexnet.load_torchvision_pth(tmp_path / "junk.pth")
 
 
+def test_bvlc_dict_names_the_missing_and_the_unknown_layer():
+    layers = to_bvlc_dict(torch_alexnet("original"))
+    partial = {k: v for k, v in layers.items() if k != "conv3"}
+    with pytest.raises(alexnet.WeightsError, match=r"bvlc_alexnet.npy: missing tensor\(s\) conv3"):
+        alexnet.bvlc_to_params(partial)
+    with pytest.raises(alexnet.WeightsError, match=r"unexpected tensor\(s\) fc9"):
+        alexnet.bvlc_to_params({**layers, "fc9": layers["fc8"]})
+
+
 class _Evil:
     def __reduce__(self):
         return (print, ("pwned",))
