@@ -27,8 +27,10 @@ test: lint $(VENV)/.torch
 	$(PY) -m pytest -q
 
 bench: $(VENV)/.installed
+	$(PY) -m pip install --quiet pyrender
 	$(PY) bench/bench_assign.py
 	$(PY) bench/bench_thomson.py
+	PYOPENGL_PLATFORM=egl $(PY) bench/bench_render.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

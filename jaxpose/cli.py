@@ -49,6 +49,41 @@ def _grids(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load_model(path: str | None, scale: float = 1.0):
+    from jaxpose import scene
+
+    return scene.tango() if path is None else scene.load(path, scale=scale)
+
+
+def _montage(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from jaxpose import so3
+    from jaxpose.camera import Camera
+    from jaxpose.figures import montage, pose_caption
+    from jaxpose.render import Renderer
+    from jaxpose.sphere import sphere_points
+
+    if args.locations < 1:
+        raise ValueError(f"--locations must be >= 1, got {args.locations}")
+    if any(r <= 0 for r in args.ranges):
+        raise ValueError(f"--ranges must be positive metres, got {args.ranges}")
+    model = _load_model(args.model, args.scale)
+    camera = Camera.from_fov(args.size, args.size, args.fov)
+    points = sphere_points(args.locations, seed=args.seed)
+    rolls = np.deg2rad(args.roll_deg) * np.ones(len(points))
+    q = np.asarray(so3.look_at(points, rolls))
+    q = np.tile(q, (len(args.ranges), 1))
+    t = np.repeat(np.array([[0.0, 0.0, r] for r in args.ranges]), len(points), axis=0)
+    with Renderer(model, camera, samples=args.msaa) as renderer:
+        images = renderer.render(q, t)
+    captions = [pose_caption(a, b) for a, b in zip(q, t, strict=True)]
+    title = f"{model.name}: {len(points)} camera locations x ranges {', '.join(f'{r:g}' for r in args.ranges)} m"
+    out = montage(images, captions, args.out, cols=args.cols or len(points), title=title)
+    print(out)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxpose", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -62,6 +97,20 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--json", action="store_true", help="print JSON instead of a Markdown table")
     g.set_defaults(func=_grids)
+
+    m = sub.add_parser("montage", help="render a model at several poses and ranges into one captioned PNG")
+    m.add_argument("--model", help="mesh file (OBJ/glTF/PLY/STL...); default: the procedural Tango")
+    m.add_argument("--scale", type=float, default=1.0, help="file units to metres (default 1)")
+    m.add_argument("--out", default="montage.png", help="PNG to write (default montage.png)")
+    m.add_argument("--ranges", type=float, nargs="+", default=[3.0, 6.0, 9.0], help="ranges in metres")
+    m.add_argument("--locations", type=int, default=6, help="camera locations per range (Thomson points)")
+    m.add_argument("--roll-deg", type=float, default=0.0, help="boresight roll of every image")
+    m.add_argument("--size", type=int, default=227, help="image side in pixels (default 227)")
+    m.add_argument("--fov", type=float, default=31.5, help="field of view in degrees (default 31.5)")
+    m.add_argument("--msaa", type=int, default=4, help="MSAA samples (0: none)")
+    m.add_argument("--cols", type=int, default=0, help="columns (default: one per location)")
+    m.add_argument("--seed", type=int, default=0)
+    m.set_defaults(func=_montage)
     return parser
 
 

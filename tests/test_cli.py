@@ -19,3 +19,20 @@ def test_demo_prints_a_markdown_table(capsys):
     assert main(["demo", "18", "--samples", "1000"]) == 0
     out = capsys.readouterr().out
     assert "| 18 | 18 | {3, 5, 9} | 6 | 1 |" in out
+
+
+def test_montage_writes_a_png_of_the_poses(tmp_path, capsys):
+    from PIL import Image
+
+    out = tmp_path / "m.png"
+    assert main(["montage", "--out", str(out), "--locations", "3", "--ranges", "3", "6", "--size", "64"]) == 0
+    assert capsys.readouterr().out.strip() == str(out)
+    with Image.open(out) as im:
+        assert im.width > 3 * 100 and im.height > 2 * 100
+
+
+def test_montage_refuses_bad_values(tmp_path, capsys):
+    assert main(["montage", "--out", str(tmp_path / "x.png"), "--ranges", "-3"]) == 2
+    assert "--ranges must be positive" in capsys.readouterr().err
+    assert main(["montage", "--out", str(tmp_path / "x.png"), "--model", str(tmp_path / "none.obj")]) == 2
+    assert "no such file" in capsys.readouterr().err

@@ -1,0 +1,488 @@
+"""Headless OpenGL rendering of a :class:`~jaxpose.scene.Model`: poses in, 8-bit grayscale images out.
+
+One standalone moderngl context with ``backend="egl"`` (Mesa's llvmpipe on a CPU machine, the NVIDIA driver on a
+GPU) holds every resource, created once: vertex buffers, textures, the shadow map, multisampled and resolve
+framebuffers. Each image costs a few uniform writes, one draw per material and one readback into preallocated
+memory. The sun is a directional light (given in the body frame by default, so the shadow map is drawn once),
+surfaces are Blinn-Phong per material with albedo textures, the model shadows itself, the background is black.
+
+Pixels agree with :func:`jaxpose.camera.project` (see :func:`jaxpose.camera.gl_projection`); the same inputs give
+the same bytes.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from jaxpose.camera import PAPER_CAMERA, Camera, gl_projection, gl_view
+from jaxpose.scene import Model
+
+__all__ = ["Lighting", "Renderer", "RenderPool", "RenderError", "render", "render_many", "DEFAULT_SUN"]
+
+#: Direction toward the sun in the Tango body frame: above the solar panel (+z), from the side.
+DEFAULT_SUN = (0.45, -0.35, 0.82)
+
+
+class RenderError(RuntimeError):
+    """The OpenGL context could not be created or used."""
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """Illumination: a sun (unit direction toward it, ``frame`` "body" or "camera"), ambient and Earth fill.
+
+    ``fill`` is a dim shadowless directional light from ``fill_direction`` (same frame as the sun), standing
+    in for Earth albedo; ``ambient`` lights every surface evenly. Defaults are the paper's "coarse knowledge of
+    the illumination": one sun, faint ambient, no fill.
+    """
+
+    sun: tuple[float, float, float] = DEFAULT_SUN
+    frame: str = "body"
+    intensity: float = 1.5
+    ambient: float = 0.08
+    fill: float = 0.0
+    fill_direction: tuple[float, float, float] = (0.0, 0.0, -1.0)
+    shadows: bool = True
+
+    def __post_init__(self):
+        if self.frame not in ("body", "camera"):
+            raise ValueError(f"Lighting frame must be 'body' or 'camera', got {self.frame!r}")
+        for name in ("sun", "fill_direction"):
+            v = np.asarray(getattr(self, name), dtype=np.float64)
+            if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) == 0:
+                raise ValueError(f"Lighting {name} must be a finite non-zero 3-vector, got {getattr(self, name)!r}")
+        for name in ("intensity", "ambient", "fill"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"Lighting {name} must be finite and >= 0, got {v!r}")
+
+
+_VERTEX = """
+#version 330
+uniform mat4 mvp;
+in vec3 in_position;
+in vec3 in_normal;
+in vec2 in_uv;
+out vec3 v_position;
+out vec3 v_normal;
+out vec2 v_uv;
+void main() {
+    v_position = in_position;
+    v_normal = in_normal;
+    v_uv = in_uv;
+    gl_Position = mvp * vec4(in_position, 1.0);
+}
+"""
+
+_FRAGMENT = """
+#version 330
+uniform vec3 eye;            // camera centre in the body frame
+uniform vec3 sun;            // unit vector toward the sun, body frame
+uniform vec3 fill_dir;       // unit vector toward the fill light, body frame
+uniform float sun_intensity;
+uniform float ambient;
+uniform float fill;
+uniform float albedo;
+uniform float specular;
+uniform float shininess;
+uniform float emissive;
+uniform bool use_shadow;
+uniform mat4 light_mvp;
+uniform float normal_offset;
+uniform float depth_bias;
+uniform sampler2D albedo_map;
+uniform sampler2DShadow shadow_map;
+in vec3 v_position;
+in vec3 v_normal;
+in vec2 v_uv;
+out float frag;
+void main() {
+    vec3 n = normalize(v_normal);
+    vec3 v = normalize(eye - v_position);
+    if (dot(n, v) < 0.0) n = -n;   // two-sided surfaces
+    float a = albedo * texture(albedo_map, v_uv).r;
+    float c = emissive + a * ambient + a * fill * max(dot(n, fill_dir), 0.0);
+    float ndl = dot(n, sun);
+    if (ndl > 0.0) {
+        float lit = 1.0;
+        if (use_shadow) {
+            vec4 s = light_mvp * vec4(v_position + n * normal_offset, 1.0);
+            vec3 p = s.xyz * 0.5 + 0.5;
+            lit = texture(shadow_map, vec3(p.xy, p.z - depth_bias));
+        }
+        vec3 h = normalize(sun + v);
+        float spec = specular * pow(max(dot(n, h), 0.0), shininess);
+        c += lit * sun_intensity * (a * ndl + spec);
+    }
+    frag = clamp(c, 0.0, 1.0);
+}
+"""
+
+_DEPTH_VERTEX = """
+#version 330
+uniform mat4 mvp;
+in vec3 in_position;
+void main() { gl_Position = mvp * vec4(in_position, 1.0); }
+"""
+
+_DEPTH_FRAGMENT = """
+#version 330
+void main() {}
+"""
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _light_matrix(sun: np.ndarray, radius: float) -> np.ndarray:
+    """Orthographic 4 x 4 view-projection looking along -sun at the body origin, covering the radius."""
+    z = -_unit(sun)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = _unit(np.cross(helper, z))
+    y = np.cross(z, x)
+    m = np.eye(4)
+    m[0, :3], m[1, :3], m[2, :3] = x / radius, y / radius, z / radius
+    return m
+
+
+def _create_context(backend: str, device_index: int):
+    import moderngl
+
+    try:
+        return moderngl.create_standalone_context(require=330, backend=backend, device_index=device_index)
+    except Exception as e:
+        raise RenderError(
+            f"could not create a headless OpenGL 3.3 context with backend={backend!r} ({type(e).__name__}: {e}); "
+            "on Debian/Ubuntu install libegl1 and libgl1-mesa-dri (Mesa llvmpipe) or the NVIDIA driver"
+        ) from None
+
+
+class Renderer:
+    """Renders a model from batches of poses into ``uint8`` images ``(N, H, W)``.
+
+    ``samples`` is the MSAA sample count (0 or 1: none); ``supersample`` renders ``s`` times larger and averages
+    ``s x s`` blocks. Use as a context manager or call :meth:`close`; one renderer per process (and thread).
+    """
+
+    def __init__(
+        self,
+        model: Model,
+        camera: Camera = PAPER_CAMERA,
+        *,
+        lighting: Lighting = Lighting(),
+        samples: int = 4,
+        supersample: int = 1,
+        shadow_size: int = 2048,
+        backend: str = "egl",
+        device_index: int = 0,
+    ):
+        import moderngl
+
+        if not isinstance(samples, int) or samples < 0:
+            raise ValueError(f"samples must be an integer >= 0, got {samples!r}")
+        if not isinstance(supersample, int) or supersample < 1:
+            raise ValueError(f"supersample must be an integer >= 1, got {supersample!r}")
+        self.model, self.camera, self.lighting = model, camera, lighting
+        self.samples, self.supersample = (samples if samples > 1 else 0), supersample
+        self.ctx = ctx = _create_context(backend, device_index)
+        self.device = ctx.info.get("GL_RENDERER", "?")
+        if self.samples > ctx.max_samples:
+            raise ValueError(f"samples={samples} exceeds this OpenGL driver's maximum of {ctx.max_samples}")
+        s = supersample
+        self._size = (camera.width * s, camera.height * s)
+        self._render_camera = Camera(
+            camera.width * s,
+            camera.height * s,
+            camera.fx * s,
+            camera.fy * s,
+            (camera.cx + 0.5) * s - 0.5,
+            (camera.cy + 0.5) * s - 0.5,
+        )
+        self._radius = max(model.radius, 1e-6) * 1.02
+        self.program = ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
+        self.depth_program = ctx.program(vertex_shader=_DEPTH_VERTEX, fragment_shader=_DEPTH_FRAGMENT)
+        self._draws = []
+        white = ctx.texture((1, 1), 1, np.ones(1, np.float32).tobytes(), dtype="f4")
+        for part in model.parts:
+            data = np.concatenate([part.positions, part.normals, part.uv], axis=-1, dtype=np.float32).reshape(-1, 8)
+            # Corners with equal position, normal and uv share one vertex: the vertex shader runs once for them.
+            unique, index = np.unique(data, axis=0, return_inverse=True)
+            vbo = ctx.buffer(np.ascontiguousarray(unique).tobytes())
+            ibo = ctx.buffer(index.reshape(-1).astype(np.uint32).tobytes())
+            vao = ctx.vertex_array(
+                self.program, [(vbo, "3f 3f 2f", "in_position", "in_normal", "in_uv")], index_buffer=ibo
+            )
+            dvao = ctx.vertex_array(self.depth_program, [(vbo, "3f 20x", "in_position")], index_buffer=ibo)
+            tex = white
+            if part.material.texture is not None:
+                t = np.ascontiguousarray(part.material.texture, dtype=np.float32)
+                tex = ctx.texture((t.shape[1], t.shape[0]), 1, t.tobytes(), dtype="f4")
+                tex.build_mipmaps()
+                tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+            self._draws.append((vao, dvao, tex, part.material))
+        self.shadow = ctx.depth_texture((shadow_size, shadow_size))
+        self.shadow.compare_func = "<="
+        self.shadow.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        self.shadow.repeat_x = self.shadow.repeat_y = False
+        self.shadow_fbo = ctx.framebuffer(depth_attachment=self.shadow)
+        self._shadow_texel = 2.0 * self._radius / shadow_size
+        self._shadow_sun = None
+        w, h = self._size
+        if self.samples:
+            self.ms_fbo = ctx.framebuffer(
+                color_attachments=[ctx.renderbuffer((w, h), 1, samples=self.samples, dtype="f1")],
+                depth_attachment=ctx.depth_renderbuffer((w, h), samples=self.samples),
+            )
+            self.fbo = ctx.framebuffer(color_attachments=[ctx.renderbuffer((w, h), 1, dtype="f1")])
+        else:
+            self.ms_fbo = None
+            self.fbo = ctx.framebuffer(
+                color_attachments=[ctx.renderbuffer((w, h), 1, dtype="f1")],
+                depth_attachment=ctx.depth_renderbuffer((w, h)),
+            )
+        self._scratch = np.empty((h, w), np.uint8) if s > 1 else None
+        p = self.program
+        p["albedo_map"].value = 0
+        p["shadow_map"].value = 1
+        p["sun_intensity"].value = lighting.intensity
+        p["ambient"].value = lighting.ambient
+        p["fill"].value = lighting.fill
+        p["use_shadow"].value = bool(lighting.shadows)
+        p["normal_offset"].value = 1.5 * self._shadow_texel
+        p["depth_bias"].value = 1.0 / shadow_size
+
+    # ----------------------------------------------------------------------------------------------------------
+    def close(self) -> None:
+        if getattr(self, "ctx", None) is not None:
+            self.ctx.release()
+            self.ctx = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    # ----------------------------------------------------------------------------------------------------------
+    def _draw_shadow(self, sun_body: np.ndarray) -> None:
+        if self._shadow_sun is not None and np.array_equal(self._shadow_sun, sun_body):
+            return
+        import moderngl
+
+        light = _light_matrix(sun_body, self._radius)
+        self.depth_program["mvp"].write(light.T.astype(np.float32).tobytes())
+        self.program["light_mvp"].write(light.T.astype(np.float32).tobytes())
+        self.shadow_fbo.use()
+        self.shadow_fbo.clear(depth=1.0)
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        for _, dvao, _, _ in self._draws:
+            dvao.render(moderngl.TRIANGLES)
+        self._shadow_sun = sun_body.copy()
+
+    def render(
+        self,
+        q: np.ndarray,
+        t: np.ndarray,
+        *,
+        sun: np.ndarray | None = None,
+        out: np.ndarray | None = None,
+        progress: bool = False,
+    ) -> np.ndarray:
+        """Images ``(N, H, W)`` uint8 of poses ``q`` (N, 4) wxyz and ``t`` (N, 3) metres (``x_C = R x_B + t``).
+
+        ``sun`` overrides the lighting's sun direction, one (3,) or per image (N, 3), in the lighting's frame.
+        ``out`` is an optional preallocated ``(N, H, W)`` uint8 array to fill.
+        """
+        import moderngl
+
+        if self.ctx is None:
+            raise RenderError("this Renderer is closed")
+        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        t = np.atleast_2d(np.asarray(t, dtype=np.float64))
+        if q.shape[-1] != 4 or t.shape[-1] != 3 or q.ndim != 2 or t.ndim != 2 or len(q) != len(t):
+            raise ValueError(f"render needs q (N, 4) and t (N, 3) with the same N, got {q.shape} and {t.shape}")
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(t))):
+            raise ValueError("render: poses contain NaN or infinite values")
+        n = len(q)
+        cam = self.camera
+        if out is None:
+            out = np.empty((n, cam.height, cam.width), np.uint8)
+        elif out.shape != (n, cam.height, cam.width) or out.dtype != np.uint8 or not out.flags.c_contiguous:
+            raise ValueError(f"out must be a C-contiguous uint8 array of shape {(n, cam.height, cam.width)}")
+        q = q / np.linalg.norm(q, axis=1, keepdims=True)
+        view = gl_view(q, t)
+        rot = view[:, :3, :3]
+        eye = -np.einsum("nji,nj->ni", rot, t)  # camera centre in the body frame: -R^T t
+        sun_in = np.broadcast_to(_unit(self.lighting.sun if sun is None else sun), (n, 3))
+        fill_in = np.broadcast_to(_unit(self.lighting.fill_direction), (n, 3))
+        if self.lighting.frame == "camera":
+            sun_body = np.einsum("nji,nj->ni", rot, sun_in)
+            fill_body = np.einsum("nji,nj->ni", rot, fill_in)
+        else:
+            sun_body, fill_body = np.asarray(sun_in), np.asarray(fill_in)
+        dist = np.linalg.norm(t, axis=1)
+        near = np.maximum(dist - 1.05 * self._radius, 1e-3 * np.maximum(dist, 1.0))
+        far = dist + 1.05 * self._radius
+        proj = np.stack([gl_projection(self._render_camera, a, b) for a, b in zip(near, far, strict=True)])
+        mvp = np.ascontiguousarray(np.transpose(proj @ view, (0, 2, 1)), dtype=np.float32)
+        eye32 = eye.astype(np.float32)
+        sun32, fill32 = sun_body.astype(np.float32), fill_body.astype(np.float32)
+        flat = out.reshape(-1)
+        stride = cam.height * cam.width
+        ctx, p = self.ctx, self.program
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=n, unit="img", desc="render")
+        for i in range(n):
+            if self.lighting.shadows:
+                self._draw_shadow(sun_body[i])
+            target = self.ms_fbo or self.fbo
+            target.use()
+            target.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            ctx.enable(moderngl.DEPTH_TEST)
+            p["mvp"].write(mvp[i].tobytes())
+            p["eye"].write(eye32[i].tobytes())
+            p["sun"].write(sun32[i].tobytes())
+            p["fill_dir"].write(fill32[i].tobytes())
+            self.shadow.use(location=1)
+            for vao, _, tex, mat in self._draws:
+                tex.use(location=0)
+                p["albedo"].value = mat.albedo
+                p["specular"].value = mat.specular
+                p["shininess"].value = mat.shininess
+                p["emissive"].value = mat.emissive
+                vao.render(moderngl.TRIANGLES)
+            if self.ms_fbo is not None:
+                ctx.copy_framebuffer(self.fbo, self.ms_fbo)
+            if self._scratch is None:
+                self.fbo.read_into(flat, components=1, alignment=1, dtype="f1", write_offset=i * stride)
+            else:
+                self.fbo.read_into(self._scratch, components=1, alignment=1, dtype="f1")
+                s = self.supersample
+                block = self._scratch.reshape(cam.height, s, cam.width, s).astype(np.float32).mean(axis=(1, 3))
+                out[i] = np.rint(block).astype(np.uint8)
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+        return out
+
+
+def render(model: Model, q: np.ndarray, t: np.ndarray, camera: Camera = PAPER_CAMERA, **kwargs) -> np.ndarray:
+    """One-shot convenience: a :class:`Renderer` for these images, then closed."""
+    sun = kwargs.pop("sun", None)
+    with Renderer(model, camera, **kwargs) as r:
+        return r.render(q, t, sun=sun)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# One process per core: llvmpipe renders fastest with its rasteriser in the calling thread (LP_NUM_THREADS=0)
+# and one such process per core (2 cores: 820 MSAA images/s against 420 for one multi-threaded process).
+
+_worker: Renderer | None = None
+
+
+def _init_worker(model, camera, kwargs):
+    global _worker
+    os.environ.setdefault("LP_NUM_THREADS", "0")
+    _worker = Renderer(model, camera, **kwargs)
+
+
+def _render_chunk(args):
+    q, t, sun = args
+    return _worker.render(q, t, sun=sun)
+
+
+class RenderPool:
+    """Worker processes (default: one per core), each holding a :class:`Renderer` of the same model.
+
+    ``render`` splits a batch into chunks and returns the same bytes as one renderer would. Use as a context
+    manager; workers start once and serve every call.
+    """
+
+    def __init__(self, model: Model, camera: Camera = PAPER_CAMERA, *, processes: int | None = None, **kwargs):
+        from concurrent.futures import ProcessPoolExecutor
+        from multiprocessing import get_context
+
+        self.camera = camera
+        self.processes = processes or len(os.sched_getaffinity(0))
+        if self.processes < 1:
+            raise ValueError(f"processes must be >= 1, got {processes!r}")
+        self._pool = ProcessPoolExecutor(
+            self.processes,
+            mp_context=get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(model, camera, kwargs),
+        )
+
+    def render(
+        self,
+        q: np.ndarray,
+        t: np.ndarray,
+        *,
+        sun: np.ndarray | None = None,
+        chunk: int = 128,
+        progress: bool = False,
+        out: np.ndarray | None = None,
+    ) -> np.ndarray:
+        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        t = np.atleast_2d(np.asarray(t, dtype=np.float64))
+        n = len(q)
+        if len(t) != n:
+            raise ValueError(f"render needs q (N, 4) and t (N, 3) with the same N, got {q.shape} and {t.shape}")
+        sun_arr = None if sun is None else np.broadcast_to(np.asarray(sun, dtype=np.float64), (n, 3))
+        out = np.empty((n, self.camera.height, self.camera.width), np.uint8) if out is None else out
+        starts = range(0, n, chunk)
+        jobs = [(q[s : s + chunk], t[s : s + chunk], None if sun is None else sun_arr[s : s + chunk]) for s in starts]
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=n, unit="img", desc=f"render x{self.processes}")
+        for s, images in zip(starts, self._pool.map(_render_chunk, jobs), strict=True):
+            out[s : s + len(images)] = images
+            if bar is not None:
+                bar.update(len(images))
+        if bar is not None:
+            bar.close()
+        return out
+
+    def close(self) -> None:
+        self._pool.shutdown()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def render_many(
+    model: Model,
+    q: np.ndarray,
+    t: np.ndarray,
+    camera: Camera = PAPER_CAMERA,
+    *,
+    processes: int | None = None,
+    chunk: int = 128,
+    progress: bool = True,
+    **kwargs,
+) -> np.ndarray:
+    """Like :func:`render` across worker processes (a :class:`RenderPool`); identical bytes to one process."""
+    sun = kwargs.pop("sun", None)
+    with RenderPool(model, camera, processes=processes, **kwargs) as pool:
+        return pool.render(q, t, sun=sun, chunk=chunk, progress=progress)

@@ -1,0 +1,156 @@
+"""The EGL renderer against the pinhole model: markers, silhouettes, roll, sun, repeatability."""
+
+import numpy as np
+import pytest
+from scipy import ndimage
+from scipy.spatial.transform import Rotation
+
+from jaxpose import scene, so3
+from jaxpose.camera import PAPER_CAMERA, Camera, project
+from jaxpose.render import Lighting, Renderer, render_many
+
+CAMERAS = {
+    "paper": PAPER_CAMERA,
+    "offcentre-nonsquare": Camera(300, 220, 390.0, 395.0, 160.4, 98.2),
+}
+
+
+def _poses(n, seed, t=(0.1, -0.05, 3.0)):
+    q = so3.from_xyzw(Rotation.random(n, random_state=seed).as_quat())
+    return np.asarray(q), np.tile(np.asarray(t, float), (n, 1))
+
+
+@pytest.fixture(scope="module")
+def tango():
+    return scene.tango()
+
+
+@pytest.mark.parametrize("name", list(CAMERAS))
+def test_keypoint_markers_land_on_the_pinhole_projection(name, tango):
+    """Self-lit 3 cm cubes at the 11 Tango keypoints: image centroids within 0.5 px of camera.project."""
+    cam = CAMERAS[name]
+    model = scene.markers(tango.keypoints, size=0.03)
+    q, t = _poses(40, seed=3)
+    # keep poses where no two keypoints come within 8 px of each other, so each blob is one marker
+    uv = np.asarray(project(cam, tango.keypoints[None], q[:, None], t[:, None]))
+    gaps = np.linalg.norm(uv[:, :, None] - uv[:, None], axis=-1) + 1e9 * np.eye(len(tango.keypoints))
+    keep = np.flatnonzero(gaps.min(axis=(1, 2)) > 8)[:4]
+    assert len(keep) == 4
+    q, t = q[keep], t[keep]
+    with Renderer(model, cam, samples=4, lighting=Lighting(shadows=False)) as r:
+        images = r.render(q, t)
+    worst = 0.0
+    for img, qi, ti in zip(images, q, t, strict=True):
+        expected = np.asarray(project(cam, tango.keypoints, qi, ti))
+        labels, count = ndimage.label(img > 0)
+        assert count == len(expected)
+        centroids = np.array(ndimage.center_of_mass(img.astype(float), labels, range(1, count + 1)))[:, ::-1]
+        dist = np.linalg.norm(centroids[:, None] - expected[None], axis=-1)
+        assert np.all(np.sort(dist, axis=1)[:, 1] > 3)  # markers are well apart: matching is unambiguous
+        worst = max(worst, dist.min(axis=1).max())
+    assert worst < 0.5, worst
+
+
+@pytest.mark.parametrize("name", list(CAMERAS))
+def test_silhouette_bounding_box_matches_projected_vertices(name, tango):
+    cam = CAMERAS[name]
+    q, t = _poses(4, seed=5, t=(-0.2, 0.15, 4.0))
+    light = Lighting(intensity=0.0, ambient=1.0, shadows=False)  # every covered pixel is non-zero
+    with Renderer(tango, cam, samples=4, lighting=light) as r:
+        images = r.render(q, t)
+    for img, qi, ti in zip(images, q, t, strict=True):
+        uv = np.asarray(project(cam, tango.vertices, qi, ti))
+        rows, cols = np.nonzero(img)
+        box = np.array([cols.min(), rows.min(), cols.max(), rows.max()])
+        expected = np.array([*uv.min(0), *uv.max(0)])
+        np.testing.assert_allclose(box, expected, atol=1.0)
+
+
+def test_positive_roll_turns_the_image_counter_clockwise():
+    """A marker right of centre at roll 0 is above centre at roll +90 deg (the convention pinned in test_so3)."""
+    model = scene.markers(np.array([[0.3, 0.0, 0.0]]), size=0.04)
+    cam = PAPER_CAMERA
+    position = np.array([0.0, 0.0, -3.0])  # camera at -z: R = I, body +x is image right
+    q = np.asarray(so3.look_at(np.stack([position, position]), np.deg2rad(np.array([0.0, 90.0]))))
+    t = np.tile([0.0, 0.0, 3.0], (2, 1))
+    with Renderer(model, cam, lighting=Lighting(shadows=False)) as r:
+        images = r.render(q, t)
+    centres = [np.array(ndimage.center_of_mass(img.astype(float)))[::-1] - (cam.cx, cam.cy) for img in images]
+    (u0, v0), (u90, v90) = centres
+    assert u0 > 30 and abs(v0) < 0.5  # right of centre
+    assert v90 < -30 and abs(u90) < 0.5  # above centre (image rows grow downward)
+
+
+def test_sun_behind_the_camera_lights_the_visible_side(tango):
+    q, t = _poses(6, seed=7, t=(0.0, 0.0, 3.0))
+    mask_light = Lighting(intensity=0.0, ambient=1.0, shadows=False)
+    with Renderer(tango, lighting=mask_light) as r:
+        mask = r.render(q, t) > 0
+    means = {}
+    for where, sun in (("behind camera", (0.0, 0.0, -1.0)), ("behind target", (0.0, 0.0, 1.0))):
+        light = Lighting(sun=sun, frame="camera", ambient=0.0)
+        with Renderer(tango, lighting=light) as r:
+            img = r.render(q, t).astype(float)
+        means[where] = img[mask].mean()
+    assert means["behind target"] < 1.0  # only rim light at most, no ambient: essentially black
+    assert means["behind camera"] > 40 * max(means["behind target"], 0.5)
+
+
+def test_self_shadow_darkens_the_body_under_the_panel(tango):
+    """With the sun grazing over the panel, the panel's shadow falls on the body's side wall."""
+    q, t = _poses(1, seed=0, t=(0.0, 0.0, 3.0))
+    q = np.asarray(so3.look_at(np.array([[0.0, -3.0, 0.6]]), np.zeros(1)))  # look at the -y wall
+    sun = (0.0, -0.35, 1.0)  # high sun from -y: the panel overhang (0.12 m) shades the wall's top
+    images = {}
+    for shadows in (True, False):
+        with Renderer(tango, lighting=Lighting(sun=sun, ambient=0.0, shadows=shadows)) as r:
+            images[shadows] = r.render(q, t)[0].astype(int)
+    darker = (images[False] - images[True]) > 10
+    assert darker.sum() > 200  # a band of the wall is in shadow
+    assert np.all(images[True] <= images[False] + 1)  # shadows only remove light
+
+
+def test_same_inputs_same_bytes(tango):
+    q, t = _poses(24, seed=11)
+    with Renderer(tango) as a:
+        first = a.render(q, t)
+    with Renderer(tango) as b:
+        second = b.render(q, t)
+        third = b.render(q[::-1], t[::-1])[::-1]  # order does not matter either
+    assert first.tobytes() == second.tobytes() == third.tobytes()
+    assert first.std() > 1  # and it is not blank
+
+
+def test_render_many_processes_equal_one_process(tango):
+    q, t = _poses(40, seed=12)
+    with Renderer(tango) as r:
+        single = r.render(q, t)
+    multi = render_many(tango, q, t, processes=2, chunk=16, progress=False)
+    assert multi.tobytes() == single.tobytes()
+
+
+def test_supersampling_and_msaa_agree_with_each_other(tango):
+    q, t = _poses(3, seed=13)
+    with Renderer(tango, samples=4) as r:
+        msaa = r.render(q, t).astype(float)
+    with Renderer(tango, samples=0, supersample=3) as r:
+        ssaa = r.render(q, t).astype(float)
+    with Renderer(tango, samples=0) as r:
+        none = r.render(q, t).astype(float)
+    assert np.abs(msaa - ssaa).mean() < np.abs(none - ssaa).mean()
+
+
+def test_bad_render_input(tango):
+    with Renderer(tango) as r:
+        with pytest.raises(ValueError, match="same N"):
+            r.render(np.zeros((2, 4)), np.zeros((3, 3)))
+        with pytest.raises(ValueError, match="NaN"):
+            r.render(np.array([[np.nan, 0, 0, 1.0]]), np.array([[0, 0, 3.0]]))
+        with pytest.raises(ValueError, match="out must be"):
+            r.render(np.array([[1.0, 0, 0, 0]]), np.array([[0, 0, 3.0]]), out=np.zeros((1, 5, 5), np.uint8))
+    with pytest.raises(ValueError, match="samples"):
+        Renderer(tango, samples=-1)
+    with pytest.raises(ValueError, match="frame"):
+        Lighting(frame="world")
+    with pytest.raises(ValueError, match="sun"):
+        Lighting(sun=(0.0, 0.0, 0.0))
