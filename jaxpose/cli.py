@@ -84,6 +84,61 @@ def _montage(args: argparse.Namespace) -> int:
     return 0
 
 
+def _synth(args: argparse.Namespace) -> int:
+    from jaxpose import datasets
+    from jaxpose.camera import Camera
+
+    # Everything that can be wrong is checked here, before any sphere is solved or image rendered.
+    recipe = datasets.get_recipe(args.recipe, n=args.n, m=args.m, radii=args.radii)
+    camera = Camera.from_fov(args.size, args.size, args.fov)
+    datasets.scaled_n(recipe.n or 2, args.scale)
+    if args.num_shards < 1 or not (0 <= args.shard < args.num_shards):
+        raise ValueError(f"need 0 <= --shard < --num-shards, got --shard {args.shard} --num-shards {args.num_shards}")
+    model = _load_model(args.model, args.model_scale)
+    out = datasets.synthesize(
+        recipe,
+        args.out,
+        scale=args.scale,
+        model=model,
+        camera=camera,
+        samples=args.msaa,
+        seed=args.seed,
+        shard=args.shard,
+        num_shards=args.num_shards,
+        shard_size=args.shard_size,
+        processes=args.processes,
+    )
+    done = (out / "manifest.json").exists()
+    print(f"{out}" + ("" if done else "  (this part is done; the manifest appears when every --shard has run)"))
+    return 0
+
+
+def _verify(args: argparse.Namespace) -> int:
+    from jaxpose import store
+
+    problems = store.verify(args.dir)
+    for p in problems:
+        print(p)
+    if not problems:
+        m = store.Dataset(args.dir).manifest
+        print(f"{args.dir}: OK ({m['count']} images in {len(m['shards'])} shards, splits {m['splits']})")
+    return 1 if problems else 0
+
+
+def _export_speed(args: argparse.Namespace) -> int:
+    from jaxpose import speed
+
+    print(speed.export_speed(args.dir, args.out, splits=args.splits))
+    return 0
+
+
+def _import_speed(args: argparse.Namespace) -> int:
+    from jaxpose import speed
+
+    print(speed.import_speed(args.dir, args.out, levels=args.levels, seed=args.seed))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxpose", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -111,6 +166,42 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--cols", type=int, default=0, help="columns (default: one per location)")
     m.add_argument("--seed", type=int, default=0)
     m.set_defaults(func=_montage)
+
+    y = sub.add_parser("synth", help="build one of the paper's datasets (resumable; shards for many processes)")
+    y.add_argument("recipe", help="clean, clean-18, clean-648, clean-3k, gaussian-1/5/10, uncentered-1/2/3, ...")
+    y.add_argument("--out", help="dataset folder (default: $JAXPOSE_CACHE/datasets/<recipe>-s<scale>-seed<seed>)")
+    y.add_argument("--scale", type=float, default=1.0, help="fraction of the camera locations (default 1: paper)")
+    y.add_argument("--model", help="mesh file; default: the procedural Tango")
+    y.add_argument("--model-scale", type=float, default=1.0, help="mesh file units to metres")
+    y.add_argument("--n", type=int, help="override the recipe's camera locations per sphere")
+    y.add_argument("--m", type=int, help="override the recipe's rolls per location")
+    y.add_argument("--radii", type=float, nargs="+", help="override the recipe's ranges (m)")
+    y.add_argument("--size", type=int, default=227, help="image side in pixels (default 227)")
+    y.add_argument("--fov", type=float, default=31.5, help="field of view in degrees (default 31.5)")
+    y.add_argument("--msaa", type=int, default=4, help="MSAA samples (default 4; 0: none)")
+    y.add_argument("--seed", type=int, default=0)
+    y.add_argument("--shard", type=int, default=0, help="this writer's index (with --num-shards)")
+    y.add_argument("--num-shards", type=int, default=1, help="number of writers sharing the work")
+    y.add_argument("--shard-size", type=int, default=1000, help="images per shard file (default 1000)")
+    y.add_argument("--processes", type=int, help="render processes (default: one per core)")
+    y.set_defaults(func=_synth)
+
+    v = sub.add_parser("verify", help="check every checksum and count of a dataset folder")
+    v.add_argument("dir")
+    v.set_defaults(func=_verify)
+
+    e = sub.add_parser("export-speed", help="write a dataset as PNGs + SPEED-style JSON labels")
+    e.add_argument("dir")
+    e.add_argument("out")
+    e.add_argument("--splits", nargs="+", default=["train", "val", "test"])
+    e.set_defaults(func=_export_speed)
+
+    i = sub.add_parser("import-speed", help="read a SPEED-layout folder (images + JSON) as a jaxpose dataset")
+    i.add_argument("dir")
+    i.add_argument("out")
+    i.add_argument("--levels", nargs="*", default=["3000"], help="label levels to assign (default 3000)")
+    i.add_argument("--seed", type=int, default=0)
+    i.set_defaults(func=_import_speed)
     return parser
 
 

@@ -1,0 +1,233 @@
+"""The paper's datasets (Table "Description of the ten datasets"), built from a recipe into a dataset folder.
+
+=============  ===============================================  ========  ========
+recipe         poses                                            labels    images
+=============  ===============================================  ========  ========
+clean          r = 3, n = 1601, m = 1                           6         1601
+clean-18       r in {3, 5, 9}, n = 1601, m = 1                  18        4803
+clean-648      r in {8, 9, 10, 11}, n = 10242, m = 1            648       40968
+clean-3k       r in {8, ..., 12}, n = 500, m = 50               3000      125000
+gaussian-1/5/10  clean + white noise of variance 0.01/0.05/0.1  6         1601
+uncentered-1/2/3 clean attitudes, t = [0.2,0,3]/[0,0.2,3]/...   6         1601
+imitation-25   flight-like trajectory (stand-in, see trajectory) 3000     25
+=============  ===============================================  ========  ========
+
+``scale`` shrinks the number of camera locations ``n`` (never the ranges, rolls or label grids). Every image
+carries its pose and its label at every level of the recipe (Algorithm 1, ``posegrid.assign_labels``), and
+belongs to exactly one of the train / val / test splits (60 / 20 / 20, a permutation from the seed that depends
+only on the seed and the image count, so clean, gaussian-* and uncentered-* put the same pose in the same split).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+from pathlib import Path
+
+import numpy as np
+
+from jaxpose import scene as scene_mod
+from jaxpose.camera import PAPER_CAMERA, Camera
+from jaxpose.posegrid import PoseGrid, assign_labels
+from jaxpose.render import Lighting
+
+__all__ = ["Recipe", "RECIPES", "ALIASES", "get_recipe", "recipe_poses", "synthesize", "default_out", "model_digest"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Recipe:
+    """How to make one dataset: an image pose grid (or a trajectory), label levels, noise and target offset."""
+
+    name: str
+    radii: tuple[float, ...] = (3.0,)
+    n: int = 1601
+    m: int = 1
+    levels: tuple[str, ...] = ("6",)
+    noise_variance: float = 0.0
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    trajectory: int = 0  # > 0: this many flight-like poses instead of a grid
+
+    def __post_init__(self):
+        if not (math.isfinite(self.noise_variance) and self.noise_variance >= 0):
+            raise ValueError(f"recipe {self.name}: noise variance must be >= 0, got {self.noise_variance!r}")
+        if len(self.offset) != 3 or not all(math.isfinite(v) for v in self.offset):
+            raise ValueError(f"recipe {self.name}: offset must be a finite 3-vector, got {self.offset!r}")
+        for level in self.levels:
+            PoseGrid.preset(level)  # raises on an unknown level
+        if not self.trajectory:
+            PoseGrid(self.radii, self.n, self.m)  # raises on n < 2, m < 1, bad radii
+        elif not (isinstance(self.trajectory, int) and self.trajectory > 0):
+            raise ValueError(f"recipe {self.name}: trajectory must be a positive count, got {self.trajectory!r}")
+
+    def image_count(self, scale: float = 1.0) -> int:
+        return self.trajectory or len(self.radii) * scaled_n(self.n, scale) * self.m
+
+
+def scaled_n(n: int, scale: float) -> int:
+    """Camera locations at a scale: ``round(n * scale)``, at least 2."""
+    if not (isinstance(scale, int | float) and math.isfinite(scale) and scale > 0):
+        raise ValueError(f"scale must be a positive number, got {scale!r}")
+    return max(2, int(round(n * scale)))
+
+
+_CLEAN = Recipe("clean")
+RECIPES: dict[str, Recipe] = {
+    "clean": _CLEAN,
+    "clean-18": Recipe("clean-18", radii=(3.0, 5.0, 9.0), levels=("18",)),
+    "clean-648": Recipe("clean-648", radii=(8.0, 9.0, 10.0, 11.0), n=10242, levels=("648",)),
+    "clean-3k": Recipe("clean-3k", radii=(8.0, 9.0, 10.0, 11.0, 12.0), n=500, m=50, levels=("3000", "15000")),
+    "gaussian-1": dataclasses.replace(_CLEAN, name="gaussian-1", noise_variance=0.01),
+    "gaussian-5": dataclasses.replace(_CLEAN, name="gaussian-5", noise_variance=0.05),
+    "gaussian-10": dataclasses.replace(_CLEAN, name="gaussian-10", noise_variance=0.1),
+    "uncentered-1": dataclasses.replace(_CLEAN, name="uncentered-1", offset=(0.2, 0.0, 0.0)),
+    "uncentered-2": dataclasses.replace(_CLEAN, name="uncentered-2", offset=(0.0, 0.2, 0.0)),
+    "uncentered-3": dataclasses.replace(_CLEAN, name="uncentered-3", offset=(0.2, 0.2, 0.0)),
+    "imitation-25": Recipe("imitation-25", radii=(), n=0, levels=("648", "3000", "15000"), trajectory=25),
+}
+#: The paper's table calls the off-centre sets "Centered-1..3" and its text "Uncentered-1..3": same sets.
+ALIASES = {f"centered-{k}": f"uncentered-{k}" for k in (1, 2, 3)}
+
+
+def get_recipe(name: str | Recipe, **overrides) -> Recipe:
+    """A recipe by name (aliases accepted), with fields overridden (``n``, ``m``, ``radii``, ...) and checked."""
+    if isinstance(name, Recipe):
+        recipe = name
+    else:
+        key = ALIASES.get(str(name).lower(), str(name).lower())
+        if key not in RECIPES:
+            raise ValueError(f"unknown recipe {name!r}; choose one of {', '.join(RECIPES)} (or centered-1..3)")
+        recipe = RECIPES[key]
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    if "radii" in overrides:
+        overrides["radii"] = tuple(float(r) for r in overrides["radii"])
+    return dataclasses.replace(recipe, **overrides) if overrides else recipe
+
+
+def _splits(count: int, seed: int) -> np.ndarray:
+    """60 / 20 / 20 train / val / test from a permutation of the ids (depends on seed and count only)."""
+    perm = np.random.default_rng(np.random.SeedSequence([int(seed), 602020])).permutation(count)
+    n_train, n_val = int(round(0.6 * count)), int(round(0.2 * count))
+    split = np.empty(count, dtype="<U5")
+    split[perm[:n_train]] = "train"
+    split[perm[n_train : n_train + n_val]] = "val"
+    split[perm[n_train + n_val :]] = "test"
+    return split
+
+
+def recipe_poses(recipe: Recipe, scale: float = 1.0, seed: int = 0) -> dict[str, np.ndarray]:
+    """Poses ``q`` (N, 4), ``t`` (N, 3), labels per level (N,) and the split (N,) of a recipe."""
+    if recipe.trajectory:
+        from jaxpose.trajectory import flight_like_poses
+
+        poses = flight_like_poses(recipe.trajectory, seed=seed)
+        q, t = poses["q"], poses["t"]
+    else:
+        grid = PoseGrid(recipe.radii, scaled_n(recipe.n, scale), recipe.m, seed=seed + 1)
+        lab = grid.labels()
+        q, t = lab.q, lab.t + np.asarray(recipe.offset)
+    import jax
+
+    with jax.enable_x64(True):
+        labels = {
+            level: np.asarray(assign_labels(q, np.linalg.norm(t, axis=1), PoseGrid.preset(level)), np.int32)
+            for level in recipe.levels
+        }
+    return {"q": np.asarray(q), "t": np.asarray(t), "labels": labels, "split": _splits(len(q), seed)}
+
+
+def model_digest(model: scene_mod.Model) -> str:
+    """sha256 over a model's geometry and materials: a dataset's images depend on nothing else of the model."""
+    h = hashlib.sha256()
+    for p in model.parts:
+        m = p.material
+        h.update(repr((p.name, m.name, m.albedo, m.specular, m.shininess, m.emissive)).encode())
+        for a in (p.positions, p.normals, p.uv) + (() if m.texture is None else (m.texture,)):
+            h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    return h.hexdigest()
+
+
+def default_out(recipe: Recipe, scale: float, seed: int, model: scene_mod.Model) -> Path:
+    """``$JAXPOSE_CACHE/datasets/<recipe>-s<scale>-seed<seed>[-<model>]``: outside the repository."""
+    from jaxpose._cache import cache_dir
+
+    tag = "" if model.name == "tango" else f"-{model.name}-{model_digest(model)[:8]}"
+    return cache_dir("datasets") / f"{recipe.name}-s{scale:g}-seed{seed}{tag}"
+
+
+def synthesize(
+    recipe: str | Recipe,
+    out: str | Path | None = None,
+    *,
+    scale: float = 1.0,
+    model: scene_mod.Model | str | Path | None = None,
+    camera: Camera = PAPER_CAMERA,
+    lighting: Lighting = Lighting(),
+    samples: int = 4,
+    seed: int = 0,
+    shard: int = 0,
+    num_shards: int = 1,
+    shard_size: int = 1000,
+    processes: int | None = None,
+    progress: bool = True,
+    **overrides,
+) -> Path:
+    """Build (or finish) a dataset folder; returns it. Resumable; see :mod:`jaxpose.store`."""
+    import moderngl
+
+    import jaxpose
+    from jaxpose import sensor, store
+    from jaxpose.render import RenderPool
+
+    recipe = get_recipe(recipe, **overrides)
+    if model is None:
+        model = scene_mod.tango()
+    elif not isinstance(model, scene_mod.Model):
+        model = scene_mod.load(model)
+    scaled_n(recipe.n or 2, scale)  # checks scale
+    poses = recipe_poses(recipe, scale, seed)
+    table = store.pose_table(poses["q"], poses["t"], poses["split"], poses["labels"])
+    params = {
+        "recipe": recipe.name,
+        "recipe_fields": {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(recipe).items()},
+        "scale": scale,
+        "seed": seed,
+        "model": {"name": model.name, "sha256": model_digest(model), "triangles": model.num_triangles},
+        "camera": dataclasses.asdict(camera),
+        "lighting": {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(lighting).items()},
+        "msaa_samples": samples,
+    }
+    levels = {}
+    for level in recipe.levels:
+        g = PoseGrid.preset(level)
+        levels[level] = {"num_labels": g.num_labels, "radii": list(g.radii), "n": g.n, "m": g.m}
+    software = {"jaxpose": jaxpose.__version__, "numpy": np.__version__, "moderngl": moderngl.__version__}
+    out = Path(out) if out is not None else default_out(recipe, scale, seed, model)
+    pool = None
+
+    def render(ids: np.ndarray) -> np.ndarray:
+        nonlocal pool
+        if pool is None:
+            pool = RenderPool(model, camera, processes=processes, lighting=lighting, samples=samples)
+        images = pool.render(table["q"][ids], table["t"][ids])
+        if recipe.noise_variance > 0:
+            images = sensor.gaussian_noise(images, recipe.noise_variance, seed=seed, indices=ids)
+        return images
+
+    try:
+        return store.write(
+            out,
+            params,
+            table,
+            (camera.height, camera.width),
+            render,
+            shard_size=shard_size,
+            shard=shard,
+            num_shards=num_shards,
+            levels=levels,
+            software=software,
+            progress=progress,
+        )
+    finally:
+        if pool is not None:
+            pool.close()

@@ -1,0 +1,142 @@
+"""Exchange with the SPEED dataset's layout (Kisantal et al., ESA/Stanford pose estimation challenge).
+
+SPEED stores, per image, ``{"filename", "q_vbs2tango", "r_Vo2To_vbs_true"}`` and its public tools project body
+points with ``x_cam = quat2dcm(q)^T p + r``, ``quat2dcm`` being their scalar-first direction-cosine matrix.
+``quat2dcm(q)^T`` is the Hamilton rotation matrix of ``q``, so ``q_vbs2tango`` equals jaxpose's ``q(R_BC)`` and
+``r_Vo2To_vbs_true`` equals ``t_BC``; ``tests/test_speed.py`` checks this with SPEED's own projection formula
+rather than by reasoning about conjugates.
+
+Layout written by :func:`export_speed` and read by :func:`import_speed`::
+
+    OUT/camera.json             {"Nu", "Nv", "fx", "fy", "ccx", "ccy", "cameraMatrix", "distCoeffs"} (pixels)
+    OUT/<split>.json            [{"filename", "q_vbs2tango", "r_Vo2To_vbs_true"}, ...]
+    OUT/images/<split>/imgNNNNNN.png
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+from jaxpose import store
+
+__all__ = ["quat2dcm", "export_speed", "import_speed"]
+
+
+def quat2dcm(q: np.ndarray) -> np.ndarray:
+    """SPEED's ``quat2dcm`` (scalar first), transcribed from its public utilities."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q)
+    q0, q1, q2, q3 = q
+    dcm = np.zeros((3, 3))
+    dcm[0, 0] = 2 * q0**2 - 1 + 2 * q1**2
+    dcm[1, 1] = 2 * q0**2 - 1 + 2 * q2**2
+    dcm[2, 2] = 2 * q0**2 - 1 + 2 * q3**2
+    dcm[0, 1] = 2 * q1 * q2 + 2 * q0 * q3
+    dcm[0, 2] = 2 * q1 * q3 - 2 * q0 * q2
+    dcm[1, 0] = 2 * q1 * q2 - 2 * q0 * q3
+    dcm[1, 2] = 2 * q2 * q3 + 2 * q0 * q1
+    dcm[2, 0] = 2 * q1 * q3 + 2 * q0 * q2
+    dcm[2, 1] = 2 * q2 * q3 - 2 * q0 * q1
+    return dcm
+
+
+def export_speed(dataset: str | Path, out: str | Path, splits=("train", "val", "test")) -> Path:
+    """Write a jaxpose dataset as PNG images and SPEED-style JSON label files; returns ``out``."""
+    from PIL import Image
+    from tqdm.auto import tqdm
+
+    ds = store.Dataset(dataset)
+    out = Path(out)
+    cam = ds.manifest["params"].get("camera", {})
+    h, w = ds.image_shape
+    k = [[cam.get("fx", 0.0), 0.0, cam.get("cx", 0.0)], [0.0, cam.get("fy", 0.0), cam.get("cy", 0.0)], [0, 0, 1]]
+    out.mkdir(parents=True, exist_ok=True)
+    camera = {"Nu": w, "Nv": h, "fx": cam.get("fx"), "fy": cam.get("fy"), "ccx": cam.get("cx"), "ccy": cam.get("cy")}
+    camera |= {"cameraMatrix": k, "distCoeffs": [0.0] * 5, "units": "pixels"}
+    (out / "camera.json").write_text(json.dumps(camera, indent=1) + "\n")
+    for split in splits:
+        ids = ds.split_ids(split)
+        folder = out / "images" / split
+        folder.mkdir(parents=True, exist_ok=True)
+        records = []
+        for s in tqdm(range(0, len(ids), 256), desc=f"export {split}", unit="batch"):
+            batch = ids[s : s + 256]
+            for i, img in zip(batch, ds.images(batch), strict=True):
+                name = f"img{int(i):06d}.png"
+                Image.fromarray(img).save(folder / name)
+                row = ds.poses[int(i)]
+                records.append(
+                    {
+                        "filename": name,
+                        "q_vbs2tango": [float(x) for x in row["q"]],
+                        "r_Vo2To_vbs_true": [float(x) for x in row["t"]],
+                    }
+                )
+        (out / f"{split}.json").write_text(json.dumps(records, indent=1) + "\n")
+    return out
+
+
+def import_speed(
+    folder: str | Path, out: str | Path, *, levels=("3000",), seed: int = 0, shard_size: int = 1000
+) -> Path:
+    """A jaxpose dataset from a SPEED-layout folder: its ``<split>.json`` files and grayscale images.
+
+    Splits come from the file names (train / val / validation / test); labels at ``levels`` by Algorithm 1.
+    """
+    import jax
+    from PIL import Image
+
+    from jaxpose.posegrid import PoseGrid, assign_labels
+
+    folder = Path(folder)
+    rows = []
+    for split, names in (("train", ("train",)), ("val", ("val", "validation")), ("test", ("test",))):
+        for name in names:
+            f = folder / f"{name}.json"
+            if f.exists():
+                for r in json.loads(f.read_text()):
+                    for key in ("filename", "q_vbs2tango", "r_Vo2To_vbs_true"):
+                        if key not in r:
+                            raise store.StoreError(f"{f}: a record lacks {key!r}: {r}")
+                    path = folder / "images" / name / r["filename"]
+                    path = path if path.exists() else folder / "images" / r["filename"]
+                    if not path.exists():
+                        raise store.StoreError(f"{f}: image {r['filename']!r} not found under {folder / 'images'}")
+                    rows.append((split, path, r["q_vbs2tango"], r["r_Vo2To_vbs_true"]))
+    if not rows:
+        raise store.StoreError(f"{folder}: no train.json, val.json or test.json with records")
+    with Image.open(rows[0][1]) as im:
+        w, h = im.size
+    q = np.array([r[2] for r in rows], dtype=np.float64)
+    t = np.array([r[3] for r in rows], dtype=np.float64)
+    with jax.enable_x64(True):
+        labels = {
+            lv: np.asarray(assign_labels(q, np.linalg.norm(t, axis=1), PoseGrid.preset(lv)), np.int32) for lv in levels
+        }
+    table = store.pose_table(q, t, np.array([r[0] for r in rows]), labels)
+    digest = hashlib.sha256()
+    for r in rows:
+        digest.update(r[1].read_bytes())
+
+    def render(ids):
+        images = np.empty((len(ids), h, w), np.uint8)
+        for k, i in enumerate(ids):
+            with Image.open(rows[int(i)][1]) as im:
+                if im.size != (w, h):
+                    raise store.StoreError(f"{rows[int(i)][1]}: {im.size} pixels, the first image has {(w, h)}")
+                images[k] = np.asarray(im.convert("L"))
+        return images
+
+    cam_file = folder / "camera.json"
+    params = {
+        "recipe": "speed-import",
+        "source_sha256": digest.hexdigest(),
+        "seed": seed,
+        "camera_json": json.loads(cam_file.read_text()) if cam_file.exists() else None,
+    }
+    levels_info = {lv: {"num_labels": PoseGrid.preset(lv).num_labels} for lv in levels}
+    return store.write(out, params, table, (h, w), render, shard_size=shard_size, levels=levels_info, progress=False)

@@ -1,0 +1,373 @@
+"""The on-disk dataset: a folder that numpy and json alone can read, written resumably, checked by checksums.
+
+Layout of a dataset folder::
+
+    manifest.json               what it is: recipe, parameters, versions, seed, counts, shards and their sha256
+    poses.npy                   structured array, one row per image: id, q (w, x, y, z), t (m), range (m),
+                                split ("train" / "val" / "test"), label_<level> for every label level
+    images/shard-00000.npy      uint8 (count, H, W), memory-mappable (np.load(..., mmap_mode="r"))
+    parts/part-I-of-K.json      progress of each writer (``--shard I --num-shards K``)
+
+Writing never leaves a half-written file under a final name: every file goes to a temporary name, is flushed,
+then renamed. Each finished shard is recorded with its sha256 in the writer's part file, so a killed writer
+(``kill -9``) resumes where it stopped, and the finished folder is byte-identical to an uninterrupted run (no
+timestamps anywhere). When every part is complete the parts merge into ``manifest.json``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["FORMAT", "StoreError", "Dataset", "write", "verify", "pose_table", "SPLITS"]
+
+FORMAT = "jaxpose-dataset/1"
+SPLITS = ("train", "val", "test")
+
+
+class StoreError(ValueError):
+    """A dataset folder that is missing, incomplete, corrupted or of other parameters; names the file."""
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _atomic_npy(path: Path, array: np.ndarray) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as f:
+        np.save(f, array, allow_pickle=False)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _json_bytes(obj) -> bytes:
+    return (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode()
+
+
+def pose_table(q, t, split, labels: dict[str, np.ndarray]) -> np.ndarray:
+    """The structured pose table (N,) from its columns (``labels``: level name to (N,) label ids)."""
+    q, t = np.asarray(q, np.float64), np.asarray(t, np.float64)
+    n = len(q)
+    fields = [("id", "<i8"), ("q", "<f8", (4,)), ("t", "<f8", (3,)), ("range", "<f8"), ("split", "<U5")]
+    fields += [(f"label_{k}", "<i4") for k in labels]
+    table = np.zeros(n, dtype=fields)
+    table["id"] = np.arange(n)
+    table["q"], table["t"] = q, t
+    table["range"] = np.linalg.norm(t, axis=1)
+    table["split"] = split
+    for k, v in labels.items():
+        table[f"label_{k}"] = v
+    return table
+
+
+def _npy_header(path: Path) -> tuple[tuple, np.dtype, int]:
+    with open(path, "rb") as f:
+        version = np.lib.format.read_magic(f)
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, dtype = read(f)
+        return shape, dtype, f.tell()
+
+
+def _shard_name(i: int) -> str:
+    return f"images/shard-{i:05d}.npy"
+
+
+def _plan(count: int, shard_size: int) -> list[tuple[int, int, int]]:
+    return [(i, s, min(shard_size, count - s)) for i, s in enumerate(range(0, count, shard_size))]
+
+
+def write(
+    out: str | Path,
+    params: dict,
+    table: np.ndarray,
+    image_shape: tuple[int, int],
+    render: Callable[[np.ndarray], np.ndarray],
+    *,
+    shard_size: int = 1000,
+    shard: int = 0,
+    num_shards: int = 1,
+    levels: dict | None = None,
+    software: dict | None = None,
+    progress: bool = True,
+) -> Path:
+    """Write (or resume writing) a dataset: ``render(ids)`` returns uint8 images (len(ids), H, W).
+
+    ``params`` identifies the dataset: an existing folder with other parameters is refused. This writer makes
+    the shards ``i`` with ``i % num_shards == shard``; whichever writer completes the set writes the manifest.
+    Returns the folder.
+    """
+    out = Path(out)
+    if not (isinstance(num_shards, int) and num_shards >= 1 and isinstance(shard, int) and 0 <= shard < num_shards):
+        raise StoreError(f"need 0 <= shard < num_shards, got shard={shard!r}, num_shards={num_shards!r}")
+    if not (isinstance(shard_size, int) and shard_size >= 1):
+        raise StoreError(f"shard_size must be a positive integer, got {shard_size!r}")
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    (out / "parts").mkdir(exist_ok=True)
+    for stale in [*out.glob(".*.tmp-*"), *(out / "images").glob(".*.tmp-*"), *(out / "parts").glob(".*.tmp-*")]:
+        stale.unlink(missing_ok=True)  # a killed writer's unfinished file: never taken as complete
+    count = len(table)
+    header = {
+        "format": FORMAT,
+        "params": params,
+        "count": count,
+        "image_shape": list(image_shape),
+        "image_dtype": "uint8",
+        "shard_size": shard_size,
+        "num_shards": num_shards,
+        "levels": levels or {},
+        "splits": {s: int((table["split"] == s).sum()) for s in SPLITS},
+        "software": software or {},
+    }
+    # Same parameters, or stop: never mix two datasets in one folder.
+    for existing in [out / "manifest.json", *sorted((out / "parts").glob("part-*.json"))]:
+        if existing.exists():
+            try:
+                old = json.loads(existing.read_text())
+            except json.JSONDecodeError as e:
+                raise StoreError(f"{existing}: not valid JSON ({e}); delete it to rebuild that part") from None
+            if old.get("params") != params or old.get("count") != count or old.get("shard_size") != shard_size:
+                raise StoreError(
+                    f"{out} holds another dataset ({existing.name}: recipe {old.get('params', {}).get('recipe')!r}, "
+                    f"{old.get('count')} images); use another --out or delete the folder"
+                )
+    poses_path = out / "poses.npy"
+    buf = _npy_buffer(table)
+    if poses_path.exists():
+        if _sha256(poses_path) != hashlib.sha256(buf).hexdigest():
+            raise StoreError(f"{poses_path}: differs from the poses these parameters give (another version?)")
+    else:
+        _atomic_bytes(poses_path, buf)
+    poses_sha = hashlib.sha256(buf).hexdigest()
+    part_path = out / "parts" / f"part-{shard}-of-{num_shards}.json"
+    part = json.loads(part_path.read_text()) if part_path.exists() else {**header, "shard": shard, "done": {}}
+    done: dict = part["done"]
+    plan = [p for p in _plan(count, shard_size) if p[0] % num_shards == shard]
+    h, w = image_shape
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=sum(c for _, _, c in plan), unit="img", desc=f"{params.get('recipe', 'dataset')}")
+    for i, start, n in plan:
+        path = out / _shard_name(i)
+        if str(i) in done and path.exists():
+            if bar is not None:
+                bar.update(n)
+            continue
+        if path.exists():  # renamed into place, killed before the part file said so: the file is whole
+            shape, dtype, _ = _npy_header(path)
+            if shape == (n, h, w) and dtype == np.uint8:
+                done[str(i)] = _sha256(path)
+                _atomic_bytes(part_path, _json_bytes(part))
+                if bar is not None:
+                    bar.update(n)
+                continue
+        images = np.asarray(render(np.arange(start, start + n)))
+        if images.shape != (n, h, w) or images.dtype != np.uint8:
+            raise StoreError(f"render returned {images.dtype} {images.shape} for shard {i}, expected uint8 {(n, h, w)}")
+        _atomic_npy(path, images)
+        done[str(i)] = _sha256(path)
+        _atomic_bytes(part_path, _json_bytes(part))
+        if bar is not None:
+            bar.update(n)
+    if bar is not None:
+        bar.close()
+    _try_merge(out, header, poses_sha)
+    return out
+
+
+def _npy_buffer(array: np.ndarray) -> bytes:
+    import io
+
+    f = io.BytesIO()
+    np.save(f, array, allow_pickle=False)
+    return f.getvalue()
+
+
+def _try_merge(out: Path, header: dict, poses_sha: str) -> bool:
+    """Write manifest.json once every shard of every part is done (idempotent: same bytes from any writer)."""
+    plan = _plan(header["count"], header["shard_size"])
+    done = {}
+    for k in range(header["num_shards"]):
+        p = out / "parts" / f"part-{k}-of-{header['num_shards']}.json"
+        if p.exists():
+            done.update(json.loads(p.read_text())["done"])
+    if any(str(i) not in done for i, _, _ in plan):
+        return False
+    manifest = {
+        **header,
+        "poses": {"file": "poses.npy", "sha256": poses_sha},
+        "shards": [{"file": _shard_name(i), "start": s, "count": c, "sha256": done[str(i)]} for i, s, c in plan],
+    }
+    _atomic_bytes(out / "manifest.json", _json_bytes(manifest))
+    return True
+
+
+def merge(out: str | Path) -> Path:
+    """Merge the part files of a folder into which every writer's shards were gathered (e.g. by rsync)."""
+    out = Path(out)
+    parts = sorted((out / "parts").glob("part-*.json"))
+    if not parts:
+        raise StoreError(f"{out}: no parts/part-*.json to merge")
+    header = {k: v for k, v in json.loads(parts[0].read_text()).items() if k not in ("shard", "done")}
+    if not _try_merge(out, header, _sha256(out / "poses.npy")):
+        raise StoreError(f"{out}: some shards are not finished yet; run the missing --shard writers first")
+    return out
+
+
+def verify(path: str | Path) -> list[str]:
+    """Every problem of a dataset folder, by file: missing, truncated, altered, miscounted. Empty when sound."""
+    path = Path(path)
+    manifest_path = path / "manifest.json"
+    if not manifest_path.exists():
+        parts = list((path / "parts").glob("part-*.json")) if (path / "parts").exists() else []
+        why = "unfinished: writers left parts/ but no manifest" if parts else "not a dataset folder"
+        return [f"{manifest_path}: missing ({why})"]
+    try:
+        m = json.loads(manifest_path.read_text())
+    except json.JSONDecodeError as e:
+        return [f"{manifest_path}: not valid JSON ({e})"]
+    problems = []
+    if m.get("format") != FORMAT:
+        problems.append(f"{manifest_path}: format {m.get('format')!r}, expected {FORMAT!r}")
+    h, w = m["image_shape"]
+    total = 0
+    for s in m["shards"]:
+        f = path / s["file"]
+        if not f.exists():
+            problems.append(f"{f}: missing")
+            continue
+        try:
+            shape, dtype, offset = _npy_header(f)
+        except Exception as e:  # noqa: BLE001 - any header fault is reported, not raised
+            problems.append(f"{f}: unreadable .npy header ({e})")
+            continue
+        if shape != (s["count"], h, w) or dtype != np.uint8:
+            problems.append(f"{f}: holds {dtype} {shape}, the manifest says uint8 {(s['count'], h, w)}")
+        expected = offset + s["count"] * h * w
+        size = f.stat().st_size
+        if size != expected:
+            problems.append(f"{f}: truncated or padded: {size} bytes, expected {expected}")
+        elif _sha256(f) != s["sha256"]:
+            problems.append(f"{f}: checksum differs from the manifest (altered)")
+        total += s["count"]
+    if total != m["count"]:
+        problems.append(f"{manifest_path}: shards hold {total} images, the manifest says {m['count']}")
+    poses = path / m["poses"]["file"]
+    if not poses.exists():
+        problems.append(f"{poses}: missing")
+    elif _sha256(poses) != m["poses"]["sha256"]:
+        problems.append(f"{poses}: checksum differs from the manifest (altered)")
+    else:
+        table = np.load(poses)
+        if len(table) != m["count"]:
+            problems.append(f"{poses}: {len(table)} rows, the manifest says {m['count']}")
+        counts = {s: int((table["split"] == s).sum()) for s in SPLITS}
+        if counts != m["splits"]:
+            problems.append(f"{poses}: split sizes {counts}, the manifest says {m['splits']}")
+    return problems
+
+
+class Dataset:
+    """A finished dataset folder: its manifest, pose table, memory-mapped images and batches for training.
+
+    Opening checks that every shard is present and of the right size (cheap); :func:`verify` checks checksums.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        mp = self.path / "manifest.json"
+        if not mp.exists():
+            raise StoreError(f"{mp}: missing; {self.path} is not a finished dataset (run jaxpose synth again)")
+        self.manifest = json.loads(mp.read_text())
+        self.image_shape = tuple(self.manifest["image_shape"])
+        self.shard_size = int(self.manifest["shard_size"])
+        self.poses = np.load(self.path / self.manifest["poses"]["file"])
+        h, w = self.image_shape
+        for s in self.manifest["shards"]:
+            f = self.path / s["file"]
+            if not f.exists():
+                raise StoreError(f"{f}: missing")
+            _, _, offset = _npy_header(f)
+            if f.stat().st_size != offset + s["count"] * h * w:
+                raise StoreError(f"{f}: truncated ({f.stat().st_size} bytes, expected {offset + s['count'] * h * w})")
+        self._maps: dict[int, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return int(self.manifest["count"])
+
+    @property
+    def levels(self) -> list[str]:
+        return [n[len("label_") :] for n in self.poses.dtype.names if n.startswith("label_")]
+
+    def split_ids(self, split: str) -> np.ndarray:
+        if split not in SPLITS and split != "all":
+            raise StoreError(f"unknown split {split!r}; choose from {SPLITS + ('all',)}")
+        return self.poses["id"] if split == "all" else self.poses["id"][self.poses["split"] == split]
+
+    def labels(self, level: str) -> np.ndarray:
+        if f"label_{level}" not in self.poses.dtype.names:
+            raise StoreError(f"{self.path}: no labels at level {level!r}; it has {self.levels}")
+        return self.poses[f"label_{level}"]
+
+    def _shard(self, i: int) -> np.ndarray:
+        if i not in self._maps:
+            self._maps[i] = np.load(self.path / self.manifest["shards"][i]["file"], mmap_mode="r")
+        return self._maps[i]
+
+    def images(self, ids) -> np.ndarray:
+        """uint8 images (len(ids), H, W) of the given ids, in that order (read from the memory maps)."""
+        ids = np.asarray(ids, dtype=np.int64)
+        out = np.empty((len(ids), *self.image_shape), np.uint8)
+        shard = ids // self.shard_size
+        for i in np.unique(shard):
+            sel = np.flatnonzero(shard == i)
+            offsets = ids[sel] - i * self.shard_size
+            order = np.argsort(offsets)
+            out[sel[order]] = self._shard(int(i))[offsets[order]]
+        return out
+
+    def batches(
+        self,
+        split: str,
+        batch_size: int,
+        *,
+        level: str | None = None,
+        shuffle: bool = True,
+        seed: int = 0,
+        epoch: int = 0,
+        drop_remainder: bool = False,
+    ) -> Iterator[dict[str, np.ndarray]]:
+        """Batches of ``{"ids", "images", "q", "t", "labels"}`` of a split; shuffled by ``(seed, epoch)``."""
+        ids = self.split_ids(split)
+        if shuffle:
+            ids = np.random.default_rng(np.random.SeedSequence([int(seed), int(epoch)])).permutation(ids)
+        labels = None if level is None else self.labels(level)
+        for s in range(0, len(ids), batch_size):
+            b = ids[s : s + batch_size]
+            if drop_remainder and len(b) < batch_size:
+                break
+            batch = {"ids": b, "images": self.images(b), "q": self.poses["q"][b], "t": self.poses["t"][b]}
+            if labels is not None:
+                batch["labels"] = labels[b]
+            yield batch

@@ -1,0 +1,153 @@
+"""Recipes, splits, labels, noise and offsets of the paper's datasets, and the flight-like stand-in."""
+
+import numpy as np
+import pytest
+from scipy import ndimage
+from scipy.spatial.transform import Rotation
+
+from jaxpose import datasets, sensor, store
+from jaxpose.camera import PAPER_CAMERA
+from jaxpose.posegrid import PoseGrid
+from jaxpose.trajectory import flight_like_poses
+
+PAPER_COUNTS = {
+    "clean": 1601,
+    "clean-18": 4803,
+    "clean-648": 40968,
+    "clean-3k": 125000,
+    "gaussian-1": 1601,
+    "gaussian-5": 1601,
+    "gaussian-10": 1601,
+    "uncentered-1": 1601,
+    "uncentered-2": 1601,
+    "uncentered-3": 1601,
+    "imitation-25": 25,
+}
+
+
+def test_paper_scale_image_counts():
+    assert {k: r.image_count() for k, r in datasets.RECIPES.items()} == PAPER_COUNTS
+    assert datasets.get_recipe("Centered-2") == datasets.RECIPES["uncentered-2"]
+
+
+def _nearest_label_brute_force(q, r, grid):
+    """Algorithm 1 with scipy: the label at the nearest range with the smallest rotation angle."""
+    lab = grid.labels()
+    radii = np.asarray(grid.radii)
+    rng = radii[np.argmin(np.abs(radii[None] - np.asarray(r)[:, None]), axis=1)]
+    rot_img = Rotation.from_quat(np.asarray(q)[:, [1, 2, 3, 0]])
+    rot_lab = Rotation.from_quat(lab.q[:, [1, 2, 3, 0]])
+    out = []
+    for k in range(len(q)):
+        ang = (rot_lab * rot_img[k].inv()).magnitude()
+        ang[lab.radius != rng[k]] = np.inf
+        out.append(int(np.argmin(ang)))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("name", list(datasets.RECIPES))
+def test_recipe_poses_splits_and_labels(name):
+    recipe = datasets.RECIPES[name]
+    scale = 0.01 if name in ("clean-648", "clean-3k") else 0.05
+    poses = datasets.recipe_poses(recipe, scale=scale, seed=0)
+    n = recipe.image_count(scale)
+    assert len(poses["q"]) == len(poses["t"]) == len(poses["split"]) == n
+    counts = {s: int((poses["split"] == s).sum()) for s in store.SPLITS}
+    assert sum(counts.values()) == n  # each image in exactly one split
+    assert abs(counts["train"] - 0.6 * n) <= 1 and abs(counts["val"] - 0.2 * n) <= 1
+    assert set(poses["labels"]) == set(recipe.levels)
+    sample = np.arange(0, n, max(1, n // 40))
+    for level, labels in poses["labels"].items():
+        grid = PoseGrid.preset(level)
+        assert labels.min() >= 0 and labels.max() < grid.num_labels
+        r = np.linalg.norm(poses["t"][sample], axis=1)
+        np.testing.assert_array_equal(labels[sample], _nearest_label_brute_force(poses["q"][sample], r, grid))
+    if recipe.offset != (0.0, 0.0, 0.0):
+        np.testing.assert_allclose(poses["t"][0], np.array([0, 0, 3.0]) + recipe.offset)
+
+
+def test_derived_sets_share_poses_and_splits_with_clean():
+    clean = datasets.recipe_poses(datasets.RECIPES["clean"], 0.05)
+    for name in ("gaussian-5", "uncentered-3"):
+        other = datasets.recipe_poses(datasets.RECIPES[name], 0.05)
+        np.testing.assert_array_equal(other["q"], clean["q"])
+        np.testing.assert_array_equal(other["split"], clean["split"])
+
+
+def test_flight_like_poses_are_off_grid_and_in_range():
+    p = flight_like_poses(25, seed=0)
+    r = np.linalg.norm(p["t"], axis=1)
+    assert 8.0 <= r.min() and r.max() <= 11.5
+    # pointed at the target, but not exactly: off-axis angles of a fraction of a degree to a few degrees
+    off = np.degrees(np.arccos(p["t"][:, 2] / r))
+    assert 0.05 < np.median(off) < 3 and off.max() < 6
+    # not on any label grid: never the exact pose of a 3000 or 15000 label, and ranges not on the grid's
+    for level in ("3000", "15000"):
+        lab = PoseGrid.preset(level).labels()
+        dots = np.abs(p["q"] @ lab.q.T).max(axis=1)
+        assert np.all(dots < 1 - 1e-6)
+    assert np.all(np.abs(r - np.round(r)) > 1e-3)
+    np.testing.assert_array_equal(flight_like_poses(25, seed=0)["q"], p["q"])  # deterministic
+
+
+@pytest.fixture(scope="module")
+def clean_and_noisy(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sets")
+    out = {}
+    for name in ("clean", "gaussian-5", "uncentered-3"):
+        path = datasets.synthesize(name, root / name, scale=0.02, shard_size=16, processes=1, progress=False)
+        out[name] = store.Dataset(path)
+    return out
+
+
+def test_synthesized_clean_set(clean_and_noisy):
+    ds = clean_and_noisy["clean"]
+    assert store.verify(ds.path) == []
+    assert len(ds) == 32 and ds.image_shape == (227, 227)
+    assert ds.manifest["splits"] == {"train": 19, "val": 6, "test": 7}
+    assert ds.manifest["params"]["recipe"] == "clean"
+    images = ds.images(np.arange(len(ds)))
+    assert images.dtype == np.uint8 and (images.reshape(32, -1).max(axis=1) > 10).all()  # the target in each
+
+
+def test_noise_set_is_clean_plus_noise_of_the_right_variance(clean_and_noisy):
+    clean, noisy = clean_and_noisy["clean"], clean_and_noisy["gaussian-5"]
+    ids = np.arange(len(clean))
+    a, b = clean.images(ids), noisy.images(ids)
+    np.testing.assert_array_equal(b, sensor.gaussian_noise(a, 0.05, seed=0, indices=ids))
+    # On the black background the noise is clipped at 0: the variance of max(0, X), X ~ N(0, s^2), is
+    # s^2 (1/2 - 1/(2 pi)), the mean s / sqrt(2 pi).
+    bg = b[a == 0].astype(float) / 255
+    s = np.sqrt(0.05)
+    assert bg.mean() == pytest.approx(s / np.sqrt(2 * np.pi), rel=0.02)
+    assert bg.var() == pytest.approx(s**2 * (0.5 - 1 / (2 * np.pi)), rel=0.03)
+
+
+def test_uncentered_set_moves_the_target_by_the_expected_pixels(clean_and_noisy):
+    clean, off = clean_and_noisy["clean"], clean_and_noisy["uncentered-3"]
+    ids = np.arange(len(clean))
+    shifts = []
+    for a, b in zip(clean.images(ids), off.images(ids), strict=True):
+        ca = np.array(ndimage.center_of_mass(a > 0))
+        cb = np.array(ndimage.center_of_mass(b > 0))
+        shifts.append(cb - ca)
+    expected = PAPER_CAMERA.fx * 0.2 / 3.0  # 26.8 px along both axes, t = [0.2, 0.2, 3]
+    np.testing.assert_allclose(np.median(shifts, axis=0), [expected, expected], atol=1.5)
+
+
+@pytest.mark.parametrize(
+    "kwargs, fault",
+    [
+        ({"n": 0}, "n must be an integer >= 2"),
+        ({"m": 0}, "m must be an integer >= 1"),
+        ({"radii": (-3.0,)}, "radii must be finite and > 0"),
+    ],
+)
+def test_impossible_recipes_are_refused(kwargs, fault):
+    with pytest.raises(ValueError, match=fault):
+        datasets.get_recipe("clean", **kwargs)
+
+
+def test_unknown_recipe():
+    with pytest.raises(ValueError, match="unknown recipe 'clean-9'"):
+        datasets.get_recipe("clean-9")

@@ -1,0 +1,58 @@
+"""SPEED layout: the quaternion convention checked with SPEED's own projection, and the export/import round trip."""
+
+import json
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from jaxpose import scene, so3, speed, store
+from jaxpose.camera import PAPER_CAMERA, project
+from jaxpose.cli import main
+
+
+def _speed_project(q, r, points, k):
+    """SPEED's utils.project, transcribed: x_cam = quat2dcm(q)^T p + r, then the intrinsic matrix."""
+    pose = np.hstack((np.transpose(speed.quat2dcm(q)), np.expand_dims(r, 1)))
+    p_cam = pose @ np.vstack([points.T, np.ones(len(points))])
+    p_cam = p_cam / p_cam[2]
+    uv = np.asarray(k) @ p_cam
+    return uv[:2].T
+
+
+def test_speed_projection_equals_ours():
+    k = PAPER_CAMERA.K
+    kp = scene.tango_keypoints()
+    for seed in range(5):
+        q = np.asarray(so3.from_xyzw(Rotation.random(random_state=seed).as_quat()))
+        t = np.array([0.1 * seed, -0.2, 6.0])
+        np.testing.assert_allclose(_speed_project(q, t, kp, k), np.asarray(project(PAPER_CAMERA, kp, q, t)), atol=1e-9)
+
+
+def test_export_and_import_round_trip(tmp_path):
+    src = tmp_path / "clean"
+    assert main(["synth", "clean", "--scale", "0.02", "--shard-size", "10", "--processes", "1", "--out", str(src)]) == 0
+    out = tmp_path / "speed"
+    assert main(["export-speed", str(src), str(out)]) == 0
+    ds = store.Dataset(src)
+    records = json.loads((out / "test.json").read_text())
+    assert len(records) == ds.manifest["splits"]["test"]
+    cam = json.loads((out / "camera.json").read_text())
+    kp = scene.tango_keypoints()
+    for rec in records[:3]:
+        i = int(rec["filename"][3:9])
+        row = ds.poses[i]
+        ours = np.asarray(project(PAPER_CAMERA, kp, row["q"], row["t"]))
+        q, r = np.array(rec["q_vbs2tango"]), np.array(rec["r_Vo2To_vbs_true"])
+        theirs = _speed_project(q, r, kp, cam["cameraMatrix"])
+        np.testing.assert_allclose(theirs, ours, atol=1e-9)
+    back = tmp_path / "back"
+    assert main(["import-speed", str(out), str(back), "--levels", "6"]) == 0
+    imported = store.Dataset(back)
+    assert store.verify(back) == []
+    assert len(imported) == len(ds)
+    for split in store.SPLITS:
+        ids_in = imported.split_ids(split)
+        names = [int(json.loads((out / f"{split}.json").read_text())[k]["filename"][3:9]) for k in range(len(ids_in))]
+        np.testing.assert_array_equal(imported.images(ids_in), ds.images(np.array(names)))
+        np.testing.assert_allclose(imported.poses["q"][ids_in], ds.poses["q"][names])
+        np.testing.assert_array_equal(imported.poses["label_6"][ids_in], ds.poses["label_6"][names])

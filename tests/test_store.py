@@ -1,0 +1,133 @@
+"""The dataset folder: resumable writing after kill -9, checksums, merging writers, the batch reader."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxpose import store
+from jaxpose.cli import main
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _synth_cmd(out, *extra):
+    args = ["synth", "clean", "--scale", "0.1", "--shard-size", "8", "--processes", "1", "--out", str(out)]
+    return [sys.executable, "-m", "jaxpose.cli", *args, *extra]
+
+
+def test_kill_9_then_resume_gives_the_same_bytes(tmp_path):
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    subprocess.run(_synth_cmd(whole), check=True, capture_output=True)
+    proc = subprocess.Popen(_synth_cmd(killed), start_new_session=True, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while not (killed / "images" / "shard-00003.npy").exists():
+        assert time.time() < deadline and proc.poll() is None, "the writer ended before it could be killed"
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)  # the writer and its render workers, mid-shard
+    proc.wait()
+    assert not (killed / "manifest.json").exists()
+    assert store.verify(killed)[0].endswith("(unfinished: writers left parts/ but no manifest)")
+    with pytest.raises(store.StoreError, match="not a finished dataset"):
+        store.Dataset(killed)
+    subprocess.run(_synth_cmd(killed), check=True, capture_output=True)
+    assert store.verify(killed) == []
+    assert _files(killed) == _files(whole)
+
+
+def test_separate_writers_merge_into_one_dataset(tmp_path):
+    whole, parts = tmp_path / "whole", tmp_path / "parts"
+    common = ["synth", "clean", "--scale", "0.02", "--shard-size", "8", "--processes", "1"]
+    assert main([*common, "--out", str(whole)]) == 0
+    assert main([*common, "--out", str(parts), "--shard", "1", "--num-shards", "2"]) == 0
+    assert not (parts / "manifest.json").exists()  # half the shards so far
+    assert main([*common, "--out", str(parts), "--shard", "0", "--num-shards", "2"]) == 0
+    assert store.verify(parts) == []
+    a, b = store.Dataset(whole), store.Dataset(parts)
+    np.testing.assert_array_equal(a.images(np.arange(len(a))), b.images(np.arange(len(b))))
+    assert [s["sha256"] for s in a.manifest["shards"]] == [s["sha256"] for s in b.manifest["shards"]]
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    out = tmp_path_factory.mktemp("small") / "clean"
+    assert main(["synth", "clean", "--scale", "0.02", "--shard-size", "10", "--processes", "1", "--out", str(out)]) == 0
+    return out
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_truncated_and_altered_shards_are_named(small, tmp_path, capsys):
+    bad = _copy(small, tmp_path / "bad")
+    shard1 = bad / "images" / "shard-00001.npy"
+    shard1.write_bytes(shard1.read_bytes()[:-100])  # truncated
+    shard2 = bad / "images" / "shard-00002.npy"
+    data = bytearray(shard2.read_bytes())
+    data[-5] ^= 0xFF  # one byte altered
+    shard2.write_bytes(bytes(data))
+    (bad / "images" / "shard-00000.npy").unlink()
+    problems = store.verify(bad)
+    assert any("shard-00000.npy: missing" in p for p in problems)
+    assert any("shard-00001.npy: truncated" in p for p in problems)
+    assert any("shard-00002.npy: checksum differs" in p for p in problems)
+    assert main(["verify", str(bad)]) == 1
+    assert "shard-00001.npy: truncated" in capsys.readouterr().out
+    with pytest.raises(store.StoreError, match="shard-00000.npy: missing"):
+        store.Dataset(bad)
+    assert main(["verify", str(small)]) == 0
+    assert "OK (32 images in 4 shards" in capsys.readouterr().out
+
+
+def test_a_folder_of_another_dataset_is_refused(small, tmp_path, capsys):
+    other = _copy(small, tmp_path / "other")
+    assert main(["synth", "clean", "--scale", "0.03", "--shard-size", "10", "--out", str(other)]) == 2
+    assert "holds another dataset" in capsys.readouterr().err
+
+
+def test_invalid_synth_values_stop_before_any_work(tmp_path, capsys):
+    out = tmp_path / "never"
+    for args, fault in (
+        (["--n", "0"], "n must be an integer >= 2"),
+        (["--m", "0"], "m must be an integer >= 1"),
+        (["--radii", "-3"], "radii must be finite and > 0"),
+        (["--fov", "180"], "field of view must be in (0, 180)"),
+        (["--scale", "0"], "scale must be a positive number"),
+        (["--shard", "2", "--num-shards", "2"], "need 0 <= --shard < --num-shards"),
+    ):
+        assert main(["synth", "clean", "--out", str(out), *args]) == 2
+        assert fault in capsys.readouterr().err
+    assert main(["synth", "cleen", "--out", str(out)]) == 2
+    assert "unknown recipe 'cleen'" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_batches_cover_a_split_once_per_epoch(small):
+    ds = store.Dataset(small)
+    train = set(ds.split_ids("train").tolist())
+    seen = [b["ids"] for b in ds.batches("train", 5, level="6", seed=1, epoch=0)]
+    flat = np.concatenate(seen)
+    assert sorted(flat.tolist()) == sorted(train) and len(flat) == len(train)
+    again = np.concatenate([b["ids"] for b in ds.batches("train", 5, level="6", seed=1, epoch=0)])
+    other = np.concatenate([b["ids"] for b in ds.batches("train", 5, level="6", seed=1, epoch=1)])
+    np.testing.assert_array_equal(flat, again)
+    assert not np.array_equal(flat, other)
+    batch = next(ds.batches("test", 4, level="6", shuffle=False))
+    direct = np.concatenate([np.load(small / s["file"]) for s in ds.manifest["shards"]])
+    np.testing.assert_array_equal(batch["images"], direct[batch["ids"]])
+    np.testing.assert_array_equal(batch["labels"], ds.poses["label_6"][batch["ids"]])
+    # readable with numpy and json alone
+    manifest = json.loads((small / "manifest.json").read_text())
+    assert manifest["count"] == len(np.load(small / "poses.npy"))
