@@ -94,6 +94,9 @@ def _synth(args: argparse.Namespace) -> int:
     datasets.scaled_n(recipe.n or 2, args.scale)
     if args.num_shards < 1 or not (0 <= args.shard < args.num_shards):
         raise ValueError(f"need 0 <= --shard < --num-shards, got --shard {args.shard} --num-shards {args.num_shards}")
+    from jaxpose.render import Lighting
+
+    lighting = Lighting(sun=tuple(args.sun), frame=args.sun_frame, ambient=args.ambient)
     model = _load_model(args.model, args.model_scale)
     out = datasets.synthesize(
         recipe,
@@ -101,6 +104,7 @@ def _synth(args: argparse.Namespace) -> int:
         scale=args.scale,
         model=model,
         camera=camera,
+        lighting=lighting,
         samples=args.msaa,
         seed=args.seed,
         shard=args.shard,
@@ -110,6 +114,13 @@ def _synth(args: argparse.Namespace) -> int:
     )
     done = (out / "manifest.json").exists()
     print(f"{out}" + ("" if done else "  (this part is done; the manifest appears when every --shard has run)"))
+    return 0
+
+
+def _merge(args: argparse.Namespace) -> int:
+    from jaxpose import store
+
+    print(store.merge(args.dir))
     return 0
 
 
@@ -140,6 +151,8 @@ def _import_speed(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from jaxpose.render import DEFAULT_SUN
+
     parser = argparse.ArgumentParser(prog="jaxpose", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     g = sub.add_parser(
@@ -179,12 +192,19 @@ def build_parser() -> argparse.ArgumentParser:
     y.add_argument("--size", type=int, default=227, help="image side in pixels (default 227)")
     y.add_argument("--fov", type=float, default=31.5, help="field of view in degrees (default 31.5)")
     y.add_argument("--msaa", type=int, default=4, help="MSAA samples (default 4; 0: none)")
+    y.add_argument("--sun", type=float, nargs=3, default=list(DEFAULT_SUN), help="direction toward the sun")
+    y.add_argument("--sun-frame", choices=["body", "camera"], default="body", help="frame of --sun (default body)")
+    y.add_argument("--ambient", type=float, default=0.08, help="ambient light (default 0.08)")
     y.add_argument("--seed", type=int, default=0)
     y.add_argument("--shard", type=int, default=0, help="this writer's index (with --num-shards)")
     y.add_argument("--num-shards", type=int, default=1, help="number of writers sharing the work")
     y.add_argument("--shard-size", type=int, default=1000, help="images per shard file (default 1000)")
     y.add_argument("--processes", type=int, help="render processes (default: one per core)")
     y.set_defaults(func=_synth)
+
+    g2 = sub.add_parser("merge", help="merge the parts of writers whose shards were gathered into one folder")
+    g2.add_argument("dir")
+    g2.set_defaults(func=_merge)
 
     v = sub.add_parser("verify", help="check every checksum and count of a dataset folder")
     v.add_argument("dir")

@@ -131,3 +131,18 @@ def test_batches_cover_a_split_once_per_epoch(small):
     # readable with numpy and json alone
     manifest = json.loads((small / "manifest.json").read_text())
     assert manifest["count"] == len(np.load(small / "poses.npy"))
+
+
+def test_writers_on_separate_machines_merge_after_gathering(tmp_path):
+    import shutil
+
+    common = ["synth", "clean", "--scale", "0.02", "--shard-size", "8", "--processes", "1", "--num-shards", "2"]
+    a, b = tmp_path / "machine-a", tmp_path / "machine-b"
+    assert main([*common, "--shard", "0", "--out", str(a)]) == 0
+    assert main([*common, "--shard", "1", "--out", str(b)]) == 0
+    assert not (a / "manifest.json").exists()
+    assert main(["merge", str(a)]) == 2  # shards of writer 1 are not there yet
+    for f in [*(b / "images").glob("*.npy"), *(b / "parts").glob("*.json")]:  # rsync b into a
+        shutil.copy(f, a / f.parent.name / f.name)
+    assert main(["merge", str(a)]) == 0
+    assert store.verify(a) == []
