@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 
 def _grids(args: argparse.Namespace) -> int:
@@ -150,6 +151,53 @@ def _import_speed(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from jaxpose import store, train
+
+    if args.distributed:
+        import jax
+
+        jax.distributed.initialize()  # coordinator and process ids from the environment (Slurm, GKE, ...)
+    config = train.TrainConfig(
+        level=args.level,
+        trunk=args.trunk,
+        trunk_weights=args.trunk_weights,
+        hidden=tuple(args.hidden),
+        dropout=args.dropout,
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        learning_rate=args.lr,
+        weight_decay=args.weight_decay,
+        flip=args.flip,
+        train_trunk=args.train_trunk,
+        seed=args.seed,
+    )
+    datasets = [store.Dataset(d) for d in args.datasets]
+    counts = args.max_train or [None] * len(datasets)
+    if len(counts) != len(datasets):
+        raise ValueError(f"--max-train needs one count per dataset ({len(datasets)}), got {len(counts)}")
+    summary = train.train(list(zip(datasets, counts, strict=True)), [(d, None) for d in datasets], config, args.out)
+    print(json.dumps({k: summary[k] for k in ("best_epoch", "best_val_accuracy", "train_images", "trunk")}))
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from jaxpose import store, train
+
+    r = train.evaluate(args.run, store.Dataset(args.dataset), args.split, k=args.topk)
+    top = f"top{args.topk}"
+    print(
+        f"{args.dataset} [{args.split}, {r['images']} images, level {r['level']}]: accuracy {r['accuracy']:.4f}, "
+        f"macro F-measure {r['macro_f1']:.4f}"
+    )
+    for name in ("argmax", top):
+        print(f"  {name:>7}: mean E_R {r[name]['E_R_deg']['mean']:.2f} deg, mean E_T {r[name]['E_T_m']['mean']:.3f} m")
+    print(f"  high confidence (top-1/top-2 > 2): {100 * r['confidence']['high_fraction']:.1f} % of images")
+    if args.json:
+        Path(args.json).write_text(json.dumps(r, indent=1))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from jaxpose.render import DEFAULT_SUN
 
@@ -206,6 +254,33 @@ def build_parser() -> argparse.ArgumentParser:
     g2.add_argument("dir")
     g2.set_defaults(func=_merge)
 
+    t = sub.add_parser("train", help="train a pose classifier on cached frozen-trunk features (resumable)")
+    t.add_argument("datasets", nargs="+", help="dataset folders to train on (their train splits)")
+    t.add_argument("--out", required=True, help="run folder (checkpoints, metrics.jsonl, summary.json)")
+    t.add_argument("--level", default="18", help="label level (6, 18, 648, 3000, 15000)")
+    t.add_argument("--trunk", default="efficientnet", choices=["efficientnet", "alexnet", "pixels"])
+    t.add_argument("--trunk-weights", help="AlexNet weights (.pth torchvision or bvlc .npy); default random")
+    t.add_argument("--train-trunk", action="store_true", help="train AlexNet end to end instead of frozen")
+    t.add_argument("--hidden", type=int, nargs="*", default=[1024])
+    t.add_argument("--dropout", type=float, default=0.5)
+    t.add_argument("--epochs", type=int, default=40)
+    t.add_argument("--batch-size", type=int, default=64)
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--weight-decay", type=float, default=1e-4)
+    t.add_argument("--flip", action="store_true", help="horizontal-flip augmentation")
+    t.add_argument("--max-train", type=int, nargs="*", help="at most this many training images per dataset")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() first (multi-host)")
+    t.set_defaults(func=_train)
+
+    ev = sub.add_parser("eval", help="the paper's metrics of a trained run on a dataset split")
+    ev.add_argument("run")
+    ev.add_argument("dataset")
+    ev.add_argument("--split", default="test")
+    ev.add_argument("--topk", type=int, default=5)
+    ev.add_argument("--json", help="also write every number to this JSON file")
+    ev.set_defaults(func=_eval)
+
     v = sub.add_parser("verify", help="check every checksum and count of a dataset folder")
     v.add_argument("dir")
     v.set_defaults(func=_verify)
@@ -232,7 +307,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--samples must be >= 1, got {args.samples}")
     try:
         return args.func(args)
-    except ValueError as err:
+    except (ValueError, RuntimeError) as err:
         print(f"jaxpose {args.command}: error: {err}", file=sys.stderr)
         return 2
 

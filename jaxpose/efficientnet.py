@@ -56,12 +56,28 @@ def _conv(cin, cout, k, stride=1, groups=1, rngs=None):
     )
 
 
+def _depthwise(x: jax.Array, conv: nnx.Conv, k: int, stride: int) -> jax.Array:
+    """A depthwise k x k convolution as k^2 shifted multiply-adds: XLA's CPU grouped convolution is about 10x
+    slower for this shape (equal results; the PyTorch reference test covers it)."""
+    p = (k - 1) // 2
+    n, h, w, c = x.shape
+    ho, wo = (h + 2 * p - k) // stride + 1, (w + 2 * p - k) // stride + 1
+    xp = jnp.pad(x, ((0, 0), (p, p), (p, p), (0, 0)))
+    kernel = conv.kernel[...]
+    out = jnp.zeros((n, ho, wo, c), x.dtype)
+    for i in range(k):
+        for j in range(k):
+            tap = xp[:, i : i + stride * (ho - 1) + 1 : stride, j : j + stride * (wo - 1) + 1 : stride, :]
+            out = out + tap * kernel[i, j, 0, :]
+    return out
+
+
 class MBConv(nnx.Module):
     """Inverted residual: 1x1 expand, k x k depthwise, 1x1 project (ReLU6, batch norm, identity skip)."""
 
     def __init__(self, cin, cout, k, stride, expand, rngs):
         mid = cin * expand
-        self.expand = expand
+        self.expand, self.k, self.stride = expand, k, stride
         self.skip = stride == 1 and cin == cout
         if expand != 1:
             self.expand_conv, self.bn0 = _conv(cin, mid, 1, rngs=rngs), _bn(mid, rngs)
@@ -72,7 +88,7 @@ class MBConv(nnx.Module):
         y = x
         if self.expand != 1:
             y = jax.nn.relu6(self.bn0(self.expand_conv(y)))
-        y = jax.nn.relu6(self.bn1(self.depthwise_conv(y)))
+        y = jax.nn.relu6(self.bn1(_depthwise(y, self.depthwise_conv, self.k, self.stride)))
         y = self.bn2(self.project_conv(y))
         return x + y if self.skip else y
 

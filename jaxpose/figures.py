@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["montage", "pose_caption"]
+__all__ = ["montage", "pose_caption", "tsne_by_range", "bar_chart"]
 
 
 def pose_caption(q: np.ndarray, t: np.ndarray, label: int | None = None) -> str:
@@ -53,5 +53,70 @@ def montage(
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def tsne_by_range(
+    features: np.ndarray, ranges: np.ndarray, path: str | Path, *, seed: int = 0, title: str = ""
+) -> Path:
+    """The paper's t-SNE figure: 2-D embedding (scikit-learn TSNE) of penultimate features, coloured by range."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from sklearn.manifold import TSNE
+
+    features = np.asarray(features, dtype=np.float64)
+    if len(features) < 5:
+        raise ValueError(f"t-SNE needs at least 5 points, got {len(features)}")
+    perplexity = float(min(30.0, (len(features) - 1) / 3))
+    xy = TSNE(2, perplexity=perplexity, init="pca", random_state=seed).fit_transform(features)
+    fig, ax = plt.subplots(figsize=(5, 4.2))
+    for r in np.unique(np.round(ranges, 2)):
+        sel = np.round(ranges, 2) == r
+        ax.scatter(xy[sel, 0], xy[sel, 1], s=6, label=f"{r:g} m")
+    ax.legend(title="range", fontsize=8)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_title(title or "t-SNE of the penultimate layer", fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def bar_chart(
+    values: dict[str, dict[str, float]], path: str | Path, *, ylabel: str = "accuracy", title: str = ""
+) -> Path:
+    """Grouped bars: ``values[group][series]`` (e.g. accuracy per dataset per network), as the paper's figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = list(values)
+    series = sorted({s for g in values.values() for s in g})
+    width = 0.8 / max(len(series), 1)
+    fig, ax = plt.subplots(figsize=(1.1 * len(groups) + 2, 3.6))
+    for k, s in enumerate(series):
+        ax.bar(
+            np.arange(len(groups)) + (k - (len(series) - 1) / 2) * width,
+            [values[g].get(s, np.nan) for g in groups],
+            width,
+            label=s,
+        )
+    ax.set_xticks(np.arange(len(groups)), groups, rotation=20, fontsize=8)
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(0, 1.0)
+    ax.legend(fontsize=7, ncol=min(len(series), 5))
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
     return path

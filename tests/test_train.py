@@ -1,0 +1,185 @@
+"""Training: the feature cache, exact resume after kill -9, the NaN stop, data parallelism, end-to-end training."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from jaxpose import datasets, store, train
+from jaxpose.cli import main
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    path = tmp_path_factory.mktemp("tiny") / "clean-18"
+    datasets.synthesize("clean-18", path, scale=0.02, shard_size=32, processes=1, progress=False)
+    return store.Dataset(path)
+
+
+def _losses(run):
+    rows = [json.loads(ln) for ln in (run / "metrics.jsonl").read_text().splitlines()]
+    return [(r["epoch"], r["train_loss"], r["val_loss"], r["val_accuracy"]) for r in rows]
+
+
+def _train_cmd(ds, out, *extra):
+    args = ["train", str(ds.path), "--out", str(out), "--trunk", "pixels", "--level", "18", "--batch-size", "16"]
+    return [sys.executable, "-m", "jaxpose.cli", *args, *extra]
+
+
+def test_feature_cache_is_computed_once(tiny):
+    trunk = train.make_trunk("pixels")
+    t0 = time.perf_counter()
+    a = train.cached_features(tiny, trunk, progress=False)
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    b = train.cached_features(tiny, trunk, progress=False)
+    again = time.perf_counter() - t0
+    np.testing.assert_array_equal(a, b)
+    assert isinstance(b, np.memmap)  # read back from the cache file, not recomputed
+    assert again < first
+    flipped = train.cached_features(tiny, trunk, flip=True, progress=False)
+    assert not np.array_equal(flipped, a)  # flip is part of the key
+    # features of the images themselves, in dataset order
+    np.testing.assert_allclose(np.asarray(trunk.apply(tiny.images(np.arange(4)))), a[:4], rtol=1e-6)
+
+
+def test_training_learns_and_keeps_the_best_checkpoint(tiny, tmp_path):
+    config = train.TrainConfig(level="18", trunk="pixels", epochs=12, batch_size=16, flip=True)
+    summary = train.train([(tiny, None)], [(tiny, None)], config, tmp_path / "run", progress=False)
+    hist = _losses(tmp_path / "run")
+    assert len(hist) == 12 and hist[-1][1] < hist[0][1]  # the training loss falls
+    assert summary["best_val_accuracy"] == max(h[3] for h in hist)
+    probs, ids = train.predict(tmp_path / "run", tiny, "val")
+    acc = float(np.mean(probs.argmax(1) == tiny.labels("18")[ids]))
+    assert acc == pytest.approx(summary["best_val_accuracy"])  # predict uses the best epoch's weights
+    r = train.evaluate(tmp_path / "run", tiny, "test")
+    assert 0 <= r["accuracy"] <= 1 and r["argmax"]["E_R_deg"]["count"] == len(tiny.split_ids("test"))
+
+
+def test_kill_9_and_resume_continue_exactly(tiny, tmp_path):
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    subprocess.run(_train_cmd(tiny, whole, "--epochs", "8"), check=True, capture_output=True)
+    proc = subprocess.Popen(
+        _train_cmd(tiny, killed, "--epochs", "8"),
+        start_new_session=True,
+        stderr=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+    )
+    metrics = killed / "metrics.jsonl"
+    deadline = time.time() + 180
+    while not (metrics.exists() and len(metrics.read_text().splitlines()) >= 3):
+        assert time.time() < deadline and proc.poll() is None, "the run ended before it could be killed"
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = len(metrics.read_text().splitlines())
+    assert done < 8
+    subprocess.run(_train_cmd(tiny, killed, "--epochs", "8"), check=True, capture_output=True)
+    assert _losses(killed) == _losses(whole)  # the same numbers, bit for bit
+
+
+def test_nan_loss_stops_with_the_last_good_checkpoint(tiny, tmp_path, monkeypatch):
+    real = train._make_steps
+
+    def poisoned(graphdef, tx, rest):
+        step, logits = real(graphdef, tx, rest)
+        calls = {"n": 0}
+
+        def wrapped(params, opt_state, x, y, w, key):
+            calls["n"] += 1
+            p, o, loss, correct = step(params, opt_state, x, y, w, key)
+            return p, o, (loss * np.nan if calls["n"] > 12 else loss), correct  # 4 steps per epoch: NaN in epoch 4
+
+        return wrapped, logits
+
+    monkeypatch.setattr(train, "_make_steps", poisoned)
+    config = train.TrainConfig(level="18", trunk="pixels", epochs=6, batch_size=16)
+    with pytest.raises(train.TrainingError, match=r"loss became nan at epoch 4.*checkpoint \(epoch 3\) is intact"):
+        train.train([(tiny, None)], [(tiny, None)], config, tmp_path / "run", progress=False)
+    monkeypatch.setattr(train, "_make_steps", real)
+    assert len(_losses(tmp_path / "run")) == 3
+    train.train([(tiny, None)], [(tiny, None)], config, tmp_path / "run", progress=False)  # resumes from epoch 3
+    assert [h[0] for h in _losses(tmp_path / "run")] == [1, 2, 3, 4, 5, 6]
+
+
+def test_two_devices_give_the_same_losses(tiny, tmp_path):
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    one, two = tmp_path / "one", tmp_path / "two"
+    subprocess.run(_train_cmd(tiny, one, "--epochs", "3"), check=True, capture_output=True)
+    probe = subprocess.run(
+        [sys.executable, "-c", "import jax; print(len(jax.devices()))"],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert probe.stdout.strip() == "2"
+    subprocess.run(_train_cmd(tiny, two, "--epochs", "3"), check=True, capture_output=True, env=env)
+    a, b = np.array(_losses(one)), np.array(_losses(two))
+    np.testing.assert_allclose(b, a, rtol=1e-5)
+    assert len(json.loads((two / "summary.json").read_text())["devices"]) == 2
+
+
+def test_end_to_end_training_updates_the_trunk(tiny, tmp_path):
+    import jax
+    from flax import nnx
+
+    config = train.TrainConfig(level="18", trunk="alexnet", train_trunk=True, epochs=1, batch_size=16, hidden=(64,))
+    before = train.EndToEnd(18, (64,), 0.5, rngs=nnx.Rngs(0))
+    w0 = np.asarray(before.trunk.conv1.kernel[...])
+    train.train([(tiny, 32)], [(tiny, None)], config, tmp_path / "e2e", progress=False)
+    fn, _, _ = train.load_run(tmp_path / "e2e", tiny)
+    import orbax.checkpoint as ocp
+
+    mgr = ocp.CheckpointManager((tmp_path / "e2e" / "ckpt" / "last").absolute())
+    restored = mgr.restore(mgr.latest_step())
+    leaves = jax.tree_util.tree_flatten_with_path(restored["params"])[0]
+    conv1 = [
+        np.asarray(v) for k, v in leaves if "conv1" in jax.tree_util.keystr(k) and "kernel" in jax.tree_util.keystr(k)
+    ]
+    assert conv1 and not np.allclose(conv1[0], w0)  # the convolutional trunk was trained
+    assert fn(tiny.images(np.arange(16))).shape == (16, 18)
+
+
+def test_bad_training_settings(tiny, tmp_path, capsys):
+    with pytest.raises(ValueError, match="epochs must be a positive integer"):
+        train.TrainConfig(epochs=0)
+    with pytest.raises(ValueError, match="train_trunk=True trains AlexNet"):
+        train.TrainConfig(trunk="efficientnet", train_trunk=True)
+    run = tmp_path / "r"
+    assert main(["train", str(tiny.path), "--out", str(run), "--trunk", "pixels", "--epochs", "1"]) == 0
+    assert main(["train", str(tiny.path), "--out", str(run), "--trunk", "pixels", "--epochs", "2", "--lr", "0.1"]) == 2
+    assert "holds a run of another config" in capsys.readouterr().err
+
+
+def test_hidden_features_and_tsne_figure(tiny, tmp_path):
+    from PIL import Image
+
+    from jaxpose.figures import tsne_by_range
+
+    run = tmp_path / "run"
+    config = train.TrainConfig(level="18", trunk="pixels", epochs=2, batch_size=16, hidden=(32,))
+    train.train([(tiny, None)], [(tiny, None)], config, run, progress=False)
+    probs, ids, feats = train.predict(run, tiny, "all", hidden=True)
+    assert probs.shape == (len(tiny), 18) and feats.shape == (len(tiny), 32)
+    png = tsne_by_range(feats, tiny.poses["range"][ids], tmp_path / "tsne.png")
+    with Image.open(png) as im:
+        assert im.width > 300
+
+
+def test_messages_for_a_missing_level_and_a_checkpoint_of_another_shape(tiny, tmp_path):
+    config = train.TrainConfig(level="648", trunk="pixels", epochs=1)
+    with pytest.raises(train.TrainingError, match=r"has no labels at level '648'; it has \['18'\]"):
+        train.train([(tiny, None)], [(tiny, None)], config, tmp_path / "x", progress=False)
+    run = tmp_path / "run"
+    train.train([(tiny, None)], [(tiny, None)], train.TrainConfig(trunk="pixels", epochs=1), run, progress=False)
+    other = json.loads((run / "run.json").read_text())
+    other["config"]["hidden"] = [7]  # the checkpoint holds a 1024-wide head
+    (run / "run.json").write_text(json.dumps(other))
+    with pytest.raises(train.TrainingError, match="checkpoint does not fit"):
+        train.predict(run, tiny)
