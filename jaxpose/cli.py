@@ -200,6 +200,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from jaxpose.render import DEFAULT_SUN
+    from jaxpose.train import TRUNKS
 
     parser = argparse.ArgumentParser(prog="jaxpose", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -258,7 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("datasets", nargs="+", help="dataset folders to train on (their train splits)")
     t.add_argument("--out", required=True, help="run folder (checkpoints, metrics.jsonl, summary.json)")
     t.add_argument("--level", default="18", help="label level (6, 18, 648, 3000, 15000)")
-    t.add_argument("--trunk", default="efficientnet", choices=["efficientnet", "alexnet", "pixels"])
+    t.add_argument("--trunk", default="efficientnet", choices=list(TRUNKS))
     t.add_argument("--trunk-weights", help="AlexNet weights (.pth torchvision or bvlc .npy); default random")
     t.add_argument("--train-trunk", action="store_true", help="train AlexNet end to end instead of frozen")
     t.add_argument("--hidden", type=int, nargs="*", default=[1024])

@@ -44,6 +44,11 @@ __all__ = [
 ]
 
 
+#: Frozen trunks: EfficientNet-Lite0 (ImageNet weights), AlexNet as the paper draws it (random or a weights file),
+#: torchvision's AlexNet layout, and raw 32 x 32 pixels (a baseline).
+TRUNKS = ("efficientnet", "alexnet", "alexnet-torchvision", "pixels")
+
+
 class TrainingError(RuntimeError):
     """Training cannot go on (a non-finite loss, a run folder of another config); the message says why."""
 
@@ -75,8 +80,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig dropout must be in [0, 1), got {self.dropout!r}")
         if not (self.learning_rate > 0 and math.isfinite(self.learning_rate)):
             raise ValueError(f"TrainConfig learning_rate must be positive, got {self.learning_rate!r}")
-        if self.trunk not in ("efficientnet", "alexnet", "pixels"):
-            raise ValueError(f"unknown trunk {self.trunk!r}; choose efficientnet, alexnet or pixels")
+        if self.trunk not in TRUNKS:
+            raise ValueError(f"unknown trunk {self.trunk!r}; choose one of {', '.join(TRUNKS)}")
         if self.train_trunk and self.trunk != "alexnet":
             raise ValueError("train_trunk=True trains AlexNet end to end; set trunk='alexnet'")
 
@@ -130,12 +135,14 @@ def make_trunk(name: str, weights: str | None = None, seed: int = 0, image_shape
             m = nnx.merge(graphdef, state)
             return E.trunk_features(m, E.preprocess(images), stage=5, grid=4)
 
-        dim = int(apply(jnp.zeros((1, *image_shape), jnp.uint8)).shape[1])
+        dim = int(jax.eval_shape(apply, jax.ShapeDtypeStruct((1, *image_shape), jnp.uint8)).shape[1])
         return Trunk("efficientnet", f"effl0-s5g4-{_digest_params(model)}", source, apply, dim)
-    if name == "alexnet":
+    if name in ("alexnet", "alexnet-torchvision"):
         from jaxpose import alexnet as A
 
-        model = A.AlexNet("original", num_classes=1000, rngs=nnx.Rngs(seed))
+        variant = "original" if name == "alexnet" else "torchvision"
+        # The trunk alone: a 1-unit head keeps the unused fc layers from costing 58 M random parameters.
+        model = A.AlexNet(variant, num_classes=1, hidden=1, rngs=nnx.Rngs(seed))
         convention = "torchvision"
         if weights is None:
             source = f"random (seed {seed}): no ImageNet AlexNet weights on this machine"
@@ -144,7 +151,7 @@ def make_trunk(name: str, weights: str | None = None, seed: int = 0, image_shape
             if p.suffix == ".npy":
                 params, convention = A.bvlc_to_params(A.load_bvlc_npy(p)), "caffe"
             else:
-                model = A.AlexNet("torchvision", num_classes=1000, rngs=nnx.Rngs(seed))
+                model = A.AlexNet("torchvision", num_classes=1, hidden=1, rngs=nnx.Rngs(seed))
                 params = A.torchvision_to_params(A.load_torchvision_pth(p))
             A.set_weights(model, params, layers=A.TRUNK)
             source = str(p)
@@ -156,9 +163,9 @@ def make_trunk(name: str, weights: str | None = None, seed: int = 0, image_shape
             f = m.features(A.preprocess(images, convention))
             return jnp.transpose(f, (0, 3, 1, 2)).reshape(f.shape[0], -1)  # channel-major, as fc6 expects
 
-        dim = int(apply(jnp.zeros((1, *image_shape), jnp.uint8)).shape[1])
-        return Trunk("alexnet", f"alexnet-{model.variant}-{_digest_params(model)}", source, apply, dim)
-    raise ValueError(f"unknown trunk {name!r}; choose efficientnet, alexnet or pixels")
+        dim = int(jax.eval_shape(apply, jax.ShapeDtypeStruct((1, *image_shape), jnp.uint8)).shape[1])
+        return Trunk(name, f"alexnet-{model.variant}-{_digest_params(model)}", source, apply, dim)
+    raise ValueError(f"unknown trunk {name!r}; choose one of {', '.join(TRUNKS)}")
 
 
 def _dataset_digest(ds: store.Dataset) -> str:
@@ -338,18 +345,24 @@ def _inputs(sources, trunk, config, split, progress):
     return x, (np.concatenate(fx) if fx else None), np.concatenate(ys).astype(np.int32)
 
 
+def _score(row: dict) -> float:
+    """Validation accuracy, then lower validation loss to break ties; training loss when there is no val split."""
+    if math.isfinite(row["val_accuracy"]):
+        return row["val_accuracy"] - 1e-6 * min(row["val_loss"], 1e5)
+    return -row["train_loss"]
+
+
 def _ckpt_managers(out: Path):
     import orbax.checkpoint as ocp
 
-    opts = dict(create=True, enable_async_checkpointing=False)
+    # Asynchronous: an epoch's save overlaps the next epoch; a save cut short by kill -9 is never finalised.
+    opts = dict(create=True, enable_async_checkpointing=True)
     last = ocp.CheckpointManager(
         (out / "ckpt" / "last").absolute(), options=ocp.CheckpointManagerOptions(max_to_keep=1, **opts)
     )
     best = ocp.CheckpointManager(
         (out / "ckpt" / "best").absolute(),
-        options=ocp.CheckpointManagerOptions(
-            max_to_keep=1, best_fn=lambda m: m["val_accuracy"], best_mode="max", **opts
-        ),
+        options=ocp.CheckpointManagerOptions(max_to_keep=1, best_fn=lambda m: m["score"], best_mode="max", **opts),
     )
     return last, best
 
@@ -431,6 +444,7 @@ def train(
     lines = metrics_path.read_text().splitlines() if metrics_path.exists() else []
     lines = [ln for ln in lines if json.loads(ln)["epoch"] <= start_epoch]
     metrics_path.write_text("".join(ln + "\n" for ln in lines))
+    best_score = max((_score(json.loads(ln)) for ln in lines), default=-math.inf)
 
     key = jax.random.key(config.seed)
     bar = None
@@ -459,7 +473,11 @@ def train(
             )
             loss = float(loss)
             if not math.isfinite(loss):
+                last.wait_until_finished()
+                best.wait_until_finished()
                 good = last.latest_step()
+                last.close()
+                best.close()
                 raise TrainingError(
                     f"loss became {loss} at epoch {epoch}, step {k}; stopped. The last good checkpoint "
                     f"(epoch {good}) is intact in {out / 'ckpt' / 'last'}; lower learning_rate "
@@ -481,8 +499,9 @@ def train(
         }
         state = {"params": params, "opt_state": opt_state}
         last.save(epoch, args=ocp.args.StandardSave(state))
-        score = val_acc if math.isfinite(val_acc) else -tot_loss / seen
-        best.save(epoch, args=ocp.args.StandardSave({"params": params}), metrics={"val_accuracy": score})
+        if _score(row) > best_score:  # model selection on the validation split
+            best_score = _score(row)
+            best.save(epoch, args=ocp.args.StandardSave({"params": params}), metrics={"score": best_score})
         with open(metrics_path, "a") as f:
             f.write(json.dumps(row) + "\n")
         if bar is not None:

@@ -1,0 +1,185 @@
+"""Training speed: jaxpose (frozen trunk cached once, jit head steps) against the usual PyTorch fine-tuning loop.
+
+    .venv/bin/python bench/bench_train.py [--scale 0.1] [--epochs 20]
+
+Same machine, same run, same images, same random torchvision-layout AlexNet trunk (no ImageNet weights here):
+1. trunk feature extraction, images/s: jaxpose (both AlexNet variants, EfficientNet-Lite0) and PyTorch;
+2. head training, samples/s: 9216 -> 1024 -> 18 with dropout, AdamW, batch 64, on precomputed features;
+3. a complete net6-style run on clean-18 at ``--scale`` (train on its train split, select on val, evaluate on
+   test): jaxpose computes the frozen trunk once and trains the head on the cache; the PyTorch loop recomputes
+   the frozen trunk for every batch of every epoch, as a standard ``requires_grad=False`` fine-tuning loop does.
+   Rendering the dataset is the same for both and reported apart.
+PyTorch runs with ``torch.set_num_threads(<cores>)`` under ``inference_mode`` for the trunk.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import torch
+
+from jaxpose import datasets, store, train
+
+
+def torch_alexnet_trunk():
+    nn = torch.nn
+    return nn.Sequential(
+        nn.Conv2d(3, 64, 11, 4, 2), nn.ReLU(), nn.MaxPool2d(3, 2),
+        nn.Conv2d(64, 192, 5, padding=2), nn.ReLU(), nn.MaxPool2d(3, 2),
+        nn.Conv2d(192, 384, 3, padding=1), nn.ReLU(),
+        nn.Conv2d(384, 256, 3, padding=1), nn.ReLU(),
+        nn.Conv2d(256, 256, 3, padding=1), nn.ReLU(), nn.MaxPool2d(3, 2),
+    ).eval()  # fmt: skip
+
+
+def torch_head(num_classes):
+    nn = torch.nn
+    return nn.Sequential(
+        nn.LayerNorm(9216), nn.Linear(9216, 1024), nn.ReLU(), nn.Dropout(0.5), nn.Linear(1024, num_classes)
+    )
+
+
+MEAN = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
+STD = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
+
+
+def torch_input(images: np.ndarray) -> torch.Tensor:
+    x = torch.from_numpy(images).float().div_(255.0)[:, None].expand(-1, 3, -1, -1)
+    return (x - MEAN) / STD
+
+
+def rate(fn, n, repeat=3):
+    fn()
+    t0 = time.perf_counter()
+    for _ in range(repeat):
+        fn()
+    return repeat * n / (time.perf_counter() - t0)
+
+
+def torch_run(ds, epochs, batch=64):
+    """The usual loop: frozen trunk (requires_grad False) recomputed every batch, head trained with AdamW."""
+    torch.manual_seed(0)
+    trunk, head = torch_alexnet_trunk(), torch_head(18)
+    for p in trunk.parameters():
+        p.requires_grad_(False)
+    opt = torch.optim.AdamW(head.parameters(), lr=1e-3, weight_decay=1e-4)
+    tr, va, te = (ds.split_ids(s) for s in ("train", "val", "test"))
+    y = torch.from_numpy(ds.labels("18").astype(np.int64))
+
+    def accuracy(ids):
+        head.eval()
+        correct = 0
+        with torch.inference_mode():
+            for s in range(0, len(ids), batch):
+                b = ids[s : s + batch]
+                correct += int((head(trunk(torch_input(ds.images(b))).flatten(1)).argmax(1) == y[b]).sum())
+        return correct / len(ids)
+
+    best = -1.0
+    rng = np.random.default_rng(0)
+    for _ in range(epochs):
+        head.train()
+        for s in range(0, len(tr), batch):
+            b = rng.permutation(tr)[s : s + batch]
+            with torch.inference_mode():
+                f = trunk(torch_input(ds.images(b))).flatten(1)
+            loss = torch.nn.functional.cross_entropy(head(f.clone()), y[b])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        best = max(best, accuracy(va))
+    return best, accuracy(te)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scale", type=float, default=0.1)
+    parser.add_argument("--epochs", type=int, default=20)
+    args = parser.parse_args()
+    cores = len(os.sched_getaffinity(0))
+    torch.set_num_threads(cores)
+    os.environ.setdefault("JAXPOSE_CACHE", tempfile.mkdtemp(prefix="jaxpose-bench-cache-"))
+    images = np.random.default_rng(0).integers(0, 256, (32, 227, 227), dtype=np.uint8)
+
+    print(f"{cores} cores, jax {jax.__version__} ({jax.devices()[0].platform}), torch {torch.__version__}")
+    print("\n| trunk extraction, batch 32, 227 x 227 | images/s |")
+    print("|---|---|")
+    for name in ("alexnet-torchvision", "alexnet", "efficientnet"):
+        tr = train.make_trunk(name)
+        r = rate(lambda tr=tr: np.asarray(tr.apply(images)), 32)
+        print(f"| jaxpose {name} | {r:.0f} |")
+    tt = torch_alexnet_trunk()
+    with torch.inference_mode():
+        r_torch = rate(lambda: tt(torch_input(images)), 32)
+    print(f"| PyTorch torchvision-layout AlexNet | {r_torch:.0f} |")
+
+    print("\n| head training on features (9216 -> 1024 -> 18, batch 64) | samples/s |")
+    print("|---|---|")
+    from flax import nnx
+
+    head = train.Head(9216, (1024,), 18, 0.5, rngs=nnx.Rngs(0))
+    graphdef, params, rest = nnx.split(head, nnx.Param, ...)
+    import optax
+
+    tx = optax.adamw(1e-3, weight_decay=1e-4)
+    opt_state = tx.init(params)
+    step, _ = train._make_steps(graphdef, tx, rest)
+    x = np.random.default_rng(1).normal(size=(64, 9216)).astype(np.float32)
+    y = np.random.default_rng(2).integers(0, 18, 64).astype(np.int32)
+    w = np.ones(64, np.float32)
+    state = {"p": params, "o": opt_state}
+
+    def jstep():
+        state["p"], state["o"], loss, _ = step(state["p"], state["o"], x, y, w, jax.random.key(0))
+        float(loss)
+
+    r_j = rate(jstep, 64, repeat=30)
+    th = torch_head(18)
+    topt = torch.optim.AdamW(th.parameters(), lr=1e-3, weight_decay=1e-4)
+    tx_, ty_ = torch.from_numpy(x), torch.from_numpy(y.astype(np.int64))
+
+    def tstep():
+        loss = torch.nn.functional.cross_entropy(th(tx_), ty_)
+        topt.zero_grad()
+        loss.backward()
+        topt.step()
+
+    r_t = rate(tstep, 64, repeat=30)
+    print(f"| jaxpose jit step | {r_j:.0f} |\n| PyTorch loop | {r_t:.0f} |")
+
+    root = Path(tempfile.mkdtemp(prefix="jaxpose-bench-"))
+    t0 = time.perf_counter()
+    path = datasets.synthesize("clean-18", root / "clean-18", scale=args.scale, progress=False)
+    t_render = time.perf_counter() - t0
+    ds = store.Dataset(path)
+    cfg = train.TrainConfig(level="18", trunk="alexnet-torchvision", epochs=args.epochs, batch_size=64)
+    t0 = time.perf_counter()
+    summary = train.train([(ds, None)], [(ds, None)], cfg, root / "run", progress=False)
+    res = train.evaluate(root / "run", ds, "test")
+    t_jax = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    best_val, test_acc = torch_run(ds, args.epochs)
+    t_torch = time.perf_counter() - t0
+    n = len(ds)
+    print(
+        f"\nnet6-style run: clean-18 at scale {args.scale:g} ({n} images, {summary['train_images']} train), "
+        f"{args.epochs} epochs; rendering {t_render:.1f} s (same for both)"
+    )
+    print("| | wall time | val acc | test acc |")
+    print("|---|---|---|---|")
+    print(
+        f"| jaxpose (trunk once, cache, jit head) | {t_jax:.1f} s | {summary['best_val_accuracy']:.3f} | "
+        f"{res['accuracy']:.3f} |"
+    )
+    print(f"| PyTorch loop (trunk every epoch) | {t_torch:.1f} s | {best_val:.3f} | {test_acc:.3f} |")
+    print(f"| ratio | {t_torch / t_jax:.1f}x | | |")
+
+
+if __name__ == "__main__":
+    main()
