@@ -198,6 +198,29 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reproduce(args: argparse.Namespace) -> int:
+    from jaxpose.reproduce import reproduce
+
+    t0 = time.perf_counter()
+    res = reproduce(args.scale, args.out, trunk=args.trunk, trunk_weights=args.trunk_weights)
+    print(f"\nreport: {Path(args.out) / 'report.md'}  ({(time.perf_counter() - t0) / 60:.1f} min)")
+    t2 = res["type2"]
+    if "net6" in t2:
+        print(f"net6 accuracy on clean-18: {100 * t2['net6']['clean-18']['accuracy']:.1f} % (paper 99.4 %)")
+    for name, recipe, paper in (
+        ("net7", "clean-648", "22.91 deg / 0.53 m"),
+        ("net8", "clean-3k", "11.94 deg / 0.12 m"),
+    ):
+        if name in t2:
+            r = t2[name][recipe]
+            print(
+                f"{name} on {recipe}: E_R {r['argmax']['E_R_deg']['mean']:.2f} deg"
+                f" / E_T {r['argmax']['E_T_m']['mean']:.2f} m"
+                f" (top-5 mean {r['top5']['E_R_deg']['mean']:.2f} deg), paper {paper}"
+            )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from jaxpose.render import DEFAULT_SUN
     from jaxpose.train import TRUNKS
@@ -281,6 +304,13 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--topk", type=int, default=5)
     ev.add_argument("--json", help="also write every number to this JSON file")
     ev.set_defaults(func=_eval)
+
+    rp = sub.add_parser("reproduce", help="the paper's experiments end to end, with a report")
+    rp.add_argument("--scale", default="small", choices=["tiny", "small", "paper"])
+    rp.add_argument("--out", default="results/small", help="report folder (default results/small)")
+    rp.add_argument("--trunk", choices=list(TRUNKS), help="default: efficientnet (pixels at tiny scale)")
+    rp.add_argument("--trunk-weights", help="AlexNet weights file, with --trunk alexnet")
+    rp.set_defaults(func=_reproduce)
 
     v = sub.add_parser("verify", help="check every checksum and count of a dataset folder")
     v.add_argument("dir")

@@ -208,7 +208,16 @@ def synthesize(
     def render(ids: np.ndarray) -> np.ndarray:
         nonlocal pool
         if pool is None:
-            pool = RenderPool(model, camera, processes=processes, lighting=lighting, samples=samples)
+            import os
+
+            from jaxpose.render import Renderer
+
+            workers = processes or len(os.sched_getaffinity(0))
+            # Worker processes pay a start-up of a second or two each: not worth it for small sets.
+            if workers > 1 and len(table) >= 2000:
+                pool = RenderPool(model, camera, processes=workers, lighting=lighting, samples=samples)
+            else:
+                pool = Renderer(model, camera, lighting=lighting, samples=samples)
         images = pool.render(table["q"][ids], table["t"][ids])
         if recipe.noise_variance > 0:
             images = sensor.gaussian_noise(images, recipe.noise_variance, seed=seed, indices=ids)

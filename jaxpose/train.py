@@ -41,6 +41,9 @@ __all__ = [
     "train",
     "load_run",
     "predict",
+    "predict_loaded",
+    "evaluate",
+    "score_probs",
 ]
 
 
@@ -576,6 +579,21 @@ def load_run(out: str | Path, first: store.Dataset):
     return fn, trunk, config
 
 
+def predict_loaded(loaded, ds: store.Dataset, split: str = "test", batch_size: int = 64, progress: bool = False):
+    """Probabilities (N, L), ids and penultimate features (N, H) of a split under a :func:`load_run` result."""
+    fn, trunk, config = loaded
+    ids = ds.split_ids(split)
+    x = ds.images(ids) if config.train_trunk else np.asarray(cached_features(ds, trunk, progress=progress)[ids])
+    probs, feats = [], []
+    for s in range(0, len(ids), batch_size):
+        xb = _pad(np.asarray(x[s : s + batch_size]), batch_size)
+        p, h = fn(xb, hidden=True)
+        probs.append(p[: min(batch_size, len(ids) - s)])
+        feats.append(h[: min(batch_size, len(ids) - s)])
+    probs = np.concatenate(probs) if probs else np.zeros((0, 1))
+    return probs, ids, (np.concatenate(feats) if feats else np.zeros((0, 1)))
+
+
 def predict(
     out: str | Path,
     ds: store.Dataset,
@@ -586,30 +604,23 @@ def predict(
 ):
     """Class probabilities (N, L) of a split of ``ds`` under the run's best checkpoint, and the ids; with
     ``hidden`` also the penultimate layer's activations (N, H), the features of the paper's t-SNE figure."""
-    fn, trunk, config = load_run(out, ds)
-    ids = ds.split_ids(split)
-    x = ds.images(ids) if config.train_trunk else np.asarray(cached_features(ds, trunk, progress=progress)[ids])
-    probs, feats = [], []
-    for s in range(0, len(ids), batch_size):
-        xb = _pad(np.asarray(x[s : s + batch_size]), batch_size)
-        p, h = fn(xb, hidden=True)
-        probs.append(p[: min(batch_size, len(ids) - s)])
-        feats.append(h[: min(batch_size, len(ids) - s)])
-    probs = np.concatenate(probs) if probs else np.zeros((0, 1))
-    if hidden:
-        return probs, ids, (np.concatenate(feats) if feats else np.zeros((0, 1)))
-    return probs, ids
+    probs, ids, feats = predict_loaded(load_run(out, ds), ds, split, batch_size, progress)
+    return (probs, ids, feats) if hidden else (probs, ids)
 
 
 def evaluate(out: str | Path, ds: store.Dataset, split: str = "test", k: int = 5) -> dict:
     """The paper's metrics of a run on a split: accuracy, macro F-measure, E_R and E_T of the arg-max pose and
     of the top-``k`` mean pose, confidence and the high-confidence subset."""
+    probs, ids = predict(out, ds, split)
+    level = json.loads((Path(out) / "run.json").read_text())["config"]["level"]
+    return score_probs(probs, ids, ds, level, split, k)
+
+
+def score_probs(probs, ids, ds: store.Dataset, level: str, split: str = "test", k: int = 5) -> dict:
+    """Every metric of class probabilities ``probs`` (N, L) for the images ``ids`` of ``ds`` at ``level``."""
     from jaxpose import estimate, metrics
     from jaxpose.posegrid import PoseGrid
 
-    probs, ids = predict(out, ds, split)
-    run = json.loads((Path(out) / "run.json").read_text())
-    level = run["config"]["level"]
     grid = PoseGrid.preset(level)
     y = ds.labels(level)[ids]
     pred = probs.argmax(1)

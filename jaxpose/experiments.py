@@ -1,0 +1,95 @@
+"""The paper's eight networks (Table "Description of the eight networks") and the scales they run at.
+
+=====  ======  ==========================================  =========================================
+net    labels  training images (paper scale)               tested on
+=====  ======  ==========================================  =========================================
+net1   6       873 clean                                   clean, gaussian-1/5/10, uncentered-1/2/3
+net2   6       728 clean                                   same
+net3   6       582 clean                                   same
+net4   6       436 clean                                   same
+net5   6       873 clean + 436 gaussian-1                  same
+net6   18      2619 clean-18                               clean-18 (+ t-SNE by range)
+net7   648     24581 clean-648 (its whole 60 % split)      clean-648, imitation-25
+net8   3000    75000 clean-3k (its whole 60 % split)       clean-3k, imitation-25 (presets 3000, 15000)
+=====  ======  ==========================================  =========================================
+
+At a smaller scale the datasets shrink (``Scale.dataset_scale``) and each training count shrinks with its
+dataset's train split, so net1..net4 keep the paper's ratios (91 %, 76 %, 61 %, 45 % of clean's train split).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+__all__ = ["Net", "NETS", "Scale", "SCALES", "TYPE1_TESTS"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Net:
+    name: str
+    level: str
+    train: tuple[tuple[str, int | None], ...]  # (recipe, paper-scale count; None: the whole train split)
+    flip: bool
+    tests: tuple[str, ...]
+
+
+TYPE1_TESTS = ("clean", "gaussian-1", "gaussian-5", "gaussian-10", "uncentered-1", "uncentered-2", "uncentered-3")
+
+NETS: dict[str, Net] = {
+    "net1": Net("net1", "6", (("clean", 873),), True, TYPE1_TESTS),
+    "net2": Net("net2", "6", (("clean", 728),), True, TYPE1_TESTS),
+    "net3": Net("net3", "6", (("clean", 582),), True, TYPE1_TESTS),
+    "net4": Net("net4", "6", (("clean", 436),), True, TYPE1_TESTS),
+    "net5": Net("net5", "6", (("clean", 873), ("gaussian-1", 436)), True, TYPE1_TESTS),
+    "net6": Net("net6", "18", (("clean-18", 2619),), False, ("clean-18",)),
+    "net7": Net("net7", "648", (("clean-648", None),), False, ("clean-648", "imitation-25")),
+    "net8": Net("net8", "3000", (("clean-3k", None),), False, ("clean-3k", "imitation-25")),
+    # The paper's 3000-label row read literally (n = 300, m = 10: 15000 labels); see PAPER_NOTES.md.
+    "net8-15000": Net("net8-15000", "15000", (("clean-3k", None),), False, ("clean-3k", "imitation-25")),
+}
+
+#: Paper-scale train-split sizes (60 %) of the recipes the nets train on: counts scale with them.
+PAPER_TRAIN = {"clean": 961, "gaussian-1": 961, "clean-18": 2882, "clean-648": 24581, "clean-3k": 75000}
+
+
+@dataclasses.dataclass(frozen=True)
+class Scale:
+    """How big a reproduction is: dataset scales per recipe, epochs, the trunk and which trunks to compare."""
+
+    name: str
+    dataset_scale: dict
+    epochs: int
+    trunk: str
+    compare_trunks: tuple[str, ...]
+    batch_size: int = 64
+
+    def scale_of(self, recipe: str) -> float:
+        return float(self.dataset_scale.get(recipe, self.dataset_scale["default"]))
+
+
+SCALES: dict[str, Scale] = {
+    # For tests: every table and figure, in well under a minute, on raw pixels.
+    "tiny": Scale(
+        "tiny",
+        {"default": 0.012, "clean-18": 0.012, "clean-648": 0.002, "clean-3k": 0.004},
+        epochs=3,
+        trunk="pixels",
+        compare_trunks=(),
+        batch_size=16,
+    ),
+    # The README's main job: under 15 minutes on a 2-core CPU, EfficientNet-Lite0 ImageNet features.
+    "small": Scale(
+        "small",
+        {"default": 0.25, "clean-18": 0.4, "clean-648": 0.1, "clean-3k": 0.04},
+        epochs=30,
+        trunk="efficientnet",
+        compare_trunks=("alexnet-torchvision", "pixels"),
+    ),
+    "paper": Scale(
+        "paper",
+        {"default": 1.0},
+        epochs=40,
+        trunk="efficientnet",
+        compare_trunks=("alexnet", "pixels"),
+    ),
+}
