@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: demo test lint bench clean
+.PHONY: demo grids test lint bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,8 +16,12 @@ $(VENV)/.torch: $(VENV)/.installed
 	$(PY) -m pip install --quiet torch==2.13.0 || echo "PyTorch not installable here: the reference-forward-pass tests will skip"
 	touch $@
 
+# The main job: the paper's experiments at small scale on the built-in Tango (report in results/small/).
 demo: $(VENV)/.installed
-	$(VENV)/bin/jaxpose demo
+	$(VENV)/bin/jaxpose reproduce --scale small --out results/small
+
+grids: $(VENV)/.installed
+	$(VENV)/bin/jaxpose grids
 
 lint: $(VENV)/.installed
 	$(PY) -m ruff check .

@@ -158,7 +158,10 @@ def main() -> None:
     path = datasets.synthesize("clean-18", root / "clean-18", scale=args.scale, progress=False)
     t_render = time.perf_counter() - t0
     ds = store.Dataset(path)
-    cfg = train.TrainConfig(level="18", trunk="alexnet-torchvision", epochs=args.epochs, batch_size=64)
+    # the same head as the PyTorch loop: 1024 units, dropout 0.5
+    cfg = train.TrainConfig(
+        level="18", trunk="alexnet-torchvision", epochs=args.epochs, batch_size=64, hidden=(1024,), dropout=0.5
+    )
     t0 = time.perf_counter()
     summary = train.train([(ds, None)], [(ds, None)], cfg, root / "run", progress=False)
     res = train.evaluate(root / "run", ds, "test")

@@ -158,8 +158,20 @@ def _train(args: argparse.Namespace) -> int:
         import jax
 
         jax.distributed.initialize()  # coordinator and process ids from the environment (Slurm, GKE, ...)
+    level, flip, max_train = args.level, args.flip, args.max_train
+    if args.net:
+        from jaxpose.experiments import NETS
+
+        net = NETS[args.net]  # the paper's level, flips and training counts (paper scale)
+        if len(args.datasets) != len(net.train):
+            recipes = " ".join(r for r, _ in net.train)
+            raise ValueError(
+                f"--net {args.net} trains on {len(net.train)} dataset(s) ({recipes}), got {len(args.datasets)}"
+            )
+        level, flip = net.level, net.flip or flip
+        max_train = max_train or [c if c is not None else 10**9 for _, c in net.train]
     config = train.TrainConfig(
-        level=args.level,
+        level=level,
         trunk=args.trunk,
         trunk_weights=args.trunk_weights,
         hidden=tuple(args.hidden),
@@ -168,12 +180,12 @@ def _train(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         learning_rate=args.lr,
         weight_decay=args.weight_decay,
-        flip=args.flip,
+        flip=flip,
         train_trunk=args.train_trunk,
         seed=args.seed,
     )
     datasets = [store.Dataset(d) for d in args.datasets]
-    counts = args.max_train or [None] * len(datasets)
+    counts = max_train or [None] * len(datasets)
     if len(counts) != len(datasets):
         raise ValueError(f"--max-train needs one count per dataset ({len(datasets)}), got {len(counts)}")
     summary = train.train(list(zip(datasets, counts, strict=True)), [(d, None) for d in datasets], config, args.out)
@@ -280,13 +292,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train a pose classifier on cached frozen-trunk features (resumable)")
     t.add_argument("datasets", nargs="+", help="dataset folders to train on (their train splits)")
+    t.add_argument(
+        "--net",
+        choices=["net1", "net2", "net3", "net4", "net5", "net6", "net7", "net8", "net8-15000"],
+        help="the paper's network: sets --level, --flip and --max-train",
+    )
     t.add_argument("--out", required=True, help="run folder (checkpoints, metrics.jsonl, summary.json)")
     t.add_argument("--level", default="18", help="label level (6, 18, 648, 3000, 15000)")
     t.add_argument("--trunk", default="efficientnet", choices=list(TRUNKS))
     t.add_argument("--trunk-weights", help="AlexNet weights (.pth torchvision or bvlc .npy); default random")
     t.add_argument("--train-trunk", action="store_true", help="train AlexNet end to end instead of frozen")
-    t.add_argument("--hidden", type=int, nargs="*", default=[1024])
-    t.add_argument("--dropout", type=float, default=0.5)
+    t.add_argument("--hidden", type=int, nargs="*", default=[2048])
+    t.add_argument("--dropout", type=float, default=0.1)
     t.add_argument("--epochs", type=int, default=40)
     t.add_argument("--batch-size", type=int, default=64)
     t.add_argument("--lr", type=float, default=1e-3)

@@ -62,6 +62,7 @@ class Scale:
     trunk: str
     compare_trunks: tuple[str, ...]
     batch_size: int = 64
+    skip: tuple[str, ...] = ()  # nets not run at this scale (the report says so)
 
     def scale_of(self, recipe: str) -> float:
         return float(self.dataset_scale.get(recipe, self.dataset_scale["default"]))
@@ -81,9 +82,11 @@ SCALES: dict[str, Scale] = {
     "small": Scale(
         "small",
         {"default": 0.25, "clean-18": 0.4, "clean-648": 0.1, "clean-3k": 0.04},
-        epochs=30,
+        epochs=40,
         trunk="efficientnet",
         compare_trunks=("alexnet-torchvision", "pixels"),
+        # 15000 labels on 3000 training images (0.2 per label) teach nothing and cost most of the time budget.
+        skip=("net8-15000",),
     ),
     "paper": Scale(
         "paper",

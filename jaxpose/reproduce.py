@@ -81,7 +81,7 @@ def reproduce(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     trunk = trunk or sc.trunk
-    nets = nets or tuple(NETS)
+    nets = nets or tuple(n for n in NETS if n not in sc.skip)
     steps: dict[str, float] = {}
     commands = [f"jaxpose reproduce --scale {sc.name} --out {out}" + (f" --trunk {trunk}" if trunk != sc.trunk else "")]
 
@@ -129,7 +129,16 @@ def reproduce(
 
     # 3. evaluation
     t0 = time.perf_counter()
-    results: dict = {"scale": sc.name, "trunk": trunk, "paper": PAPER, "runs": runs, "type1": {}, "type2": {}}
+    results: dict = {
+        "scale": sc.name,
+        "trunk": trunk,
+        "paper": PAPER,
+        "runs": runs,
+        "type1": {},
+        "type2": {},
+        "figures": [],
+        "skipped": [n for n in NETS if n not in nets],
+    }
     loaded = {name: train.load_run(out / "runs" / name, ds[NETS[name].train[0][0]]) for name in nets}
     for name in nets:
         net = NETS[name]
@@ -145,8 +154,9 @@ def reproduce(
                 figures.tsne_by_range(
                     feats, ds[recipe].poses["range"][ids], out / "net6_tsne.png", title="net6 on clean-18 (test)"
                 )
+                results["figures"].append("net6_tsne.png")
             if recipe == "imitation-25" and name == "net8":
-                _imitation_montages(r, ds[recipe], out)
+                results["figures"] += _imitation_montages(r, ds[recipe], out)
     steps["evaluation"] = time.perf_counter() - t0
 
     # 4. trunks compared on net6
@@ -176,6 +186,7 @@ def reproduce(
             recipe: {n: results["type1"][n][recipe]["accuracy"] for n in results["type1"]} for recipe in TYPE1_TESTS
         }
         figures.bar_chart(values, out / "type1_accuracy.png", title="Type 1: accuracy per test set and network")
+        results["figures"].append("type1_accuracy.png")
     results["datasets"] = {
         r: {"path": str(d.path), "images": len(d), "scale": sc.scale_of(r), "splits": d.manifest["splits"]}
         for r, d in ds.items()
@@ -200,24 +211,24 @@ def _strip(results: dict) -> dict:
     return clean(results)
 
 
-def _imitation_montages(r: dict, ds: store.Dataset, out: Path) -> None:
+def _imitation_montages(r: dict, ds: store.Dataset, out: Path) -> list[str]:
     ratio = np.asarray(r["confidence"]["ratio"])
     ids = np.asarray(r["ids"])
     e_r = np.asarray(r["argmax"]["per_image"]["E_R_deg"])
     e_t = np.asarray(r["argmax"]["per_image"]["E_T_m"])
     high = ratio > metrics.HIGH_CONFIDENCE
+    written = []
     for name, sel in (("high", np.flatnonzero(high)), ("low", np.flatnonzero(~high))):
         if len(sel) == 0:
             continue
         sel = sel[:12]
         caps = [f"#{ids[i]} ratio {ratio[i]:.1f}\nE_R {e_r[i]:.1f} deg E_T {e_t[i]:.2f} m" for i in sel]
+        fig = f"imitation_{name}_confidence.png"
         figures.montage(
-            ds.images(ids[sel]),
-            caps,
-            out / f"imitation_{name}_confidence.png",
-            cols=6,
-            title=f"net8 on imitation-25 (stand-in): {name}-confidence solutions",
+            ds.images(ids[sel]), caps, out / fig, cols=6, title=f"net8 on imitation-25 (stand-in): {name}-confidence"
         )
+        written.append(fig)
+    return written
 
 
 def _pct(x) -> str:
@@ -341,7 +352,11 @@ def render_report(res: dict) -> str:
             "| | | | |\n"
         )
         for kind in ("high", "low"):
-            L.append(f"![net8 {kind}-confidence solutions](imitation_{kind}_confidence.png)\n")
+            fig = f"imitation_{kind}_confidence.png"
+            if fig in res["figures"]:
+                L.append(f"![net8 {kind}-confidence solutions]({fig})\n")
+            else:
+                L.append(f"net8 gave no {kind}-confidence solution on imitation-25.\n")
     if res.get("trunks"):
         L.append("## Trunks compared (net6 protocol, clean-18 test accuracy)\n")
         L.append("| trunk | weights | accuracy [%] |\n|---|---|---|")

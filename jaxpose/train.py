@@ -63,8 +63,10 @@ class TrainConfig:
     level: str = "18"
     trunk: str = "efficientnet"  # "efficientnet" (ImageNet weights), "alexnet" (weights file or random), "pixels"
     trunk_weights: str | None = None  # AlexNet .pth / .npy; None: ImageNet for efficientnet, random for alexnet
-    hidden: tuple[int, ...] = (1024,)
-    dropout: float = 0.5
+    # One wide hidden layer, light dropout: on cached EfficientNet features the paper's dropout 0.5 underfits
+    # many-label levels (clean-648 at small scale: 0.5 % validation accuracy with 0.5, 45 % with 2048 units, 0).
+    hidden: tuple[int, ...] = (2048,)
+    dropout: float = 0.1
     epochs: int = 40
     batch_size: int = 64
     learning_rate: float = 1e-3

@@ -183,3 +183,12 @@ def test_messages_for_a_missing_level_and_a_checkpoint_of_another_shape(tiny, tm
     (run / "run.json").write_text(json.dumps(other))
     with pytest.raises(train.TrainingError, match="checkpoint does not fit"):
         train.predict(run, tiny)
+
+
+def test_train_command_with_a_paper_net(tiny, tmp_path, capsys):
+    run = tmp_path / "net6"
+    args = ["train", str(tiny.path), "--net", "net6", "--trunk", "pixels", "--epochs", "1", "--out", str(run)]
+    assert main(args) == 0
+    assert json.loads((run / "run.json").read_text())["config"]["level"] == "18"
+    assert main(["train", str(tiny.path), str(tiny.path), "--net", "net6", "--out", str(tmp_path / "x")]) == 2
+    assert "--net net6 trains on 1 dataset(s) (clean-18), got 2" in capsys.readouterr().err

@@ -1,0 +1,18 @@
+"""net2: 6 labels, trained on 728 clean (the paper's Table "Description of the eight networks").
+
+Run it with all the others (datasets, training, evaluation, report):
+
+    jaxpose reproduce --scale paper --out results/paper
+
+or alone:
+
+    jaxpose synth clean
+    jaxpose train ~/.cache/jaxpose/datasets/clean-s1-seed0 --level 6 --max-train 728 --flip --out runs/net2
+
+Tested on: clean, gaussian-1, gaussian-5, gaussian-10, uncentered-1, uncentered-2, uncentered-3.
+Expected (paper): Type 1: a little below net1 (fewer training images).
+"""
+
+from jaxpose.experiments import NETS
+
+CONFIG = NETS["net2"]

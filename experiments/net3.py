@@ -1,0 +1,18 @@
+"""net3: 6 labels, trained on 582 clean (the paper's Table "Description of the eight networks").
+
+Run it with all the others (datasets, training, evaluation, report):
+
+    jaxpose reproduce --scale paper --out results/paper
+
+or alone:
+
+    jaxpose synth clean
+    jaxpose train ~/.cache/jaxpose/datasets/clean-s1-seed0 --level 6 --max-train 582 --flip --out runs/net3
+
+Tested on: clean, gaussian-1, gaussian-5, gaussian-10, uncentered-1, uncentered-2, uncentered-3.
+Expected (paper): Type 1: below net2.
+"""
+
+from jaxpose.experiments import NETS
+
+CONFIG = NETS["net3"]

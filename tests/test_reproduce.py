@@ -1,0 +1,74 @@
+"""reproduce --scale tiny end to end: every table and figure of the report exists and shows the JSON's numbers."""
+
+import json
+
+import numpy as np
+import pytest
+
+from jaxpose.experiments import NETS, TYPE1_TESTS
+from jaxpose.reproduce import reproduce
+
+
+def _table(report: str, header_start: str) -> list[list[str]]:
+    """Rows (cells) of the first Markdown table whose header line starts with ``header_start``."""
+    lines = report.splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith(header_start))
+    rows = []
+    for ln in lines[start + 2 :]:
+        if not ln.startswith("|"):
+            break
+        rows.append([c.strip() for c in ln.strip("|").split("|")])
+    return rows
+
+
+def _num(cell: str) -> float:
+    return float("nan") if cell == "-" else float(cell)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce") / "tiny"
+    reproduce("tiny", out, progress=False)
+    return out
+
+
+def test_report_files_exist(tiny):
+    res = json.loads((tiny / "results.json").read_text())
+    for name in ("report.md", "results.json", "type1_accuracy.png", "net6_tsne.png"):
+        assert (tiny / name).stat().st_size > 0, name
+    report = (tiny / "report.md").read_text()
+    for fig in res["figures"]:
+        assert (tiny / fig).exists() and f"]({fig})" in report
+    assert set(res["runs"]) == set(NETS)
+    for name in NETS:
+        assert (tiny / "runs" / name / "summary.json").exists()
+    assert "jaxpose reproduce --scale tiny" in report and "Time per step" in report
+    assert "stand-in" in report and "not available on this machine" in report
+
+
+def test_report_numbers_are_the_json_numbers(tiny):
+    res = json.loads((tiny / "results.json").read_text())
+    report = (tiny / "report.md").read_text()
+    rows = _table(report, "| net | clean |")  # Type 1 accuracy
+    assert [r[0] for r in rows] == [f"net{k}" for k in range(1, 6)]
+    for r in rows:
+        for cell, recipe in zip(r[1:], TYPE1_TESTS, strict=True):
+            assert _num(cell) == pytest.approx(100 * res["type1"][r[0]][recipe]["accuracy"], abs=0.05)
+    net6 = _table(report, "| | jaxpose | paper |")
+    assert _num(net6[0][1]) == pytest.approx(100 * res["type2"]["net6"]["clean-18"]["accuracy"], abs=0.05)
+    assert net6[0][2] == "99.4"
+    for r in _table(report, "| net on set |"):
+        name, recipe = r[0].split(" on ")
+        j = res["type2"][name][recipe]
+        assert _num(r[1]) == pytest.approx(100 * j["accuracy"], abs=0.05)
+        assert _num(r[2]) == pytest.approx(j["argmax"]["E_R_deg"]["mean"], abs=0.005)
+        assert _num(r[3]) == pytest.approx(j["argmax"]["E_T_m"]["mean"], abs=0.0005)
+        assert _num(r[4]) == pytest.approx(j["top5"]["E_R_deg"]["mean"], abs=0.005)
+    imitation = {r[0]: r for r in _table(report, "| method |")}
+    j = res["type2"]["net8"]["imitation-25"]
+    assert _num(imitation["net8 argmax"][1]) == pytest.approx(j["argmax"]["E_R_deg"]["mean"], abs=0.005)
+    assert _num(imitation["net8 argmax"][4]) == pytest.approx(j["argmax"]["E_R_deg"]["std"], abs=0.005)
+    hc = imitation["net8 argmax, high confidence"]
+    assert _num(hc[-1]) == pytest.approx(100 * j["confidence"]["high_fraction"], abs=0.05)
+    assert imitation["paper net8"][1] == "30.75"
+    assert np.isfinite(res["steps_seconds"]["datasets"])
