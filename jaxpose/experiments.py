@@ -62,6 +62,7 @@ class Scale:
     trunk: str
     compare_trunks: tuple[str, ...]
     batch_size: int = 64
+    hidden: tuple[int, ...] = (2048,)
     skip: tuple[str, ...] = ()  # nets not run at this scale (the report says so)
 
     def scale_of(self, recipe: str) -> float:
@@ -72,11 +73,13 @@ SCALES: dict[str, Scale] = {
     # For tests: every table and figure, in well under a minute, on raw pixels.
     "tiny": Scale(
         "tiny",
-        {"default": 0.012, "clean-18": 0.012, "clean-648": 0.002, "clean-3k": 0.004},
+        # n = 16 camera locations for every recipe: one solver compilation for all of them
+        {"default": 0.01, "clean-18": 0.01, "clean-648": 0.0016, "clean-3k": 0.032},
         epochs=3,
         trunk="pixels",
         compare_trunks=(),
         batch_size=16,
+        hidden=(64,),
     ),
     # The README's main job: under 15 minutes on a 2-core CPU, EfficientNet-Lite0 ImageNet features.
     "small": Scale(

@@ -114,6 +114,7 @@ def reproduce(
             trunk_weights=trunk_weights,
             epochs=sc.epochs,
             batch_size=sc.batch_size,
+            hidden=sc.hidden,
             flip=net.flip,
         )
         summary = train.train(sources, [(ds[net.train[0][0]], None)], config, out / "runs" / name, progress=progress)
@@ -122,9 +123,8 @@ def reproduce(
         counts = " ".join(str(c if c is not None else len(d.split_ids("train"))) for d, c in sources)
         commands.append(
             f"jaxpose train {' '.join(str(d.path) for d, _ in sources)} --level {net.level} --trunk {trunk} "
-            f"--epochs {sc.epochs} --batch-size {sc.batch_size} --max-train {counts}"
-            + (" --flip" if net.flip else "")
-            + f" --out {out / 'runs' / name}"
+            f"--epochs {sc.epochs} --batch-size {sc.batch_size} --hidden {' '.join(map(str, sc.hidden))} "
+            f"--max-train {counts}" + (" --flip" if net.flip else "") + f" --out {out / 'runs' / name}"
         )
 
     # 3. evaluation
@@ -172,7 +172,9 @@ def reproduce(
                 continue
             net = NETS["net6"]
             sources = [(ds[r], _count_at_scale(r, c, ds[r])) for r, c in net.train]
-            config = train.TrainConfig(level="18", trunk=other, epochs=sc.epochs, batch_size=sc.batch_size)
+            config = train.TrainConfig(
+                level="18", trunk=other, epochs=sc.epochs, batch_size=sc.batch_size, hidden=sc.hidden
+            )
             summ = train.train(
                 sources, [(ds["clean-18"], None)], config, out / "runs" / f"net6-{other}", progress=progress
             )

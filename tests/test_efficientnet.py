@@ -3,6 +3,7 @@
 import pickle
 import zipfile
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -70,8 +71,9 @@ def _torch_forward(sd, x):
 def test_forward_pass_equals_a_pytorch_reference():
     sd = _random_state_dict()
     model = E.load_weights(E.EfficientNetLite0(rngs=nnx.Rngs(1)), {k: v.numpy() for k, v in sd.items()})
-    x = np.random.default_rng(0).normal(size=(2, 227, 227, 3)).astype(np.float32)
-    ours = np.asarray(model(jnp.asarray(x)))
+    x = np.random.default_rng(0).normal(size=(2, 99, 99, 3)).astype(np.float32)  # odd size: padding and strides
+    graphdef, state = nnx.split(model)
+    ours = np.asarray(jax.jit(lambda s, x: nnx.merge(graphdef, s)(x))(state, jnp.asarray(x)))
     with torch.no_grad():
         ref = _torch_forward(sd, torch.from_numpy(x).permute(0, 3, 1, 2)).numpy()
     np.testing.assert_allclose(ours, ref, rtol=1e-4, atol=1e-4 * np.abs(ref).max())
@@ -90,10 +92,11 @@ def test_imagenet_weights_classify_real_pictures():
     from skimage import data, transform
 
     model = E.load_weights(E.EfficientNetLite0(rngs=nnx.Rngs(0)), E.packaged_weights())
-    for name, expected in (("chelsea", 285), ("coffee", 967)):
-        img = transform.resize(getattr(data, name)(), (224, 224), anti_aliasing=True)
-        x = (jnp.asarray(img, jnp.float32)[None] - E.MEAN) / E.STD
-        assert int(jnp.argmax(model(x), axis=-1)[0]) == expected, name
+    graphdef, state = nnx.split(model)
+    forward = jax.jit(lambda x: nnx.merge(graphdef, state)(x))
+    images = [transform.resize(getattr(data, name)(), (224, 224), anti_aliasing=True) for name in ("chelsea", "coffee")]
+    x = (jnp.asarray(np.stack(images), jnp.float32) - E.MEAN) / E.STD
+    assert np.asarray(jnp.argmax(forward(x), axis=-1)).tolist() == [285, 967]  # Egyptian cat, espresso
 
 
 @pytest.mark.parametrize("legacy", [False, True])
