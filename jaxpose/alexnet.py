@@ -14,7 +14,7 @@ flattens it in channel-major (NCHW) order, the order of torchvision's and
 Caffe's fc6 weights, so imported fc6 weights need no reordering.
 
 Weights load without executing code from the file: torchvision ``.pth``
-through ``torch.load(weights_only=True)``, and the ``bvlc_alexnet.npy`` dump
+through :mod:`jaxpose._pth` (a restricted unpickler; no PyTorch needed), and the ``bvlc_alexnet.npy`` dump
 (a pickled dict of layer name to ``[weights, biases]``, TensorFlow layout:
 HWIO kernels, fc6 rows in HWC order) through an unpickler that admits only
 numpy arrays, lists and dicts. A missing key, an extra key or a wrong shape
@@ -258,21 +258,17 @@ def bvlc_to_params(layers: Mapping[str, list], source: str = "bvlc_alexnet.npy")
 
 
 def load_torchvision_pth(path: str | Path) -> dict[str, np.ndarray]:
-    """Tensors of a torchvision ``.pth`` state dict, loaded with ``weights_only=True`` (needs torch)."""
+    """Tensors of a torchvision ``.pth`` state dict, read by :func:`jaxpose._pth.load_pth` (no code from the
+    file runs, and PyTorch need not be installed)."""
+    from jaxpose._pth import PthError, load_pth
+
     path = Path(path)
     if not path.is_file():
         raise WeightsError(f"{path}: no such weights file")
     try:
-        import torch
-    except ImportError as err:  # pragma: no cover - depends on the environment
-        raise WeightsError(f"{path}: reading .pth files needs PyTorch (pip install torch)") from err
-    try:
-        sd = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:
+        return load_pth(path)
+    except PthError as err:
         raise WeightsError(f"{path}: not a readable PyTorch weights file ({err})") from err
-    if not isinstance(sd, Mapping):
-        raise WeightsError(f"{path}: expected a state dict, found {type(sd).__name__}")
-    return {k: v.detach().cpu().numpy() for k, v in sd.items()}
 
 
 class _ArrayUnpickler(pickle.Unpickler):
