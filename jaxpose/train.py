@@ -265,6 +265,20 @@ class EndToEnd(nnx.Module):
 # Training
 
 
+def _build(config: TrainConfig, first: store.Dataset):
+    """``(num_classes, trunk, model)`` of a config on the dataset that sets its label count and image size."""
+    num_classes = _num_classes(first, config.level)
+    trunk = (
+        None if config.train_trunk else make_trunk(config.trunk, config.trunk_weights, config.seed, first.image_shape)
+    )
+    rngs = nnx.Rngs(config.seed)
+    if config.train_trunk:
+        model = EndToEnd(num_classes, config.hidden, config.dropout, rngs=rngs)
+    else:
+        model = Head(trunk.dim, config.hidden, num_classes, config.dropout, rngs=rngs)
+    return num_classes, trunk, model
+
+
 def _num_classes(ds: store.Dataset, level: str) -> int:
     levels = ds.manifest.get("levels", {})
     if level not in levels:
@@ -318,14 +332,20 @@ def _pad(x, size):
     return x if pad == 0 else np.concatenate([x, np.zeros((pad, *x.shape[1:]), x.dtype)])
 
 
+def _in_batches(f, x, batch_size: int, outputs: int):
+    """``f`` over ``x`` in batches padded to one shape (one compilation), the padding cut off again; ``f``
+    returns ``outputs`` arrays per batch, concatenated here (empty ``x``: (0, 1) arrays)."""
+    parts = [[] for _ in range(outputs)]
+    for s in range(0, len(x), batch_size):
+        n = min(batch_size, len(x) - s)
+        for acc, y in zip(parts, f(_pad(np.asarray(x[s : s + n]), batch_size)), strict=True):
+            acc.append(np.asarray(y)[:n])
+    return [np.concatenate(a) if a else np.zeros((0, 1)) for a in parts]
+
+
 def _evaluate(logits_fn, params, x, y, batch_size, sharding):
     """Accuracy, mean loss and probabilities of inputs ``x`` (features or images) against labels ``y``."""
-    probs = []
-    for s in range(0, len(x), batch_size):
-        xb = _pad(np.asarray(x[s : s + batch_size]), batch_size)
-        logits = logits_fn(params, jax.device_put(xb, sharding))
-        probs.append(np.asarray(jax.nn.softmax(logits))[: min(batch_size, len(x) - s)])
-    p = np.concatenate(probs) if probs else np.zeros((0, 1))
+    (p,) = _in_batches(lambda xb: (jax.nn.softmax(logits_fn(params, jax.device_put(xb, sharding))),), x, batch_size, 1)
     loss = float(-np.mean(np.log(np.maximum(p[np.arange(len(y)), y], 1e-30)))) if len(y) else float("nan")
     acc = float(np.mean(p.argmax(1) == y)) if len(y) else float("nan")
     return acc, loss, p
@@ -389,11 +409,7 @@ def train(
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    first = train_sources[0][0]
-    num_classes = _num_classes(first, config.level)
-    trunk = (
-        None if config.train_trunk else make_trunk(config.trunk, config.trunk_weights, config.seed, first.image_shape)
-    )
+    num_classes, trunk, model = _build(config, train_sources[0][0])
     run_id = {
         "config": config.to_json(),
         "train": [[_dataset_digest(d), c] for d, c in train_sources],
@@ -414,12 +430,6 @@ def train(
     if len(y_tr) == 0:
         raise TrainingError("no training images: the train splits are empty")
 
-    rngs = nnx.Rngs(config.seed)
-    model = (
-        EndToEnd(num_classes, config.hidden, config.dropout, rngs=rngs)
-        if config.train_trunk
-        else Head(trunk.dim, config.hidden, num_classes, config.dropout, rngs=rngs)
-    )
     graphdef, params, rest = nnx.split(model, nnx.Param, ...)
     bs = config.batch_size
     n_dev = len(jax.devices())
@@ -548,16 +558,7 @@ def load_run(out: str | Path, first: store.Dataset):
     run = json.loads((out / "run.json").read_text())
     cfg = run["config"]
     config = TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
-    num_classes = int(first.manifest["levels"][config.level]["num_labels"])
-    trunk = (
-        None if config.train_trunk else make_trunk(config.trunk, config.trunk_weights, config.seed, first.image_shape)
-    )
-    rngs = nnx.Rngs(config.seed)
-    model = (
-        EndToEnd(num_classes, config.hidden, config.dropout, rngs=rngs)
-        if config.train_trunk
-        else Head(trunk.dim, config.hidden, num_classes, config.dropout, rngs=rngs)
-    )
+    num_classes, trunk, model = _build(config, first)
     graphdef, params, rest = nnx.split(model, nnx.Param, ...)
     _, best = _ckpt_managers(out)
     abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, {"params": params})
@@ -586,14 +587,8 @@ def predict_loaded(loaded, ds: store.Dataset, split: str = "test", batch_size: i
     fn, trunk, config = loaded
     ids = ds.split_ids(split)
     x = ds.images(ids) if config.train_trunk else np.asarray(cached_features(ds, trunk, progress=progress)[ids])
-    probs, feats = [], []
-    for s in range(0, len(ids), batch_size):
-        xb = _pad(np.asarray(x[s : s + batch_size]), batch_size)
-        p, h = fn(xb, hidden=True)
-        probs.append(p[: min(batch_size, len(ids) - s)])
-        feats.append(h[: min(batch_size, len(ids) - s)])
-    probs = np.concatenate(probs) if probs else np.zeros((0, 1))
-    return probs, ids, (np.concatenate(feats) if feats else np.zeros((0, 1)))
+    probs, feats = _in_batches(lambda xb: fn(xb, hidden=True), x, batch_size, 2)
+    return probs, ids, feats
 
 
 def predict(
