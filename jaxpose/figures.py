@@ -10,6 +10,25 @@ import numpy as np
 __all__ = ["montage", "pose_caption", "tsne_by_range", "bar_chart"]
 
 
+def _pyplot():
+    """matplotlib.pyplot on the Agg backend (files only, no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: str | Path, dpi: int) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    _pyplot().close(fig)
+    return path
+
+
 def pose_caption(q: np.ndarray, t: np.ndarray, label: int | None = None) -> str:
     """Short caption: the quaternion (w, x, y, z), the range, and a label when given."""
     q = np.asarray(q, dtype=float)
@@ -27,10 +46,7 @@ def montage(
     tile_inches: float = 1.9,
 ) -> Path:
     """Save a grid of grayscale images (N, H, W) with one caption under each to ``path`` (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     images = np.asarray(images)
     if images.ndim != 3 or len(images) == 0:
@@ -49,22 +65,14 @@ def montage(
         ax.set_title(cap, fontsize=6.5, y=-0.22, family="monospace")
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=110)
 
 
 def tsne_by_range(
     features: np.ndarray, ranges: np.ndarray, path: str | Path, *, seed: int = 0, title: str = ""
 ) -> Path:
     """The paper's t-SNE figure: 2-D embedding (scikit-learn TSNE) of penultimate features, coloured by range."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     from sklearn.manifold import TSNE
 
     features = np.asarray(features, dtype=np.float64)
@@ -80,22 +88,14 @@ def tsne_by_range(
     ax.set_xticks([])
     ax.set_yticks([])
     ax.set_title(title or "t-SNE of the penultimate layer", fontsize=9)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=120)
 
 
 def bar_chart(
     values: dict[str, dict[str, float]], path: str | Path, *, ylabel: str = "accuracy", title: str = ""
 ) -> Path:
     """Grouped bars: ``values[group][series]`` (e.g. accuracy per dataset per network), as the paper's figure."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     groups = list(values)
     series = sorted({s for g in values.values() for s in g})
@@ -114,9 +114,4 @@ def bar_chart(
     ax.legend(fontsize=7, ncol=min(len(series), 5))
     if title:
         ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=120)
