@@ -54,6 +54,9 @@ def torch_input(images: np.ndarray) -> torch.Tensor:
     return (x - MEAN) / STD
 
 
+BATCHES = (16, 32, 64)
+
+
 def rate(fn, n, repeat=3):
     fn()
     t0 = time.perf_counter()
@@ -101,23 +104,51 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scale", type=float, default=0.1)
     parser.add_argument("--epochs", type=int, default=20)
+    parser.add_argument("--trunk-only", action="store_true", help="only the trunk extraction table")
+    parser.add_argument("--trunk-images", type=int, default=64, help="images per trunk timing (default 64)")
     args = parser.parse_args()
     cores = len(os.sched_getaffinity(0))
     torch.set_num_threads(cores)
     os.environ.setdefault("JAXPOSE_CACHE", tempfile.mkdtemp(prefix="jaxpose-bench-cache-"))
-    images = np.random.default_rng(0).integers(0, 256, (32, 227, 227), dtype=np.uint8)
+    images = np.random.default_rng(0).integers(0, 256, (args.trunk_images, 227, 227), dtype=np.uint8)
 
     print(f"{cores} cores, jax {jax.__version__} ({jax.devices()[0].platform}), torch {torch.__version__}")
-    print("\n| trunk extraction, batch 32, 227 x 227 | images/s |")
-    print("|---|---|")
+    print(f"\n| trunk extraction, 227 x 227 gray, {len(images)} images | batch | images/s |")
+    print("|---|---|---|")
+
+    def batched(fn, b):
+        return lambda: [fn(images[s : s + b]) for s in range(0, len(images), b)]
+
+    best = {}
     for name in ("alexnet-torchvision", "alexnet", "efficientnet"):
         tr = train.make_trunk(name)
-        r = rate(lambda tr=tr: np.asarray(tr.apply(images)), 32)
-        print(f"| jaxpose {name} | {r:.0f} |")
+        for b in BATCHES:
+            r = rate(batched(lambda x, tr=tr: np.asarray(tr.apply(x)), b), len(images))
+            best[name] = max(best.get(name, 0), r)
+            print(f"| jaxpose {name} | {b} | {r:.0f} |")
     tt = torch_alexnet_trunk()
-    with torch.inference_mode():
-        r_torch = rate(lambda: tt(torch_input(images)), 32)
-    print(f"| PyTorch torchvision-layout AlexNet | {r_torch:.0f} |")
+    r_torch = {}
+    for layout in ("NCHW", "channels_last"):
+        if layout == "channels_last":
+            tt = tt.to(memory_format=torch.channels_last)
+
+        def prep(x, layout=layout):
+            x = torch_input(x)
+            return x.contiguous(memory_format=torch.channels_last) if layout == "channels_last" else x
+
+        for b in BATCHES:
+            with torch.inference_mode():
+                r = rate(batched(lambda x, prep=prep: tt(prep(x)).numpy(), b), len(images))
+            r_torch[layout] = max(r_torch.get(layout, 0), r)
+            print(f"| PyTorch torchvision-layout AlexNet, {layout} | {b} | {r:.0f} |")
+    ours = best["alexnet-torchvision"]
+    print(
+        f"\nbest batch each: jaxpose alexnet-torchvision {ours:.0f} images/s; PyTorch NCHW (the usual loop) "
+        f"{r_torch['NCHW']:.0f}: {ours / r_torch['NCHW']:.2f}x; PyTorch channels_last {r_torch['channels_last']:.0f}: "
+        f"{ours / r_torch['channels_last']:.2f}x"
+    )
+    if args.trunk_only:
+        return
 
     print("\n| head training on features (9216 -> 1024 -> 18, batch 64) | samples/s |")
     print("|---|---|")

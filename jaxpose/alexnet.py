@@ -74,7 +74,37 @@ def local_response_norm(x: jax.Array, size: int = 5, alpha: float = 1e-4, beta: 
 
 
 def _max_pool(x):
-    return nnx.max_pool(x, window_shape=(3, 3), strides=(2, 2), padding="VALID")
+    """3 x 3 max pool, stride 2, no padding (NHWC): the maximum of nine strided slices, which XLA:CPU fuses
+    into one loop (3-4x faster than its ``reduce_window``; equal values)."""
+    h, w = (x.shape[1] - 3) // 2 + 1, (x.shape[2] - 3) // 2 + 1
+    out = x[:, : 2 * h - 1 : 2, : 2 * w - 1 : 2]
+    for i in range(3):
+        for j in range(3):
+            if i or j:
+                out = jnp.maximum(out, x[:, i : i + 2 * h - 1 : 2, j : j + 2 * w - 1 : 2])
+    return out
+
+
+def _conv(conv: nnx.Conv, x: jax.Array) -> jax.Array:
+    """A stride-1 conv layer; a grouped one as one convolution per group, concatenated (the same sums:
+    XLA:CPU runs ``feature_group_count`` several times slower than the separate convolutions)."""
+    g = conv.feature_group_count
+    if g == 1:
+        return conv(x)
+    dtype = jnp.result_type(x, conv.kernel[...])  # promote as nnx.Conv does
+    x, k = x.astype(dtype), conv.kernel[...].astype(dtype)
+    c, o = x.shape[-1] // g, k.shape[-1] // g
+    parts = [
+        jax.lax.conv_general_dilated(
+            x[..., i * c : (i + 1) * c],
+            k[..., i * o : (i + 1) * o],
+            (1, 1),
+            conv.padding,
+            dimension_numbers=("NHWC", "HWIO", "NHWC"),
+        )
+        for i in range(g)
+    ]
+    return jnp.concatenate(parts, axis=-1) + conv.bias[...]
 
 
 class AlexNet(nnx.Module):
@@ -115,18 +145,44 @@ class AlexNet(nnx.Module):
 
     def features(self, x: jax.Array) -> jax.Array:
         """``(N, 227, 227, 3)`` normalised images to pool5 ``(N, 6, 6, C)``."""
+        return self._after_conv1(self.conv1(x))
+
+    def features_gray(self, images, convention: str = "torchvision") -> jax.Array:
+        """Grayscale ``(N, H, W)`` images (uint8, or float in [0, 1]) to pool5: the same numbers as
+        ``features(preprocess(images, convention))`` (to float rounding), a third of conv1's work.
+
+        A gray image replicated to three channels and normalised per channel, ``(x - m_c) / s_c``, meets conv1's
+        kernel ``k_c`` as ``x * sum_c k_c / s_c - sum_c k_c m_c / s_c``: a one-channel convolution of ``x``
+        minus a constant map. Where conv1 pads, the padding is zero *after* normalisation, so the constant is the
+        convolution of an all-ones image with ``sum_c k_c m_c / s_c`` (smaller at the border), computed per
+        call from the current kernel (differentiable, so end-to-end training uses this path too).
+        """
+        mean, std = _norm(convention)
+        x = _unit(images)[..., None]
+        k = self.conv1.kernel[...]
+        gray = jnp.sum(k / std[:, None], axis=2, keepdims=True)  # HWIO kernel: the input channel is axis 2
+        offset = jnp.sum(k * (mean / std)[:, None], axis=2, keepdims=True)
+        pad = self.conv1.padding
+
+        def conv(z, kern):
+            return jax.lax.conv_general_dilated(z, kern, (4, 4), pad, dimension_numbers=("NHWC", "HWIO", "NHWC"))
+
+        y = conv(x, gray) - conv(jnp.ones((1, *x.shape[1:]), x.dtype), offset) + self.conv1.bias[...]
+        return self._after_conv1(y)
+
+    def _after_conv1(self, x: jax.Array) -> jax.Array:
         relu = jax.nn.relu
-        x = relu(self.conv1(x))
+        x = relu(x)
         if self.lrn:
             x = local_response_norm(x)
         x = _max_pool(x)
-        x = relu(self.conv2(x))
+        x = relu(_conv(self.conv2, x))
         if self.lrn:
             x = local_response_norm(x)
         x = _max_pool(x)
-        x = relu(self.conv3(x))
-        x = relu(self.conv4(x))
-        x = _max_pool(relu(self.conv5(x)))
+        x = relu(_conv(self.conv3, x))
+        x = relu(_conv(self.conv4, x))
+        x = _max_pool(relu(_conv(self.conv5, x)))
         return x
 
     def head(self, pool5: jax.Array, return_hidden: bool = False):
@@ -148,14 +204,23 @@ class AlexNet(nnx.Module):
 
 def preprocess(images, convention: str = "torchvision") -> jax.Array:
     """Grayscale ``(N, H, W)`` (uint8, or float in [0, 1]) to normalised ``(N, H, W, 3)`` float32."""
-    if convention not in NORMALISATION:
-        raise ValueError(f"unknown normalisation {convention!r}; choose one of {sorted(NORMALISATION)}")
-    x = jnp.asarray(images)
-    x = x.astype(jnp.float32) / 255.0 if x.dtype == jnp.uint8 else x.astype(jnp.float32)
+    mean, std = _norm(convention)
+    x = _unit(images)
     if x.ndim == 3:
         x = jnp.repeat(x[..., None], 3, axis=-1)
+    return (x - mean) / std
+
+
+def _norm(convention: str) -> tuple[jax.Array, jax.Array]:
+    if convention not in NORMALISATION:
+        raise ValueError(f"unknown normalisation {convention!r}; choose one of {sorted(NORMALISATION)}")
     mean, std = NORMALISATION[convention]
-    return (x - jnp.asarray(mean, jnp.float32)) / jnp.asarray(std, jnp.float32)
+    return jnp.asarray(mean, jnp.float32), jnp.asarray(std, jnp.float32)
+
+
+def _unit(images) -> jax.Array:
+    x = jnp.asarray(images)
+    return x.astype(jnp.float32) / 255.0 if x.dtype == jnp.uint8 else x.astype(jnp.float32)
 
 
 # --- weight import -------------------------------------------------------------------------

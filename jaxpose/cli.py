@@ -214,7 +214,9 @@ def _reproduce(args: argparse.Namespace) -> int:
     from jaxpose.reproduce import reproduce
 
     t0 = time.perf_counter()
-    res = reproduce(args.scale, args.out, trunk=args.trunk, trunk_weights=args.trunk_weights)
+    res = reproduce(
+        args.scale, args.out, trunk=args.trunk, trunk_weights=args.trunk_weights, nets=tuple(args.nets or ()) or None
+    )
     print(f"\nreport: {Path(args.out) / 'report.md'}  ({(time.perf_counter() - t0) / 60:.1f} min)")
     t2 = res["type2"]
     if "net6" in t2:
@@ -234,6 +236,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from jaxpose.experiments import NETS
     from jaxpose.render import DEFAULT_SUN
     from jaxpose.train import TRUNKS
 
@@ -327,6 +330,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", default="results/small", help="report folder (default results/small)")
     rp.add_argument("--trunk", choices=list(TRUNKS), help="default: efficientnet (pixels at tiny scale)")
     rp.add_argument("--trunk-weights", help="AlexNet weights file, with --trunk alexnet")
+    rp.add_argument(
+        "--nets", nargs="+", choices=list(NETS), help="run only these networks (default: all of the scale's)"
+    )
     rp.set_defaults(func=_reproduce)
 
     v = sub.add_parser("verify", help="check every checksum and count of a dataset folder")

@@ -81,9 +81,17 @@ def reproduce(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     trunk = trunk or sc.trunk
+    chosen = bool(nets)
     nets = nets or tuple(n for n in NETS if n not in sc.skip)
+    unknown = [n for n in nets if n not in NETS]
+    if unknown:
+        raise ValueError(f"unknown network(s) {', '.join(unknown)}; choose from {', '.join(NETS)}")
     steps: dict[str, float] = {}
-    commands = [f"jaxpose reproduce --scale {sc.name} --out {out}" + (f" --trunk {trunk}" if trunk != sc.trunk else "")]
+    commands = [
+        f"jaxpose reproduce --scale {sc.name} --out {out}"
+        + (f" --trunk {trunk}" if trunk != sc.trunk else "")
+        + (f" --nets {' '.join(nets)}" if chosen else "")
+    ]
 
     # 1. datasets
     t0 = time.perf_counter()
@@ -359,6 +367,8 @@ def render_report(res: dict) -> str:
                 L.append(f"![net8 {kind}-confidence solutions]({fig})\n")
             else:
                 L.append(f"net8 gave no {kind}-confidence solution on imitation-25.\n")
+    if res.get("skipped"):
+        L.append(f"**Not run in this report:** {', '.join(res['skipped'])}.\n")
     if res.get("trunks"):
         L.append("## Trunks compared (net6 protocol, clean-18 test accuracy)\n")
         L.append("| trunk | weights | accuracy [%] |\n|---|---|---|")

@@ -165,11 +165,11 @@ def make_trunk(name: str, weights: str | None = None, seed: int = 0, image_shape
         @jax.jit
         def apply(images):
             m = nnx.merge(graphdef, state)
-            f = m.features(A.preprocess(images, convention))
+            f = m.features_gray(images, convention)  # conv1 folded for gray input: see AlexNet.features_gray
             return jnp.transpose(f, (0, 3, 1, 2)).reshape(f.shape[0], -1)  # channel-major, as fc6 expects
 
         dim = int(jax.eval_shape(apply, jax.ShapeDtypeStruct((1, *image_shape), jnp.uint8)).shape[1])
-        return Trunk(name, f"alexnet-{model.variant}-{_digest_params(model)}", source, apply, dim)
+        return Trunk(name, f"alexnet-{model.variant}-gray-{_digest_params(model)}", source, apply, dim)
     raise ValueError(f"unknown trunk {name!r}; choose one of {', '.join(TRUNKS)}")
 
 
@@ -181,9 +181,12 @@ def _dataset_digest(ds: store.Dataset) -> str:
 
 
 def cached_features(
-    ds: store.Dataset, trunk: Trunk, *, flip: bool = False, batch_size: int = 32, progress: bool = True
+    ds: store.Dataset, trunk: Trunk, *, flip: bool = False, batch_size: int = 16, progress: bool = True
 ) -> np.ndarray:
-    """The trunk's features of every image of ``ds`` (N, D) float32, from the cache or computed once and cached."""
+    """The trunk's features of every image of ``ds`` (N, D) float32, from the cache or computed once and cached.
+
+    Batches of 16 ran fastest on a 2-core CPU (EfficientNet-Lite0 96 images/s against 79 at 32, the feature maps
+    stay in cache; ``bench/bench_train.py --trunk-only``); the next batch is read while the last one computes."""
     from jaxpose._cache import cache_dir, save_npy_atomic
 
     path = cache_dir("features") / f"{_dataset_digest(ds)}-{trunk.identity}-{'flip' if flip else 'noflip'}.npy"
@@ -201,6 +204,14 @@ def cached_features(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(ds), unit="img", desc=f"{trunk.name} features")
+    pending = None  # (ids, device array): JAX dispatches asynchronously, so reading overlaps computing
+
+    def collect():
+        b, y = pending
+        out[b] = np.asarray(y)[: len(b)]
+        if bar is not None:
+            bar.update(len(b))
+
     for s in range(0, len(ds), batch_size):
         b = ids[s : s + batch_size]
         images = ds.images(b)
@@ -209,9 +220,12 @@ def cached_features(
         pad = batch_size - len(b)
         if pad:
             images = np.concatenate([images, np.zeros((pad, *images.shape[1:]), np.uint8)])
-        out[b] = np.asarray(trunk.apply(images))[: len(b)]
-        if bar is not None:
-            bar.update(len(b))
+        y = trunk.apply(images)
+        if pending is not None:
+            collect()
+        pending = (b, y)
+    if pending is not None:
+        collect()
     if bar is not None:
         bar.close()
     save_npy_atomic(path, out)
@@ -246,7 +260,7 @@ class Head(nnx.Module):
 
 
 class EndToEnd(nnx.Module):
-    """AlexNet's convolutional trunk and a :class:`Head`, trained together from preprocessed images."""
+    """AlexNet's convolutional trunk and a :class:`Head`, trained together from gray images."""
 
     def __init__(self, num_classes: int, hidden, dropout, *, rngs: nnx.Rngs):
         from jaxpose.alexnet import AlexNet
@@ -255,9 +269,7 @@ class EndToEnd(nnx.Module):
         self.head = Head(9216, hidden, num_classes, dropout, rngs=rngs)
 
     def __call__(self, images, key=None, return_hidden=False):
-        from jaxpose.alexnet import preprocess
-
-        f = self.trunk.features(preprocess(images))
+        f = self.trunk.features_gray(images)
         return self.head(jnp.transpose(f, (0, 3, 1, 2)).reshape(f.shape[0], -1), key, return_hidden)
 
 

@@ -188,3 +188,25 @@ def test_trunk_only_import_into_a_head_of_another_size(images):
     with torch.no_grad():
         want = ref.features(torch.from_numpy(np.ascontiguousarray(images.transpose(0, 3, 1, 2)))).numpy()
     assert_close(np.asarray(model.features(jnp.asarray(images))), want.transpose(0, 2, 3, 1))
+
+
+@pytest.mark.parametrize("variant,convention", [("torchvision", "torchvision"), ("original", "caffe")])
+def test_gray_path_matches_torch_on_replicated_normalised_channels(variant, convention):
+    """features_gray folds the channel replication and normalisation into conv1: the reference replicates a gray
+    image to three channels, normalises each with the convention's mean and std, and runs torch's features."""
+    ref = torch_alexnet(variant)
+    model = flax_model(variant)
+    params = (
+        alexnet.torchvision_to_params(ref.state_dict())
+        if variant == "torchvision"
+        else alexnet.bvlc_to_params(to_bvlc_dict(ref))
+    )
+    alexnet.set_weights(model, params)
+    gray = np.random.default_rng(3).integers(0, 256, (3, 227, 227), dtype=np.uint8)
+    mean, std = alexnet.NORMALISATION[convention]
+    x = (np.repeat(gray[:, None] / 255.0, 3, axis=1) - mean[:, None, None]) / std[:, None, None]
+    with torch.no_grad():
+        want = ref.features(torch.from_numpy(x.astype(np.float32))).numpy().transpose(0, 2, 3, 1)
+    assert_close(np.asarray(model.features_gray(gray, convention)), want)
+    # float input in [0, 1] gives the same as uint8
+    assert_close(np.asarray(model.features_gray(gray / 255.0, convention)), want)
