@@ -365,7 +365,7 @@ def render_report(res: dict) -> str:
             fig = f"imitation_{kind}_confidence.png"
             if fig in res["figures"]:
                 L.append(f"![net8 {kind}-confidence solutions]({fig})\n")
-            else:
+            elif "imitation-25" in t2.get("net8", {}):
                 L.append(f"net8 gave no {kind}-confidence solution on imitation-25.\n")
     if res.get("skipped"):
         L.append(f"**Not run in this report:** {', '.join(res['skipped'])}.\n")

@@ -72,3 +72,16 @@ def test_report_numbers_are_the_json_numbers(tiny):
     assert _num(hc[-1]) == pytest.approx(100 * j["confidence"]["high_fraction"], abs=0.05)
     assert imitation["paper net8"][1] == "30.75"
     assert np.isfinite(res["steps_seconds"]["datasets"])
+
+
+def test_a_subset_of_nets_says_what_did_not_run(tiny):
+    """--nets net7 into the same folder: the trained run is reused, the report names the nets left out and
+    says nothing of net8's imitation montages."""
+    res = reproduce("tiny", tiny, nets=("net7",), progress=False)
+    report = (tiny / "report.md").read_text()
+    assert set(res["runs"]) == {"net7"} and res["skipped"] == [n for n in NETS if n != "net7"]
+    assert "**Not run in this report:** net1, net2" in report
+    assert "net7 argmax" in report and "net8 gave no" not in report and "## Type 1" not in report
+    assert "--nets net7" in res["commands"][0]
+    with pytest.raises(ValueError, match="unknown network"):
+        reproduce("tiny", tiny, nets=("net9",), progress=False)
