@@ -40,6 +40,21 @@ def _count_at_scale(recipe: str, paper_count: int | None, ds: store.Dataset) -> 
     return max(1, min(n_train, int(round(paper_count / PAPER_TRAIN[recipe] * n_train))))
 
 
+def _train_net(net, trunk: str, trunk_weights, sc: Scale, ds: dict, run_dir: Path, progress: bool):
+    """Train ``net`` at scale ``sc`` on ``trunk`` into ``run_dir`` (resuming it): ``(sources, summary)``."""
+    sources = [(ds[r], _count_at_scale(r, c, ds[r])) for r, c in net.train]
+    config = train.TrainConfig(
+        level=net.level,
+        trunk=trunk,
+        trunk_weights=trunk_weights,
+        epochs=sc.epochs,
+        batch_size=sc.batch_size,
+        hidden=sc.hidden,
+        flip=net.flip,
+    )
+    return sources, train.train(sources, [(ds[net.train[0][0]], None)], config, run_dir, progress=progress)
+
+
 def _versions() -> dict:
     import flax
     import jax
@@ -115,17 +130,7 @@ def reproduce(
     for name in nets:
         net = NETS[name]
         t0 = time.perf_counter()
-        sources = [(ds[r], _count_at_scale(r, c, ds[r])) for r, c in net.train]
-        config = train.TrainConfig(
-            level=net.level,
-            trunk=trunk,
-            trunk_weights=trunk_weights,
-            epochs=sc.epochs,
-            batch_size=sc.batch_size,
-            hidden=sc.hidden,
-            flip=net.flip,
-        )
-        summary = train.train(sources, [(ds[net.train[0][0]], None)], config, out / "runs" / name, progress=progress)
+        sources, summary = _train_net(net, trunk, trunk_weights, sc, ds, out / "runs" / name, progress)
         runs[name] = summary
         steps[f"train {name}"] = time.perf_counter() - t0
         counts = " ".join(str(c if c is not None else len(d.split_ids("train"))) for d, c in sources)
@@ -178,14 +183,7 @@ def reproduce(
         for other in sc.compare_trunks:
             if other == trunk:
                 continue
-            net = NETS["net6"]
-            sources = [(ds[r], _count_at_scale(r, c, ds[r])) for r, c in net.train]
-            config = train.TrainConfig(
-                level="18", trunk=other, epochs=sc.epochs, batch_size=sc.batch_size, hidden=sc.hidden
-            )
-            summ = train.train(
-                sources, [(ds["clean-18"], None)], config, out / "runs" / f"net6-{other}", progress=progress
-            )
+            _, summ = _train_net(NETS["net6"], other, None, sc, ds, out / "runs" / f"net6-{other}", progress)
             probs, ids = train.predict(out / "runs" / f"net6-{other}", ds["clean-18"], "test")
             acc = metrics.accuracy(ds["clean-18"].labels("18")[ids], probs.argmax(1))
             results["trunks"][other] = {"accuracy": acc, "weights": summ["trunk"]["weights"]}
