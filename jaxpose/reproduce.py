@@ -90,9 +90,9 @@ def reproduce(
     progress: bool = True,
 ) -> dict:
     """Run the experiments at ``scale`` (tiny / small / paper) into ``out``; returns the results dictionary."""
-    sc = SCALES[scale] if isinstance(scale, str) else scale
     if isinstance(scale, str) and scale not in SCALES:
         raise ValueError(f"unknown scale {scale!r}; choose one of {', '.join(SCALES)}")
+    sc = SCALES[scale] if isinstance(scale, str) else scale
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     trunk = trunk or sc.trunk
