@@ -3,7 +3,8 @@
     .venv/bin/python bench/bench_train.py [--scale 0.1] [--epochs 20]
 
 Same machine, same run, same images, same random torchvision-layout AlexNet trunk (no ImageNet weights here):
-1. trunk feature extraction, images/s: jaxpose (both AlexNet variants, EfficientNet-Lite0) and PyTorch;
+1. trunk feature extraction, images/s: jaxpose (both AlexNet variants, EfficientNet-Lite0; each also under XLA's
+   default convolutions) and PyTorch (NCHW and channels_last);
 2. head training, samples/s: 9216 -> 1024 -> 18 with dropout, AdamW, batch 64, on precomputed features;
 3. a complete net6-style run on clean-18 at ``--scale`` (train on its train split, select on val, evaluate on
    test): jaxpose computes the frozen trunk once and trains the head on the cache; the PyTorch loop recomputes
@@ -121,11 +122,17 @@ def main() -> None:
 
     best = {}
     for name in ("alexnet-torchvision", "alexnet", "efficientnet"):
-        tr = train.make_trunk(name)
-        for b in BATCHES:
-            r = rate(batched(lambda x, tr=tr: np.asarray(tr.apply(x)), b), len(images))
-            best[name] = max(best.get(name, 0), r)
-            print(f"| jaxpose {name} | {b} | {r:.0f} |")
+        # jaxpose's trunks compile with Eigen's convolutions (jaxpose._compile.conv_jit); "XLA default" is the
+        # same trunk under XLA:CPU's default (YNNPACK) convolutions, JAXPOSE_CPU_CONV=xla.
+        for conv in ("eigen", "xla"):
+            os.environ["JAXPOSE_CPU_CONV"] = conv
+            tr = train.make_trunk(name)
+            label = name if conv == "eigen" else f"{name}, XLA default convolutions"
+            for b in BATCHES:
+                r = rate(batched(lambda x, tr=tr: np.asarray(tr.apply(x)), b), len(images))
+                best[label] = max(best.get(label, 0), r)
+                print(f"| jaxpose {label} | {b} | {r:.0f} |")
+        os.environ.pop("JAXPOSE_CPU_CONV")
     tt = torch_alexnet_trunk()
     r_torch = {}
     for layout in ("NCHW", "channels_last"):
@@ -141,11 +148,12 @@ def main() -> None:
                 r = rate(batched(lambda x, prep=prep: tt(prep(x)).numpy(), b), len(images))
             r_torch[layout] = max(r_torch.get(layout, 0), r)
             print(f"| PyTorch torchvision-layout AlexNet, {layout} | {b} | {r:.0f} |")
-    ours = best["alexnet-torchvision"]
+    ours, xla = best["alexnet-torchvision"], best["alexnet-torchvision, XLA default convolutions"]
     print(
         f"\nbest batch each: jaxpose alexnet-torchvision {ours:.0f} images/s; PyTorch NCHW (the usual loop) "
         f"{r_torch['NCHW']:.0f}: {ours / r_torch['NCHW']:.2f}x; PyTorch channels_last {r_torch['channels_last']:.0f}: "
-        f"{ours / r_torch['channels_last']:.2f}x"
+        f"{ours / r_torch['channels_last']:.2f}x; the same trunk under XLA's default convolutions {xla:.0f}: "
+        f"{ours / xla:.2f}x"
     )
     if args.trunk_only:
         return

@@ -6,6 +6,7 @@ import pytest
 from flax import nnx
 
 from jaxpose import alexnet
+from jaxpose._compile import conv_jit
 
 torch = pytest.importorskip("torch", reason="the reference forward pass needs PyTorch (pip install torch==2.13.0)")
 nn = torch.nn
@@ -210,3 +211,7 @@ def test_gray_path_matches_torch_on_replicated_normalised_channels(variant, conv
     assert_close(np.asarray(model.features_gray(gray, convention)), want)
     # float input in [0, 1] gives the same as uint8
     assert_close(np.asarray(model.features_gray(gray / 255.0, convention)), want)
+    # compiled as the frozen trunk compiles it (XLA:CPU's Eigen convolutions instead of YNNPACK's)
+    graphdef, state = nnx.split(model)
+    trunk = conv_jit(lambda s, g: nnx.merge(graphdef, s).features_gray(g, convention))
+    assert_close(np.asarray(trunk(state, gray)), want)

@@ -10,6 +10,7 @@ import pytest
 from flax import nnx
 
 from jaxpose import efficientnet as E
+from jaxpose._compile import conv_jit
 from jaxpose._pth import PthError, load_pth
 from jaxpose.alexnet import WeightsError
 
@@ -68,12 +69,14 @@ def _torch_forward(sd, x):
     return f.linear(y.mean(dim=(2, 3)), sd["_fc.weight"], sd["_fc.bias"])
 
 
-def test_forward_pass_equals_a_pytorch_reference():
+@pytest.mark.parametrize("jit", [jax.jit, conv_jit], ids=["xla-default", "conv_jit"])
+def test_forward_pass_equals_a_pytorch_reference(jit):
+    """Under XLA's default convolutions and under conv_jit's (the frozen trunk's) alike."""
     sd = _random_state_dict()
     model = E.load_weights(E.EfficientNetLite0(rngs=nnx.Rngs(1)), {k: v.numpy() for k, v in sd.items()})
     x = np.random.default_rng(0).normal(size=(2, 99, 99, 3)).astype(np.float32)  # odd size: padding and strides
     graphdef, state = nnx.split(model)
-    ours = np.asarray(jax.jit(lambda s, x: nnx.merge(graphdef, s)(x))(state, jnp.asarray(x)))
+    ours = np.asarray(jit(lambda s, x: nnx.merge(graphdef, s)(x))(state, jnp.asarray(x)))
     with torch.no_grad():
         ref = _torch_forward(sd, torch.from_numpy(x).permute(0, 3, 1, 2)).numpy()
     np.testing.assert_allclose(ours, ref, rtol=1e-4, atol=1e-4 * np.abs(ref).max())

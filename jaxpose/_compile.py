@@ -1,0 +1,51 @@
+"""``conv_jit``: ``jax.jit`` for convolution-heavy functions, with XLA:CPU's Eigen convolutions.
+
+XLA:CPU hands convolutions to YNNPACK by default. On this project's 2-core x86 machine Eigen's convolutions are
+about 1.5x faster for the trunks jaxpose runs: conv2 of AlexNet (5 x 5, 64 -> 192, 27 x 27, batch 16) 23 ms
+against 37 ms, the torchvision AlexNet trunk 222 against 148 images/s, EfficientNet-Lite0 135 against 83
+(``bench/bench_train.py --trunk-only`` prints both). Dots stay with YNNPACK, which is faster for the heads.
+
+The option is set per function (``compiler_options``), never through the process-wide ``XLA_FLAGS``, so other
+JAX code in the same process keeps XLA's defaults. It applies only on the CPU backend, only where this jaxlib
+knows the option, and ``JAXPOSE_CPU_CONV=xla`` turns it off (XLA's default convolutions)."""
+
+from __future__ import annotations
+
+import functools
+import os
+
+import jax
+import numpy as np
+
+__all__ = ["conv_jit", "conv_options"]
+
+# Library fusions YNNPACK keeps: dots only, so convolutions fall back to XLA's Eigen convolution thunk.
+_EIGEN_CONV = {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_DOT"}
+
+
+@functools.cache
+def _supported(backend: str) -> bool:
+    if backend != "cpu":
+        return False
+    try:
+        jax.jit(lambda x: x + 1, compiler_options=_EIGEN_CONV).lower(np.float32(0)).compile()
+    except Exception:  # an older or newer jaxlib without the option: keep XLA's default
+        return False
+    return True
+
+
+def conv_options() -> dict[str, str] | None:
+    """The compiler options :func:`conv_jit` uses here, or None where XLA's defaults stay."""
+    choice = os.environ.get("JAXPOSE_CPU_CONV", "eigen")
+    if choice not in ("eigen", "xla"):
+        raise ValueError(f"JAXPOSE_CPU_CONV must be 'eigen' (the default) or 'xla', got {choice!r}")
+    if choice == "xla" or not _supported(jax.default_backend()):
+        return None
+    return dict(_EIGEN_CONV)
+
+
+def conv_jit(fn=None, **jit_kwargs):
+    """``jax.jit(fn, **jit_kwargs)`` with :func:`conv_options`; usable as ``@conv_jit`` or ``conv_jit(fn, ...)``."""
+    if fn is None:
+        return functools.partial(conv_jit, **jit_kwargs)
+    return jax.jit(fn, compiler_options=conv_options(), **jit_kwargs)
