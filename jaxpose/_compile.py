@@ -1,9 +1,9 @@
 """``conv_jit``: ``jax.jit`` for convolution-heavy functions, with XLA:CPU's Eigen convolutions.
 
 XLA:CPU hands convolutions to YNNPACK by default. On this project's 2-core x86 machine Eigen's convolutions are
-about 1.5x faster for the trunks jaxpose runs: conv2 of AlexNet (5 x 5, 64 -> 192, 27 x 27, batch 16) 23 ms
-against 37 ms, the torchvision AlexNet trunk 222 against 148 images/s, EfficientNet-Lite0 135 against 83
-(``bench/bench_train.py --trunk-only`` prints both). Dots stay with YNNPACK, which is faster for the heads.
+faster for the trunks jaxpose runs: the torchvision-layout AlexNet trunk 201-211 against 132-143 images/s,
+EfficientNet-Lite0 110-129 against 70-76, the paper's AlexNet 114-116 against 98-104 (three runs of
+``bench/bench_train.py --trunk-only``, which prints both). Dots stay with YNNPACK, which is faster for the heads.
 
 The option is set per function (``compiler_options``), never through the process-wide ``XLA_FLAGS``, so other
 JAX code in the same process keeps XLA's defaults. It applies only on the CPU backend, only where this jaxlib

@@ -88,7 +88,8 @@ def _max_pool(x):
 def _conv(conv: nnx.Conv, x: jax.Array) -> jax.Array:
     """A stride-1 conv layer; a grouped one as one convolution per group, concatenated (the same sums: under
     XLA:CPU's default YNNPACK convolutions ``feature_group_count`` ran several times slower than the separate
-    convolutions; under :func:`jaxpose._compile.conv_jit`'s Eigen ones the split is 0-8 % faster)."""
+    convolutions; under :func:`jaxpose._compile.conv_jit`'s Eigen ones the split is a little faster:
+    ``bench/bench_trunk_layers.py``)."""
     g = conv.feature_group_count
     if g == 1:
         return conv(x)
