@@ -30,11 +30,13 @@ lint: $(VENV)/.installed
 test: lint $(VENV)/.torch
 	$(PY) -m pytest -q
 
-bench: $(VENV)/.installed
+bench: $(VENV)/.installed $(VENV)/.torch
 	$(PY) -m pip install --quiet pyrender
 	$(PY) bench/bench_assign.py
 	$(PY) bench/bench_thomson.py
 	PYOPENGL_PLATFORM=egl $(PY) bench/bench_render.py
+	$(PY) bench/bench_train.py
+	$(PY) bench/bench_trunk_layers.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
