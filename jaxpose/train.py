@@ -182,38 +182,94 @@ def _dataset_digest(ds: store.Dataset) -> str:
 
 
 def cached_features(
-    ds: store.Dataset, trunk: Trunk, *, flip: bool = False, batch_size: int = 16, progress: bool = True
+    ds: store.Dataset,
+    trunk: Trunk,
+    *,
+    flip: bool = False,
+    batch_size: int = 16,
+    progress: bool = True,
+    save_every: int = 64,
 ) -> np.ndarray:
     """The trunk's features of every image of ``ds`` (N, D) float32, from the cache or computed once and cached.
 
-    Batches of 16 ran fastest on a 2-core CPU (EfficientNet-Lite0 96 images/s against 79 at 32, the feature maps
-    stay in cache; ``bench/bench_train.py --trunk-only``); the next batch is read while the last one computes."""
-    from jaxpose._cache import cache_dir, save_npy_atomic
+    Batches of 16 run as fast as any on a 2-core CPU (EfficientNet-Lite0 108-129 images/s against 110-116 at 32
+    and 105-125 at 64, three runs of ``bench/bench_train.py --trunk-only``; 96 against 79 at 32 under XLA's
+    default convolutions); the next batch is read while the last one computes.
+
+    Resumable: rows go into ``<key>.partial.npy`` as they come, and every ``save_every`` batches the count of
+    rows on disk is recorded in ``<key>.partial.json`` (after a flush). An interrupted extraction (Ctrl-C,
+    ``kill -9``, a full disk) restarts from the last recorded row; the cache file itself only appears, by a
+    rename, once every row is there."""
+    import fcntl
+
+    from jaxpose._cache import cache_dir
 
     path = cache_dir("features") / f"{_dataset_digest(ds)}-{trunk.identity}-{'flip' if flip else 'noflip'}.npy"
+    shape = (len(ds), trunk.dim)
+    cached = _load_features(path, shape)
+    if cached is not None:
+        return cached
+    # one extraction per cache entry at a time: a second process waits here, then finds the finished file
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        cached = _load_features(path, shape)
+        if cached is not None:
+            return cached
+        _extract(ds, trunk, path, shape, flip, batch_size, progress, save_every)
+    return np.load(path, mmap_mode="r")
+
+
+def _load_features(path: Path, shape) -> np.ndarray | None:
     if path.exists():
         try:
             arr = np.load(path, mmap_mode="r")
-            if arr.shape == (len(ds), trunk.dim):
+            if arr.shape == shape:
                 return arr
         except (ValueError, OSError):
             pass  # a damaged cache entry is recomputed
-    out = np.empty((len(ds), trunk.dim), np.float32)
-    ids = np.arange(len(ds))
+    return None
+
+
+def _extract(ds, trunk, path: Path, shape, flip, batch_size, progress, save_every) -> None:
+    """Fill ``path`` through ``<key>.partial.npy``, resuming from the row count ``<key>.partial.json`` holds."""
+    import os
+
+    part, mark = path.with_suffix(".partial.npy"), path.with_suffix(".partial.json")
+    out, done = None, 0
+    try:
+        rec = json.loads(mark.read_text())
+        out = np.lib.format.open_memmap(part, mode="r+")
+        if tuple(rec["shape"]) == shape and out.shape == shape and out.dtype == np.float32:
+            done = min(int(rec["done"]), shape[0])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass  # no partial extraction, or one that cannot be trusted: start over
+    if done == 0:
+        out = None  # close a partial file that does not fit before it is recreated
+        out = np.lib.format.open_memmap(part, mode="w+", dtype=np.float32, shape=shape)
+
+    def record(n):
+        out.flush()
+        tmp = mark.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"done": n, "shape": list(shape)}))
+        os.replace(tmp, mark)
+
+    ids = np.arange(shape[0])
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(ds), unit="img", desc=f"{trunk.name} features")
-    pending = None  # (ids, device array): JAX dispatches asynchronously, so reading overlaps computing
+        bar = tqdm(total=shape[0], initial=done, unit="img", desc=f"{trunk.name} features")
+    pending, stored = None, done  # pending (ids, device array): JAX runs it while the next batch is read
 
     def collect():
+        nonlocal stored
         b, y = pending
         out[b] = np.asarray(y)[: len(b)]
+        stored = int(b[-1]) + 1
         if bar is not None:
             bar.update(len(b))
 
-    for s in range(0, len(ds), batch_size):
+    for k, s in enumerate(range(done, shape[0], batch_size)):
         b = ids[s : s + batch_size]
         images = ds.images(b)
         if flip:
@@ -224,13 +280,17 @@ def cached_features(
         y = trunk.apply(images)
         if pending is not None:
             collect()
+            if k % save_every == 0:
+                record(stored)
         pending = (b, y)
     if pending is not None:
         collect()
     if bar is not None:
         bar.close()
-    save_npy_atomic(path, out)
-    return out
+    out.flush()
+    out = None  # unmap before the rename
+    os.replace(part, path)
+    mark.unlink(missing_ok=True)
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -6,11 +6,13 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from jaxpose import datasets, store, train
+from jaxpose._cache import cache_dir
 from jaxpose.cli import main
 
 
@@ -46,6 +48,42 @@ def test_feature_cache_is_computed_once(tiny):
     assert not np.array_equal(flipped, a)  # flip is part of the key
     # features of the images themselves, in dataset order
     np.testing.assert_allclose(np.asarray(trunk.apply(tiny.images(np.arange(4)))), a[:4], rtol=1e-6)
+
+
+def _counting_trunk(identity, stop_after=None):
+    """The pixels trunk under another cache key, counting its batches; it raises KeyboardInterrupt (Ctrl-C) on
+    batch ``stop_after + 1``."""
+    real = train.make_trunk("pixels")
+    calls = []
+
+    def apply(images):
+        if stop_after is not None and len(calls) == stop_after:
+            raise KeyboardInterrupt
+        calls.append(len(images))
+        return real.apply(images)
+
+    return train.Trunk("pixels", identity, real.weights_source, apply, real.dim), calls, real
+
+
+def test_interrupted_feature_extraction_resumes_where_it_stopped(tiny, tmp_path):
+    ident = f"pixels32-resume-{tmp_path.name}"
+    n_batches = -(-len(tiny) // 4)
+    assert n_batches >= 8
+    trunk, calls, real = _counting_trunk(ident, stop_after=7)
+    with pytest.raises(KeyboardInterrupt):
+        train.cached_features(tiny, trunk, batch_size=4, progress=False, save_every=2)
+    trunk, calls, _ = _counting_trunk(ident)
+    got = train.cached_features(tiny, trunk, batch_size=4, progress=False, save_every=2)
+    # batches 0-5 were recorded as done (the record after batch 6 was pending), so 6 .. end are computed again
+    assert len(calls) == n_batches - 6
+    want = np.concatenate([np.asarray(real.apply(tiny.images(np.arange(s, min(s + 4, len(tiny)))))) for s in
+                           range(0, len(tiny), 4)])  # fmt: skip
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    # the partial file and its record are gone; the cache entry (and its lock file) remain
+    name = Path(got.filename).name
+    assert sorted(p.name for p in cache_dir("features").glob(f"*{ident}*")) == [name[:-4] + ".lock", name]
+    assert isinstance(train.cached_features(tiny, trunk, batch_size=4, progress=False), np.memmap)
+    assert len(calls) == n_batches - 6  # read back, not computed
 
 
 def test_training_learns_and_keeps_the_best_checkpoint(tiny, tmp_path):
