@@ -169,7 +169,7 @@ def _train(args: argparse.Namespace) -> int:
                 f"--net {args.net} trains on {len(net.train)} dataset(s) ({recipes}), got {len(args.datasets)}"
             )
         level, flip = net.level, net.flip or flip
-        max_train = max_train or [c if c is not None else 10**9 for _, c in net.train]
+        max_train = max_train or [c for _, c in net.train]
     config = train.TrainConfig(
         level=level,
         trunk=args.trunk,
@@ -188,7 +188,8 @@ def _train(args: argparse.Namespace) -> int:
     counts = max_train or [None] * len(datasets)
     if len(counts) != len(datasets):
         raise ValueError(f"--max-train needs one count per dataset ({len(datasets)}), got {len(counts)}")
-    summary = train.train(list(zip(datasets, counts, strict=True)), [(d, None) for d in datasets], config, args.out)
+    val = [store.Dataset(d) for d in args.val] if args.val else datasets
+    summary = train.train(list(zip(datasets, counts, strict=True)), [(d, None) for d in val], config, args.out)
     print(json.dumps({k: summary[k] for k in ("best_epoch", "best_val_accuracy", "train_images", "trunk")}))
     return 0
 
@@ -233,6 +234,19 @@ def _reproduce(args: argparse.Namespace) -> int:
                 f" (top-5 mean {r['top5']['E_R_deg']['mean']:.2f} deg), paper {paper}"
             )
     return 0
+
+
+def _count(text: str) -> int | None:
+    """A --max-train value: a non-negative count, or ``all`` (None: the whole train split)."""
+    if text == "all":
+        return None
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a count or 'all', got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected a count >= 0 or 'all', got {n}")
+    return n
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -312,7 +326,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--weight-decay", type=float, default=1e-4)
     t.add_argument("--flip", action="store_true", help="horizontal-flip augmentation")
-    t.add_argument("--max-train", type=int, nargs="*", help="at most this many training images per dataset")
+    t.add_argument(
+        "--max-train", type=_count, nargs="*", help="at most this many training images per dataset ('all': no limit)"
+    )
+    t.add_argument("--val", nargs="+", help="datasets whose val splits select the model (default: the training ones)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() first (multi-host)")
     t.set_defaults(func=_train)

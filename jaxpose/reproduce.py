@@ -55,6 +55,21 @@ def _train_net(net, trunk: str, trunk_weights, sc: Scale, ds: dict, run_dir: Pat
     return sources, train.train(sources, [(ds[net.train[0][0]], None)], config, run_dir, progress=progress)
 
 
+def _train_command(net, trunk: str, trunk_weights, sc: Scale, sources, run_dir: Path) -> str:
+    """The ``jaxpose train`` line that :func:`_train_net` runs."""
+    counts = " ".join("all" if c is None else str(c) for _, c in sources)
+    return (
+        f"jaxpose train {' '.join(str(d.path) for d, _ in sources)} --level {net.level} --trunk {trunk} "
+        + (f"--trunk-weights {trunk_weights} " if trunk_weights else "")
+        + f"--epochs {sc.epochs} --batch-size {sc.batch_size} --hidden {' '.join(map(str, sc.hidden))} "
+        f"--max-train {counts}"
+        + (" --flip" if net.flip else "")
+        # the model is selected on the first training set's val split (net5: clean, not gaussian-1)
+        + (f" --val {sources[0][0].path}" if len(sources) > 1 else "")
+        + f" --out {run_dir}"
+    )
+
+
 def _versions() -> dict:
     import flax
     import jax
@@ -105,6 +120,7 @@ def reproduce(
     commands = [
         f"jaxpose reproduce --scale {sc.name} --out {out}"
         + (f" --trunk {trunk}" if trunk != sc.trunk else "")
+        + (f" --trunk-weights {trunk_weights}" if trunk_weights else "")
         + (f" --nets {' '.join(nets)}" if chosen else "")
     ]
 
@@ -133,12 +149,7 @@ def reproduce(
         sources, summary = _train_net(net, trunk, trunk_weights, sc, ds, out / "runs" / name, progress)
         runs[name] = summary
         steps[f"train {name}"] = time.perf_counter() - t0
-        counts = " ".join(str(c if c is not None else len(d.split_ids("train"))) for d, c in sources)
-        commands.append(
-            f"jaxpose train {' '.join(str(d.path) for d, _ in sources)} --level {net.level} --trunk {trunk} "
-            f"--epochs {sc.epochs} --batch-size {sc.batch_size} --hidden {' '.join(map(str, sc.hidden))} "
-            f"--max-train {counts}" + (" --flip" if net.flip else "") + f" --out {out / 'runs' / name}"
-        )
+        commands.append(_train_command(net, trunk, trunk_weights, sc, sources, out / "runs" / name))
 
     # 3. evaluation
     t0 = time.perf_counter()
@@ -183,8 +194,11 @@ def reproduce(
         for other in sc.compare_trunks:
             if other == trunk:
                 continue
-            _, summ = _train_net(NETS["net6"], other, None, sc, ds, out / "runs" / f"net6-{other}", progress)
-            probs, ids = train.predict(out / "runs" / f"net6-{other}", ds["clean-18"], "test")
+            run_dir = out / "runs" / f"net6-{other}"
+            sources, summ = _train_net(NETS["net6"], other, None, sc, ds, run_dir, progress)
+            commands.append(_train_command(NETS["net6"], other, None, sc, sources, run_dir))
+            commands.append(f"jaxpose eval {run_dir} {ds['clean-18'].path} --split test")
+            probs, ids = train.predict(run_dir, ds["clean-18"], "test")
             acc = metrics.accuracy(ds["clean-18"].labels("18")[ids], probs.argmax(1))
             results["trunks"][other] = {"accuracy": acc, "weights": summ["trunk"]["weights"]}
     steps["trunk comparison"] = time.perf_counter() - t0

@@ -1,5 +1,7 @@
 import json
 
+import pytest
+
 from jaxpose.cli import main
 
 
@@ -36,3 +38,10 @@ def test_montage_refuses_bad_values(tmp_path, capsys):
     assert "--ranges must be positive" in capsys.readouterr().err
     assert main(["montage", "--out", str(tmp_path / "x.png"), "--model", str(tmp_path / "none.obj")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_train_refuses_a_bad_max_train(tmp_path, capsys):
+    for bad, message in (("lots", "expected a count or 'all', got 'lots'"), ("-5", "expected a count >= 0")):
+        with pytest.raises(SystemExit) as e:
+            main(["train", str(tmp_path), "--out", str(tmp_path / "run"), "--max-train", bad])
+        assert e.value.code == 2 and message in capsys.readouterr().err

@@ -1,10 +1,13 @@
 """reproduce --scale tiny end to end: every table and figure of the report exists and shows the JSON's numbers."""
 
 import json
+import shlex
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from jaxpose.cli import main
 from jaxpose.experiments import NETS, TYPE1_TESTS
 from jaxpose.reproduce import reproduce
 
@@ -72,6 +75,19 @@ def test_report_numbers_are_the_json_numbers(tiny):
     assert _num(hc[-1]) == pytest.approx(100 * j["confidence"]["high_fraction"], abs=0.05)
     assert imitation["paper net8"][1] == "30.75"
     assert np.isfinite(res["steps_seconds"]["datasets"])
+
+
+def test_each_train_command_of_the_report_finds_its_own_run(tiny, capsys):
+    """Rerun through the CLI, every ``jaxpose train`` line of the report names the same config and data as the run
+    in its --out folder (train refuses a folder holding another run), so it resumes there: no epoch is left."""
+    res = json.loads((tiny / "results.json").read_text())
+    lines = [c for c in res["commands"] if c.startswith("jaxpose train ")]
+    assert sorted(ln.rsplit("--out ", 1)[1] for ln in lines) == sorted(str(tiny / "runs" / n) for n in NETS)
+    for ln in lines:
+        assert main(shlex.split(ln)[1:]) == 0, ln
+        summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        name = Path(ln.rsplit("--out ", 1)[1]).name
+        assert summary["best_val_accuracy"] == pytest.approx(res["runs"][name]["best_val_accuracy"])
 
 
 def test_a_subset_of_nets_says_what_did_not_run(tiny):
