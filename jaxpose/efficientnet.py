@@ -181,9 +181,10 @@ def _targets(model: EfficientNetLite0) -> dict[str, tuple]:
 
 def _set(var, value, name, source):
     value = jnp.asarray(value, jnp.float32)
-    if tuple(var[...].shape) != tuple(value.shape):
-        raise WeightsError(f"{source}: {name} has shape {tuple(value.shape)}, the model needs {tuple(var[...].shape)}")
-    var[...] = value
+    need = tuple(var.get_value().shape)  # an array, or a ShapeDtypeStruct in a model from nnx.eval_shape
+    if need != tuple(value.shape):
+        raise WeightsError(f"{source}: {name} has shape {tuple(value.shape)}, the model needs {need}")
+    var.set_value(value)
 
 
 def load_weights(model: EfficientNetLite0, state_dict: dict[str, np.ndarray] | str | Path, *, head: bool = True):

@@ -9,9 +9,12 @@ above 2, and the availability of a subset is the fraction of images it keeps.
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 
 from jaxpose import so3
+
+_angle_between = jax.jit(so3.angle_between)  # one compiled call, not a compile per eager op
 
 __all__ = [
     "accuracy",
@@ -69,7 +72,7 @@ def classification_report(y_true, y_pred) -> dict[str, float]:
 
 def rotation_error_deg(q_true, q_est) -> np.ndarray:
     """The paper's E_R in degrees, per image; q and -q give the same error."""
-    return np.degrees(np.asarray(so3.angle_between(np.asarray(q_true), np.asarray(q_est))))
+    return np.degrees(np.asarray(_angle_between(np.asarray(q_true), np.asarray(q_est))))
 
 
 def translation_error_m(t_true, t_est) -> np.ndarray:

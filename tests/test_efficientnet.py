@@ -128,9 +128,11 @@ def test_pth_reader_refuses_code(tmp_path):
         load_pth(tmp_path / "junk.pth")
 
 
-def test_wrong_weights_are_named():
+@pytest.mark.parametrize("abstract", [False, True], ids=["initialised", "abstract (nnx.eval_shape)"])
+def test_wrong_weights_are_named(abstract):
+    """The same checks whether the model was initialised or is abstract, as the frozen trunk builds it."""
     sd = {k: v.numpy() for k, v in _random_state_dict().items()}
-    model = E.EfficientNetLite0(rngs=nnx.Rngs(0))
+    model = (nnx.eval_shape if abstract else lambda f: f())(lambda: E.EfficientNetLite0(rngs=nnx.Rngs(0)))
     bad = dict(sd)
     bad["_blocks.3._project_conv.weight"] = np.zeros((41, 144, 1, 1), np.float32)
     with pytest.raises(WeightsError, match=r"_blocks.3._project_conv.weight has shape \(1, 1, 144, 41\)"):
@@ -147,3 +149,19 @@ def test_wrong_weights_are_named():
         np.asarray(small.conv_head.kernel[...]), sd["_conv_head.weight"].transpose(2, 3, 1, 0)
     )
     assert small.fc.kernel[...].shape == (1280, 18)  # the 18-class head is left as initialised
+
+
+def test_the_frozen_trunk_equals_the_model_it_loads(tmp_path):
+    """make_trunk builds EfficientNet abstractly and fills it from the file: the same features as a model
+    initialised first and then loaded, and no tensor left abstract."""
+    from jaxpose import train
+
+    sd = _random_state_dict()
+    path = tmp_path / "effl0.pth"
+    torch.save(sd, path)
+    trunk = train.make_trunk("efficientnet", str(path), image_shape=(99, 99))
+    model = E.load_weights(E.EfficientNetLite0(rngs=nnx.Rngs(5)), {k: v.numpy() for k, v in sd.items()})
+    images = np.random.default_rng(2).integers(0, 256, (2, 99, 99), dtype=np.uint8)
+    want = E.trunk_features(model, E.preprocess(images), stage=5, grid=4)
+    np.testing.assert_allclose(np.asarray(trunk.apply(images)), np.asarray(want), rtol=1e-4, atol=1e-5)
+    assert trunk.weights_source == str(path)

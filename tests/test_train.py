@@ -230,3 +230,12 @@ def test_train_command_with_a_paper_net(tiny, tmp_path, capsys):
     assert json.loads((run / "run.json").read_text())["config"]["level"] == "18"
     assert main(["train", str(tiny.path), str(tiny.path), "--net", "net6", "--out", str(tmp_path / "x")]) == 2
     assert "--net net6 trains on 1 dataset(s) (clean-18), got 2" in capsys.readouterr().err
+
+
+def test_a_trunk_is_built_once_per_process(tmp_path, monkeypatch):
+    a, b = train.make_trunk("alexnet-torchvision"), train.make_trunk("alexnet-torchvision")
+    assert a is b  # training then evaluating a run builds (and compiles) the trunk once
+    assert train.make_trunk("alexnet-torchvision", seed=1).identity != a.identity
+    monkeypatch.setenv("JAXPOSE_CPU_CONV", "xla")  # another compilation: another trunk object, the same weights
+    c = train.make_trunk("alexnet-torchvision")
+    assert c is not a and c.identity == a.identity
