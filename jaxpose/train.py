@@ -477,14 +477,33 @@ def _ckpt_managers(out: Path):
 
     # Asynchronous: an epoch's save overlaps the next epoch; a save cut short by kill -9 is never finalised.
     opts = dict(create=True, enable_async_checkpointing=True)
+
+    def registry():
+        # The standard layout (OCDBT, zarr3) without zstd: trained float32 weights barely compress (39 of 44 MB)
+        # and compressing them every epoch took about half of a small run's training time.
+        handler = ocp.PyTreeCheckpointHandler(use_ocdbt=True, use_zarr3=True, use_compression=False)
+        reg = ocp.handlers.DefaultCheckpointHandlerRegistry()
+        reg.add(None, ocp.args.PyTreeSave, handler)
+        reg.add(None, ocp.args.PyTreeRestore, handler)
+        return reg
+
     last = ocp.CheckpointManager(
-        (out / "ckpt" / "last").absolute(), options=ocp.CheckpointManagerOptions(max_to_keep=1, **opts)
+        (out / "ckpt" / "last").absolute(),
+        options=ocp.CheckpointManagerOptions(max_to_keep=1, **opts),
+        handler_registry=registry(),
     )
     best = ocp.CheckpointManager(
         (out / "ckpt" / "best").absolute(),
         options=ocp.CheckpointManagerOptions(max_to_keep=1, best_fn=lambda m: m["score"], best_mode="max", **opts),
+        handler_registry=registry(),
     )
     return last, best
+
+
+def _restore_args(abstract):
+    import orbax.checkpoint as ocp
+
+    return ocp.args.PyTreeRestore(abstract, restore_args=ocp.checkpoint_utils.construct_restore_args(abstract))
 
 
 def train(
@@ -547,7 +566,7 @@ def train(
     metrics_path = out / "metrics.jsonl"
     if last.latest_step() is not None:
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, {"params": params, "opt_state": opt_state})
-        restored = last.restore(last.latest_step(), args=ocp.args.StandardRestore(abstract))
+        restored = last.restore(last.latest_step(), args=_restore_args(abstract))
         params, opt_state = restored["params"], restored["opt_state"]
         start_epoch = int(last.latest_step())
     # keep the metrics of the epochs the checkpoint holds, drop any written after it
@@ -611,10 +630,10 @@ def train(
             "examples_per_s": seen / dt,
         }
         state = {"params": params, "opt_state": opt_state}
-        last.save(epoch, args=ocp.args.StandardSave(state))
+        last.save(epoch, args=ocp.args.PyTreeSave(state))
         if _score(row) > best_score:  # model selection on the validation split
             best_score = _score(row)
-            best.save(epoch, args=ocp.args.StandardSave({"params": params}), metrics={"score": best_score})
+            best.save(epoch, args=ocp.args.PyTreeSave({"params": params}), metrics={"score": best_score})
         with open(metrics_path, "a") as f:
             f.write(json.dumps(row) + "\n")
         if bar is not None:
@@ -663,7 +682,7 @@ def load_run(out: str | Path, first: store.Dataset):
     if best.best_step() is None:
         raise TrainingError(f"{out}: no checkpoint yet (train it first)")
     try:
-        params = best.restore(best.best_step(), args=ocp.args.StandardRestore(abstract))["params"]
+        params = best.restore(best.best_step(), args=_restore_args(abstract))["params"]
     except (ValueError, KeyError) as e:
         raise TrainingError(
             f"{out / 'ckpt' / 'best'}: checkpoint does not fit a {num_classes}-label model on {first.path} ({e})"
