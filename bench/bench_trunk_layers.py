@@ -17,11 +17,11 @@ import os
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import torch
 
 from jaxpose._compile import conv_jit
+from jaxpose.alexnet import grouped_conv
 
 # (name, input side, in channels, out channels, kernel, padding) of the torchvision layout at 227 x 227
 LAYERS = [
@@ -44,26 +44,14 @@ def best_ms(fn, repeat=5, inner=5) -> float:
 
 
 def jax_conv(groups: int = 1, split: bool = False, pad: int = 1):
+    """``feature_group_count`` (XLA's grouped convolution), or jaxpose's one convolution per group."""
+    padding = [(pad, pad)] * 2
+    if split:
+        return lambda x, w: grouped_conv(x, w, groups, padding)
     dn = ("NHWC", "HWIO", "NHWC")
-
-    def f(x, w):
-        if not split:
-            return jax.lax.conv_general_dilated(x, w, (1, 1), [(pad, pad)] * 2, dimension_numbers=dn,
-                                                feature_group_count=groups)  # fmt: skip
-        c, o = x.shape[-1] // groups, w.shape[-1] // groups
-        parts = [
-            jax.lax.conv_general_dilated(
-                x[..., i * c : (i + 1) * c],
-                w[..., i * o : (i + 1) * o],
-                (1, 1),
-                [(pad, pad)] * 2,
-                dimension_numbers=dn,
-            )  # fmt: skip
-            for i in range(groups)
-        ]
-        return jnp.concatenate(parts, -1)
-
-    return f
+    return lambda x, w: jax.lax.conv_general_dilated(
+        x, w, (1, 1), padding, dimension_numbers=dn, feature_group_count=groups
+    )
 
 
 def main() -> None:

@@ -85,28 +85,32 @@ def _max_pool(x):
     return out
 
 
-def _conv(conv: nnx.Conv, x: jax.Array) -> jax.Array:
-    """A stride-1 conv layer; a grouped one as one convolution per group, concatenated (the same sums: under
-    XLA:CPU's default YNNPACK convolutions ``feature_group_count`` ran several times slower than the separate
-    convolutions; under :func:`jaxpose._compile.conv_jit`'s Eigen ones the split is a little faster:
-    ``bench/bench_trunk_layers.py``)."""
-    g = conv.feature_group_count
-    if g == 1:
-        return conv(x)
-    dtype = jnp.result_type(x, conv.kernel[...])  # promote as nnx.Conv does
-    x, k = x.astype(dtype), conv.kernel[...].astype(dtype)
-    c, o = x.shape[-1] // g, k.shape[-1] // g
+def grouped_conv(x: jax.Array, k: jax.Array, groups: int, padding) -> jax.Array:
+    """A stride-1 NHWC/HWIO convolution with ``groups`` groups, as one convolution per group, concatenated (the
+    same sums: under XLA:CPU's default YNNPACK convolutions ``feature_group_count`` ran several times slower than
+    the separate convolutions; under :func:`jaxpose._compile.conv_jit`'s Eigen ones the split is a little
+    faster: ``bench/bench_trunk_layers.py``)."""
+    c, o = x.shape[-1] // groups, k.shape[-1] // groups
     parts = [
         jax.lax.conv_general_dilated(
             x[..., i * c : (i + 1) * c],
             k[..., i * o : (i + 1) * o],
             (1, 1),
-            conv.padding,
+            padding,
             dimension_numbers=("NHWC", "HWIO", "NHWC"),
         )
-        for i in range(g)
+        for i in range(groups)
     ]
-    return jnp.concatenate(parts, axis=-1) + conv.bias[...]
+    return jnp.concatenate(parts, axis=-1)
+
+
+def _conv(conv: nnx.Conv, x: jax.Array) -> jax.Array:
+    """A stride-1 conv layer; a grouped one through :func:`grouped_conv`."""
+    g = conv.feature_group_count
+    if g == 1:
+        return conv(x)
+    dtype = jnp.result_type(x, conv.kernel[...])  # promote as nnx.Conv does
+    return grouped_conv(x.astype(dtype), conv.kernel[...].astype(dtype), g, conv.padding) + conv.bias[...]
 
 
 class AlexNet(nnx.Module):
