@@ -215,6 +215,10 @@ def reproduce(
     }
     results["commands"] = commands
     results["steps_seconds"] = steps
+    results["epoch_seconds"] = {}  # each run's own training time, also for runs reused from an earlier call
+    for run in sorted(p for p in (out / "runs").iterdir() if (p / "metrics.jsonl").exists()):
+        rows = [json.loads(ln) for ln in (run / "metrics.jsonl").read_text().splitlines()]
+        results["epoch_seconds"][run.name] = {"epochs": len(rows), "seconds": sum(r["seconds"] for r in rows)}
     results["versions"] = _versions()
     results["date"] = time.strftime("%Y-%m-%d")
     (out / "results.json").write_text(json.dumps(_strip(results), indent=1) + "\n")
@@ -408,5 +412,12 @@ def render_report(res: dict) -> str:
     L.append("## Time per step\n\n| step | seconds |\n|---|---|")
     for k, v in res["steps_seconds"].items():
         L.append(f"| {k} | {v:.1f} |")
+    if res.get("epoch_seconds"):
+        L.append(
+            "\nEach run's own epochs, from its `metrics.jsonl` (whenever they ran: a run reused from an earlier "
+            "`reproduce` costs almost nothing in the table above):\n\n| run | epochs | seconds |\n|---|---|---|"
+        )
+        for k, v in res["epoch_seconds"].items():
+            L.append(f"| {k} | {v['epochs']} | {v['seconds']:.1f} |")
     L.append("\n## Software\n\n" + ", ".join(f"{k} {v}" for k, v in res["versions"].items() if k != "devices") + "\n")
     return "\n".join(L) + "\n"

@@ -46,6 +46,11 @@ def test_report_files_exist(tiny):
     for name in NETS:
         assert (tiny / "runs" / name / "summary.json").exists()
     assert "jaxpose reproduce --scale tiny" in report and "Time per step" in report
+    rows = {r[0]: r for r in _table(report, "| run | epochs | seconds |")}
+    for name in NETS:  # each run's own training time, read from its metrics file
+        epochs = (tiny / "runs" / name / "metrics.jsonl").read_text().splitlines()
+        assert res["epoch_seconds"][name]["epochs"] == len(epochs) == int(rows[name][1])
+        assert float(rows[name][2]) == pytest.approx(sum(json.loads(e)["seconds"] for e in epochs), abs=0.05)
     assert "stand-in" in report and "not available on this machine" in report
 
 
