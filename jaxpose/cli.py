@@ -188,7 +188,8 @@ def _train(args: argparse.Namespace) -> int:
     counts = max_train or [None] * len(datasets)
     if len(counts) != len(datasets):
         raise ValueError(f"--max-train needs one count per dataset ({len(datasets)}), got {len(counts)}")
-    val = [store.Dataset(d) for d in args.val] if args.val else datasets
+    # --net selects on its first training set, as `jaxpose reproduce` does (net5: clean, not gaussian-1)
+    val = [store.Dataset(d) for d in args.val] if args.val else datasets[:1] if args.net else datasets
     summary = train.train(list(zip(datasets, counts, strict=True)), [(d, None) for d in val], config, args.out)
     print(json.dumps({k: summary[k] for k in ("best_epoch", "best_val_accuracy", "train_images", "trunk")}))
     return 0
@@ -329,7 +330,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--max-train", type=_count, nargs="*", help="at most this many training images per dataset ('all': no limit)"
     )
-    t.add_argument("--val", nargs="+", help="datasets whose val splits select the model (default: the training ones)")
+    t.add_argument(
+        "--val",
+        nargs="+",
+        help="datasets whose val splits select the model (default: the training ones; the first with --net)",
+    )
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() first (multi-host)")
     t.set_defaults(func=_train)

@@ -239,3 +239,12 @@ def test_a_trunk_is_built_once_per_process(tmp_path, monkeypatch):
     monkeypatch.setenv("JAXPOSE_CPU_CONV", "xla")  # another compilation: another trunk object, the same weights
     c = train.make_trunk("alexnet-torchvision")
     assert c is not a and c.identity == a.identity
+
+
+def test_val_names_the_sets_that_select_the_model(tiny, tmp_path):
+    base = ["train", str(tiny.path), str(tiny.path), "--trunk", "pixels", "--epochs", "1", "--max-train", "all", "8"]
+    assert main([*base, "--out", str(tmp_path / "both")]) == 0
+    assert main([*base, "--val", str(tiny.path), "--out", str(tmp_path / "one")]) == 0
+    both, one = (json.loads((tmp_path / n / "run.json").read_text()) for n in ("both", "one"))
+    assert len(both["val"]) == 2 and len(one["val"]) == 1  # by default every training set's val split
+    assert both["train"][0][1] is None and both["train"][1][1] == 8  # 'all' is the whole train split
