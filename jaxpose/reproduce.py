@@ -41,7 +41,8 @@ def _count_at_scale(recipe: str, paper_count: int | None, ds: store.Dataset) -> 
 
 
 def _train_net(net, trunk: str, trunk_weights, sc: Scale, ds: dict, run_dir: Path, progress: bool):
-    """Train ``net`` at scale ``sc`` on ``trunk`` into ``run_dir`` (resuming it): ``(sources, summary)``."""
+    """Train ``net`` at scale ``sc`` on ``trunk`` into ``run_dir`` (resuming it): ``(summary, the jaxpose train
+    line that does the same)``. The model is selected on the first training set's val split."""
     sources = [(ds[r], _count_at_scale(r, c, ds[r])) for r, c in net.train]
     config = train.TrainConfig(
         level=net.level,
@@ -52,13 +53,9 @@ def _train_net(net, trunk: str, trunk_weights, sc: Scale, ds: dict, run_dir: Pat
         hidden=sc.hidden,
         flip=net.flip,
     )
-    return sources, train.train(sources, [(ds[net.train[0][0]], None)], config, run_dir, progress=progress)
-
-
-def _train_command(net, trunk: str, trunk_weights, sc: Scale, sources, run_dir: Path) -> str:
-    """The ``jaxpose train`` line that :func:`_train_net` runs."""
+    summary = train.train(sources, [(sources[0][0], None)], config, run_dir, progress=progress)
     counts = " ".join("all" if c is None else str(c) for _, c in sources)
-    return (
+    return summary, (
         f"jaxpose train {' '.join(str(d.path) for d, _ in sources)} --level {net.level} --trunk {trunk} "
         + (f"--trunk-weights {trunk_weights} " if trunk_weights else "")
         + f"--epochs {sc.epochs} --batch-size {sc.batch_size} --hidden {' '.join(map(str, sc.hidden))} "
@@ -146,10 +143,9 @@ def reproduce(
     for name in nets:
         net = NETS[name]
         t0 = time.perf_counter()
-        sources, summary = _train_net(net, trunk, trunk_weights, sc, ds, out / "runs" / name, progress)
-        runs[name] = summary
+        runs[name], command = _train_net(net, trunk, trunk_weights, sc, ds, out / "runs" / name, progress)
         steps[f"train {name}"] = time.perf_counter() - t0
-        commands.append(_train_command(net, trunk, trunk_weights, sc, sources, out / "runs" / name))
+        commands.append(command)
 
     # 3. evaluation
     t0 = time.perf_counter()
@@ -195,8 +191,8 @@ def reproduce(
             if other == trunk:
                 continue
             run_dir = out / "runs" / f"net6-{other}"
-            sources, summ = _train_net(NETS["net6"], other, None, sc, ds, run_dir, progress)
-            commands.append(_train_command(NETS["net6"], other, None, sc, sources, run_dir))
+            summ, command = _train_net(NETS["net6"], other, None, sc, ds, run_dir, progress)
+            commands.append(command)
             commands.append(f"jaxpose eval {run_dir} {ds['clean-18'].path} --split test")
             probs, ids = train.predict(run_dir, ds["clean-18"], "test")
             acc = metrics.accuracy(ds["clean-18"].labels("18")[ids], probs.argmax(1))

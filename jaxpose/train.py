@@ -31,7 +31,7 @@ import optax
 from flax import nnx
 
 from jaxpose import store
-from jaxpose._compile import conv_jit
+from jaxpose._compile import conv_jit, conv_options
 
 __all__ = [
     "TrainConfig",
@@ -124,8 +124,6 @@ def make_trunk(name: str, weights: str | None = None, seed: int = 0, image_shape
     Built once per process for the same arguments, weights file (path, size, modification time) and
     :func:`jaxpose._compile.conv_options`, since a trunk is immutable: training and then evaluating a run
     builds and compiles it once."""
-    from jaxpose._compile import conv_options
-
     stamp = None
     if weights is not None and Path(weights).is_file():
         st = Path(weights).stat()
@@ -267,9 +265,7 @@ def _extract(ds, trunk, path: Path, shape, flip, batch_size, progress, save_ever
 
     def record(n):
         out.flush()
-        tmp = mark.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"done": n, "shape": list(shape)}))
-        os.replace(tmp, mark)
+        store._atomic_bytes(mark, json.dumps({"done": n, "shape": list(shape)}).encode())
 
     ids = np.arange(shape[0])
     bar = None
