@@ -8,7 +8,7 @@ PY := $(VENV)/bin/python
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test,efficientnet]'
+	$(PY) -m pip install --quiet -e '.[paper,test]'
 	touch $@
 
 # PyTorch (CPU) is a test-only reference for the imported AlexNet weights; its tests skip without it.

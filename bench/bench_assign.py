@@ -18,8 +18,8 @@ import jax
 import numpy as np
 from scipy.spatial import cKDTree
 
-from jaxpose import so3
-from jaxpose.posegrid import PoseGrid, assign_labels
+from jaxpose.pose import so3
+from jaxpose.pose.posegrid import PoseGrid, assign_labels
 
 
 def loop_algorithm1(q, r, lab, radii):

@@ -21,8 +21,8 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from jaxpose import scene, so3
-from jaxpose.render import Lighting, Renderer, RenderPool
+from jaxpose.pose import so3
+from jaxpose.render import Lighting, Renderer, RenderPool, scene
 
 
 def _subdivided(tm, tris):

@@ -13,7 +13,7 @@ import time
 import jax
 import numpy as np
 
-from jaxpose import sphere
+from jaxpose.pose import sphere
 
 
 def main() -> None:

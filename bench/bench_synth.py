@@ -16,7 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from jaxpose import datasets, store
+from jaxpose import datasets
+from jaxpose.datasets import store
 
 
 def main() -> None:

@@ -24,7 +24,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 from scipy.optimize import minimize  # noqa: E402
 
-from jaxpose import sphere  # noqa: E402
+from jaxpose.pose import sphere  # noqa: E402
 
 REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "reference" / "thomson_energies.csv"
 

@@ -25,7 +25,9 @@ import jax
 import numpy as np
 import torch
 
-from jaxpose import datasets, store, train
+from jaxpose import datasets, learn
+from jaxpose.datasets import store
+from jaxpose.learn import loop
 
 
 def torch_alexnet_trunk():
@@ -122,11 +124,11 @@ def main() -> None:
 
     best = {}
     for name in ("alexnet-torchvision", "alexnet", "efficientnet"):
-        # jaxpose's trunks compile with Eigen's convolutions (jaxpose._compile.conv_jit); "XLA default" is the
+        # jaxpose's trunks compile with Eigen's convolutions (jaxpose.learn._compile.conv_jit); "XLA default" is the
         # same trunk under XLA:CPU's default (YNNPACK) convolutions, JAXPOSE_CPU_CONV=xla.
         for conv in ("eigen", "xla"):
             os.environ["JAXPOSE_CPU_CONV"] = conv
-            tr = train.make_trunk(name)
+            tr = learn.make_trunk(name)
             label = name if conv == "eigen" else f"{name}, XLA default convolutions"
             for b in BATCHES:
                 r = rate(batched(lambda x, tr=tr: np.asarray(tr.apply(x)), b), len(images))
@@ -162,13 +164,13 @@ def main() -> None:
     print("|---|---|")
     from flax import nnx
 
-    head = train.Head(9216, (1024,), 18, 0.5, rngs=nnx.Rngs(0))
+    head = learn.Head(9216, (1024,), 18, 0.5, rngs=nnx.Rngs(0))
     graphdef, params, rest = nnx.split(head, nnx.Param, ...)
     import optax
 
     tx = optax.adamw(1e-3, weight_decay=1e-4)
     opt_state = tx.init(params)
-    step, _ = train._make_steps(graphdef, tx, rest)
+    step, _ = loop.make_steps(graphdef, tx, rest)
     x = np.random.default_rng(1).normal(size=(64, 9216)).astype(np.float32)
     y = np.random.default_rng(2).integers(0, 18, 64).astype(np.int32)
     w = np.ones(64, np.float32)
@@ -198,12 +200,12 @@ def main() -> None:
     t_render = time.perf_counter() - t0
     ds = store.Dataset(path)
     # the same head as the PyTorch loop: 1024 units, dropout 0.5
-    cfg = train.TrainConfig(
+    cfg = learn.TrainConfig(
         level="18", trunk="alexnet-torchvision", epochs=args.epochs, batch_size=64, hidden=(1024,), dropout=0.5
     )
     t0 = time.perf_counter()
-    summary = train.train([(ds, None)], [(ds, None)], cfg, root / "run", progress=False)
-    res = train.evaluate(root / "run", ds, "test")
+    summary = learn.train([(ds, None)], [(ds, None)], cfg, root / "run", progress=False)
+    res = learn.evaluate(root / "run", ds, "test")
     t_jax = time.perf_counter() - t0
     t0 = time.perf_counter()
     best_val, test_acc = torch_run(ds, args.epochs)

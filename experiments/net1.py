@@ -14,6 +14,6 @@ Expected (paper): Type 1 bar chart: near-perfect on clean, accuracy falling with
 net1..net4.
 """
 
-from jaxpose.experiments import NETS
+from jaxpose.paper.nets import NETS
 
 CONFIG = NETS["net1"]

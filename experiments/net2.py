@@ -13,6 +13,6 @@ Tested on: clean, gaussian-1, gaussian-5, gaussian-10, uncentered-1, uncentered-
 Expected (paper): Type 1: a little below net1 (fewer training images).
 """
 
-from jaxpose.experiments import NETS
+from jaxpose.paper.nets import NETS
 
 CONFIG = NETS["net2"]

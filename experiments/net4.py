@@ -13,6 +13,6 @@ Tested on: clean, gaussian-1, gaussian-5, gaussian-10, uncentered-1, uncentered-
 Expected (paper): Type 1: the lowest of net1..net4 (fewest training images).
 """
 
-from jaxpose.experiments import NETS
+from jaxpose.paper.nets import NETS
 
 CONFIG = NETS["net4"]

@@ -17,6 +17,6 @@ Tested on: clean, gaussian-1, gaussian-5, gaussian-10, uncentered-1, uncentered-
 Expected (paper): Type 1: holds up best on the gaussian sets (trained with some noise).
 """
 
-from jaxpose.experiments import NETS
+from jaxpose.paper.nets import NETS
 
 CONFIG = NETS["net5"]

@@ -13,6 +13,6 @@ Tested on: clean-18.
 Expected (paper): accuracy 99.4 % on the clean-18 test split; t-SNE clusters by range.
 """
 
-from jaxpose.experiments import NETS
+from jaxpose.paper.nets import NETS
 
 CONFIG = NETS["net6"]

@@ -13,6 +13,6 @@ Tested on: clean-648, imitation-25.
 Expected (paper): clean-648 test: mean E_R 22.91 deg, mean E_T 0.53 m, accuracy 83.3 %.
 """
 
-from jaxpose.experiments import NETS
+from jaxpose.paper.nets import NETS
 
 CONFIG = NETS["net7"]

@@ -14,6 +14,6 @@ Expected (paper): clean-3k test: mean E_R 11.94 deg, mean E_T 0.12 m, accuracy 3
 1.12 m (high confidence: 14.35 deg, 0.83 m, 68 % available).
 """
 
-from jaxpose.experiments import NETS
+from jaxpose.paper.nets import NETS
 
 CONFIG = NETS["net8"]

@@ -13,6 +13,6 @@ Tested on: clean-3k, imitation-25.
 Expected (paper): the paper's 3000-label row read literally (15000 labels); same targets as net8.
 """
 
-from jaxpose.experiments import NETS
+from jaxpose.paper.nets import NETS
 
 CONFIG = NETS["net8-15000"]

@@ -1,21 +1,32 @@
 """jaxpose: monocular pose estimation of non-cooperative spacecraft with CNNs, in JAX.
 
-An implementation of Sharma, Beierle & D'Amico, "Pose Estimation for
-Non-Cooperative Spacecraft Rendezvous Using Convolutional Neural Networks"
-(IEEE Aerospace 2018). The pose-space utilities are plain functions over arrays:
+An implementation of Sharma, Beierle & D'Amico, "Pose Estimation for Non-Cooperative Spacecraft Rendezvous
+Using Convolutional Neural Networks" (IEEE Aerospace 2018), in five layers, each an install extra
+(``docs/architecture.md``):
 
-- :mod:`jaxpose.so3`: unit quaternions (w, x, y, z), look-at attitudes, E_R.
-- :mod:`jaxpose.sphere`: Thomson-problem camera locations, icospheres.
-- :mod:`jaxpose.posegrid`: pose-label grids and Algorithm 1 (label assignment).
-- :mod:`jaxpose.camera`: pinhole intrinsics, projection, the matching OpenGL matrices.
-- :mod:`jaxpose.scene`: mesh loading and checking, the procedural Tango.
-- :mod:`jaxpose.render`: headless moderngl (EGL) rendering, poses in, images out.
-- :mod:`jaxpose.sensor`: sensor noise, deterministic per image.
+- :mod:`jaxpose.pose` (``pip install jaxpose``): SO(3), Thomson camera locations, pose-label grids and
+  Algorithm 1, pose estimates, the pinhole camera. jax and numpy only.
+- :mod:`jaxpose.render` (``[render]``): meshes and the procedural Tango, the headless moderngl renderer, sensors.
+- :mod:`jaxpose.datasets` (``[render]``): the paper's recipes, the on-disk store, SPEED exchange, trajectories.
+- :mod:`jaxpose.learn` (``[learn]``): trunks, the feature cache, heads, training, evaluation, metrics.
+- :mod:`jaxpose.paper` (``[paper]``): the eight networks, ``jaxpose reproduce``, its report and figures.
+
+Importing :mod:`jaxpose` loads the pose layer only.
 """
 
-from jaxpose import camera, posegrid, so3, sphere
-from jaxpose.camera import PAPER_CAMERA, Camera
-from jaxpose.posegrid import PoseGrid, assign_labels
+from jaxpose.pose import camera, estimate, posegrid, so3, sphere
+from jaxpose.pose.camera import PAPER_CAMERA, Camera
+from jaxpose.pose.posegrid import PoseGrid, assign_labels
 
-__all__ = ["PAPER_CAMERA", "Camera", "PoseGrid", "assign_labels", "camera", "posegrid", "so3", "sphere"]
-__version__ = "0.1.0"
+__all__ = [
+    "PAPER_CAMERA",
+    "Camera",
+    "PoseGrid",
+    "assign_labels",
+    "camera",
+    "estimate",
+    "posegrid",
+    "so3",
+    "sphere",
+]
+__version__ = "0.2.0"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -10,13 +11,12 @@ from pathlib import Path
 
 
 def _grids(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from jaxpose.posegrid import PRESETS, PoseGrid, quantisation_error
+    from jaxpose._progress import progress_bar
+    from jaxpose.pose.posegrid import PRESETS, PoseGrid, quantisation_error
 
     names = args.levels or list(PRESETS)
     rows = []
-    for name in tqdm(names, desc="pose-label grids", unit="level", file=sys.stderr):
+    for name in progress_bar(iterable=names, desc="pose-label grids", unit="level", file=sys.stderr):
         t0 = time.perf_counter()
         grid = PoseGrid.preset(name)
         grid.attitudes()  # sphere points (Thomson descent) and look-at attitudes
@@ -51,7 +51,7 @@ def _grids(args: argparse.Namespace) -> int:
 
 
 def _load_model(path: str | None, scale: float = 1.0):
-    from jaxpose import scene
+    from jaxpose.render import scene
 
     return scene.tango() if path is None else scene.load(path, scale=scale)
 
@@ -59,11 +59,11 @@ def _load_model(path: str | None, scale: float = 1.0):
 def _montage(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from jaxpose import so3
-    from jaxpose.camera import Camera
-    from jaxpose.figures import montage, pose_caption
+    from jaxpose.paper.figures import montage, pose_caption
+    from jaxpose.pose import so3
+    from jaxpose.pose.camera import Camera
+    from jaxpose.pose.sphere import sphere_points
     from jaxpose.render import Renderer
-    from jaxpose.sphere import sphere_points
 
     if args.locations < 1:
         raise ValueError(f"--locations must be >= 1, got {args.locations}")
@@ -87,7 +87,7 @@ def _montage(args: argparse.Namespace) -> int:
 
 def _synth(args: argparse.Namespace) -> int:
     from jaxpose import datasets
-    from jaxpose.camera import Camera
+    from jaxpose.pose.camera import Camera
 
     # Everything that can be wrong is checked here, before any sphere is solved or image rendered.
     recipe = datasets.get_recipe(args.recipe, n=args.n, m=args.m, radii=args.radii)
@@ -119,14 +119,14 @@ def _synth(args: argparse.Namespace) -> int:
 
 
 def _merge(args: argparse.Namespace) -> int:
-    from jaxpose import store
+    from jaxpose.datasets import store
 
     print(store.merge(args.dir))
     return 0
 
 
 def _verify(args: argparse.Namespace) -> int:
-    from jaxpose import store
+    from jaxpose.datasets import store
 
     problems = store.verify(args.dir)
     for p in problems:
@@ -138,21 +138,22 @@ def _verify(args: argparse.Namespace) -> int:
 
 
 def _export_speed(args: argparse.Namespace) -> int:
-    from jaxpose import speed
+    from jaxpose.datasets import speed
 
     print(speed.export_speed(args.dir, args.out, splits=args.splits))
     return 0
 
 
 def _import_speed(args: argparse.Namespace) -> int:
-    from jaxpose import speed
+    from jaxpose.datasets import speed
 
     print(speed.import_speed(args.dir, args.out, levels=args.levels, seed=args.seed))
     return 0
 
 
 def _train(args: argparse.Namespace) -> int:
-    from jaxpose import store, train
+    from jaxpose import learn
+    from jaxpose.datasets import store
 
     if args.distributed:
         import jax
@@ -160,7 +161,7 @@ def _train(args: argparse.Namespace) -> int:
         jax.distributed.initialize()  # coordinator and process ids from the environment (Slurm, GKE, ...)
     level, flip, max_train = args.level, args.flip, args.max_train
     if args.net:
-        from jaxpose.experiments import NETS
+        from jaxpose.paper.nets import NETS
 
         net = NETS[args.net]  # the paper's level, flips and training counts (paper scale)
         if len(args.datasets) != len(net.train):
@@ -170,7 +171,7 @@ def _train(args: argparse.Namespace) -> int:
             )
         level, flip = net.level, net.flip or flip
         max_train = max_train or [c for _, c in net.train]
-    config = train.TrainConfig(
+    config = learn.TrainConfig(
         level=level,
         trunk=args.trunk,
         trunk_weights=args.trunk_weights,
@@ -190,15 +191,16 @@ def _train(args: argparse.Namespace) -> int:
         raise ValueError(f"--max-train needs one count per dataset ({len(datasets)}), got {len(counts)}")
     # --net selects on its first training set, as `jaxpose reproduce` does (net5: clean, not gaussian-1)
     val = [store.Dataset(d) for d in args.val] if args.val else datasets[:1] if args.net else datasets
-    summary = train.train(list(zip(datasets, counts, strict=True)), [(d, None) for d in val], config, args.out)
+    summary = learn.train(list(zip(datasets, counts, strict=True)), [(d, None) for d in val], config, args.out)
     print(json.dumps({k: summary[k] for k in ("best_epoch", "best_val_accuracy", "train_images", "trunk")}))
     return 0
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from jaxpose import store, train
+    from jaxpose import learn
+    from jaxpose.datasets import store
 
-    r = train.evaluate(args.run, store.Dataset(args.dataset), args.split, k=args.topk)
+    r = learn.evaluate(args.run, store.Dataset(args.dataset), args.split, k=args.topk)
     top = f"top{args.topk}"
     print(
         f"{args.dataset} [{args.split}, {r['images']} images, level {r['level']}]: accuracy {r['accuracy']:.4f}, "
@@ -213,20 +215,21 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from jaxpose.reproduce import reproduce
+    from jaxpose.paper.reproduce import reproduce
 
     t0 = time.perf_counter()
     res = reproduce(
         args.scale, args.out, trunk=args.trunk, trunk_weights=args.trunk_weights, nets=tuple(args.nets or ()) or None
     )
     print(f"\nreport: {Path(args.out) / 'report.md'}  ({(time.perf_counter() - t0) / 60:.1f} min)")
+    from jaxpose.paper.nets import PAPER
+
     t2 = res["type2"]
     if "net6" in t2:
-        print(f"net6 accuracy on clean-18: {100 * t2['net6']['clean-18']['accuracy']:.1f} % (paper 99.4 %)")
-    for name, recipe, paper in (
-        ("net7", "clean-648", "22.91 deg / 0.53 m"),
-        ("net8", "clean-3k", "11.94 deg / 0.12 m"),
-    ):
+        acc, paper = 100 * t2["net6"]["clean-18"]["accuracy"], 100 * PAPER["net6_accuracy"]
+        print(f"net6 accuracy on clean-18: {acc:.1f} % (paper {paper:.1f} %)")
+    for name, recipe, key in (("net7", "clean-648", "net7_clean648"), ("net8", "clean-3k", "net8_clean3k")):
+        paper = f"{PAPER[key]['E_R_deg']:.2f} deg / {PAPER[key]['E_T_m']:.2f} m"
         if name in t2:
             r = t2[name][recipe]
             print(
@@ -250,129 +253,142 @@ def _count(text: str) -> int | None:
     return n
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from jaxpose.experiments import NETS
-    from jaxpose.render import DEFAULT_SUN
-    from jaxpose.train import TRUNKS
+def _defaults(cls) -> dict:
+    """The field defaults of a config dataclass: the one place each setting's default is written."""
+    return {f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
 
+
+def _camera_options(parser: argparse.ArgumentParser) -> None:
+    from jaxpose.pose.camera import PAPER_CAMERA
+
+    parser.add_argument(
+        "--size", type=int, default=PAPER_CAMERA.width, help="image side in pixels (default %(default)s)"
+    )
+    parser.add_argument(
+        "--fov",
+        type=float,
+        default=round(PAPER_CAMERA.fov_deg[0], 6),
+        help="field of view in degrees (default %(default)s)",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from jaxpose.learn.config import TRUNKS, TrainConfig
+    from jaxpose.paper.nets import NETS, SCALES
+    from jaxpose.render.gl import Lighting
+
+    train_defaults, light = _defaults(TrainConfig), _defaults(Lighting)
     parser = argparse.ArgumentParser(prog="jaxpose", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    g = sub.add_parser(
-        "grids",
-        aliases=["demo"],
-        help="the paper's pose-label grids and their quantisation error (the E_R floor)",
+
+    grids = sub.add_parser("grids", help="the paper's pose-label grids and their quantisation error (the E_R floor)")
+    grids.add_argument("levels", nargs="*", help="presets to show (default: all of 6 18 648 3000 15000)")
+    grids.add_argument("--samples", type=int, default=100_000, help="random attitudes per level (default %(default)s)")
+    grids.add_argument("--seed", type=int, default=0)
+    grids.add_argument("--json", action="store_true", help="print JSON instead of a Markdown table")
+    grids.set_defaults(func=_grids)
+
+    montage = sub.add_parser("montage", help="render a model at several poses and ranges into one captioned PNG")
+    montage.add_argument("--model", help="mesh file (OBJ/glTF/PLY/STL...); default: the procedural Tango")
+    montage.add_argument("--scale", type=float, default=1.0, help="file units to metres (default 1)")
+    montage.add_argument("--out", default="montage.png", help="PNG to write (default %(default)s)")
+    montage.add_argument("--ranges", type=float, nargs="+", default=[3.0, 6.0, 9.0], help="ranges in metres")
+    montage.add_argument("--locations", type=int, default=6, help="camera locations per range (Thomson points)")
+    montage.add_argument("--roll-deg", type=float, default=0.0, help="boresight roll of every image")
+    _camera_options(montage)
+    montage.add_argument("--msaa", type=int, default=4, help="MSAA samples (0: none)")
+    montage.add_argument("--cols", type=int, default=0, help="columns (default: one per location)")
+    montage.add_argument("--seed", type=int, default=0)
+    montage.set_defaults(func=_montage)
+
+    synth = sub.add_parser("synth", help="build one of the paper's datasets (resumable; shards for many processes)")
+    synth.add_argument("recipe", help="clean, clean-18, clean-648, clean-3k, gaussian-1/5/10, uncentered-1/2/3, ...")
+    synth.add_argument("--out", help="dataset folder (default: $JAXPOSE_CACHE/datasets/<recipe>-s<scale>-seed<seed>)")
+    synth.add_argument("--scale", type=float, default=1.0, help="fraction of the camera locations (default 1: paper)")
+    synth.add_argument("--model", help="mesh file; default: the procedural Tango")
+    synth.add_argument("--model-scale", type=float, default=1.0, help="mesh file units to metres")
+    synth.add_argument("--n", type=int, help="override the recipe's camera locations per sphere")
+    synth.add_argument("--m", type=int, help="override the recipe's rolls per location")
+    synth.add_argument("--radii", type=float, nargs="+", help="override the recipe's ranges (m)")
+    _camera_options(synth)
+    synth.add_argument("--msaa", type=int, default=4, help="MSAA samples (default %(default)s; 0: none)")
+    synth.add_argument("--sun", type=float, nargs=3, default=list(light["sun"]), help="direction toward the sun")
+    synth.add_argument(
+        "--sun-frame", choices=["body", "camera"], default=light["frame"], help="frame of --sun (default %(default)s)"
     )
-    g.add_argument("levels", nargs="*", help="presets to show (default: all of 6 18 648 3000 15000)")
-    g.add_argument("--samples", type=int, default=100_000, help="random attitudes per level (default 100000)")
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--json", action="store_true", help="print JSON instead of a Markdown table")
-    g.set_defaults(func=_grids)
+    synth.add_argument("--ambient", type=float, default=light["ambient"], help="ambient light (default %(default)s)")
+    synth.add_argument("--seed", type=int, default=0)
+    synth.add_argument("--shard", type=int, default=0, help="this writer's index (with --num-shards)")
+    synth.add_argument("--num-shards", type=int, default=1, help="number of writers sharing the work")
+    synth.add_argument("--shard-size", type=int, default=1000, help="images per shard file (default %(default)s)")
+    synth.add_argument("--processes", type=int, help="render processes (default: one per core)")
+    synth.set_defaults(func=_synth)
 
-    m = sub.add_parser("montage", help="render a model at several poses and ranges into one captioned PNG")
-    m.add_argument("--model", help="mesh file (OBJ/glTF/PLY/STL...); default: the procedural Tango")
-    m.add_argument("--scale", type=float, default=1.0, help="file units to metres (default 1)")
-    m.add_argument("--out", default="montage.png", help="PNG to write (default montage.png)")
-    m.add_argument("--ranges", type=float, nargs="+", default=[3.0, 6.0, 9.0], help="ranges in metres")
-    m.add_argument("--locations", type=int, default=6, help="camera locations per range (Thomson points)")
-    m.add_argument("--roll-deg", type=float, default=0.0, help="boresight roll of every image")
-    m.add_argument("--size", type=int, default=227, help="image side in pixels (default 227)")
-    m.add_argument("--fov", type=float, default=31.5, help="field of view in degrees (default 31.5)")
-    m.add_argument("--msaa", type=int, default=4, help="MSAA samples (0: none)")
-    m.add_argument("--cols", type=int, default=0, help="columns (default: one per location)")
-    m.add_argument("--seed", type=int, default=0)
-    m.set_defaults(func=_montage)
+    merge = sub.add_parser("merge", help="merge the parts of writers whose shards were gathered into one folder")
+    merge.add_argument("dir")
+    merge.set_defaults(func=_merge)
 
-    y = sub.add_parser("synth", help="build one of the paper's datasets (resumable; shards for many processes)")
-    y.add_argument("recipe", help="clean, clean-18, clean-648, clean-3k, gaussian-1/5/10, uncentered-1/2/3, ...")
-    y.add_argument("--out", help="dataset folder (default: $JAXPOSE_CACHE/datasets/<recipe>-s<scale>-seed<seed>)")
-    y.add_argument("--scale", type=float, default=1.0, help="fraction of the camera locations (default 1: paper)")
-    y.add_argument("--model", help="mesh file; default: the procedural Tango")
-    y.add_argument("--model-scale", type=float, default=1.0, help="mesh file units to metres")
-    y.add_argument("--n", type=int, help="override the recipe's camera locations per sphere")
-    y.add_argument("--m", type=int, help="override the recipe's rolls per location")
-    y.add_argument("--radii", type=float, nargs="+", help="override the recipe's ranges (m)")
-    y.add_argument("--size", type=int, default=227, help="image side in pixels (default 227)")
-    y.add_argument("--fov", type=float, default=31.5, help="field of view in degrees (default 31.5)")
-    y.add_argument("--msaa", type=int, default=4, help="MSAA samples (default 4; 0: none)")
-    y.add_argument("--sun", type=float, nargs=3, default=list(DEFAULT_SUN), help="direction toward the sun")
-    y.add_argument("--sun-frame", choices=["body", "camera"], default="body", help="frame of --sun (default body)")
-    y.add_argument("--ambient", type=float, default=0.08, help="ambient light (default 0.08)")
-    y.add_argument("--seed", type=int, default=0)
-    y.add_argument("--shard", type=int, default=0, help="this writer's index (with --num-shards)")
-    y.add_argument("--num-shards", type=int, default=1, help="number of writers sharing the work")
-    y.add_argument("--shard-size", type=int, default=1000, help="images per shard file (default 1000)")
-    y.add_argument("--processes", type=int, help="render processes (default: one per core)")
-    y.set_defaults(func=_synth)
-
-    g2 = sub.add_parser("merge", help="merge the parts of writers whose shards were gathered into one folder")
-    g2.add_argument("dir")
-    g2.set_defaults(func=_merge)
-
-    t = sub.add_parser("train", help="train a pose classifier on cached frozen-trunk features (resumable)")
-    t.add_argument("datasets", nargs="+", help="dataset folders to train on (their train splits)")
-    t.add_argument(
-        "--net",
-        choices=["net1", "net2", "net3", "net4", "net5", "net6", "net7", "net8", "net8-15000"],
-        help="the paper's network: sets --level, --flip and --max-train",
-    )
-    t.add_argument("--out", required=True, help="run folder (checkpoints, metrics.jsonl, summary.json)")
-    t.add_argument("--level", default="18", help="label level (6, 18, 648, 3000, 15000)")
-    t.add_argument("--trunk", default="efficientnet", choices=list(TRUNKS))
-    t.add_argument("--trunk-weights", help="AlexNet weights (.pth torchvision or bvlc .npy); default random")
-    t.add_argument("--train-trunk", action="store_true", help="train AlexNet end to end instead of frozen")
-    t.add_argument("--hidden", type=int, nargs="*", default=[2048])
-    t.add_argument("--dropout", type=float, default=0.1)
-    t.add_argument("--epochs", type=int, default=40)
-    t.add_argument("--batch-size", type=int, default=64)
-    t.add_argument("--lr", type=float, default=1e-3)
-    t.add_argument("--weight-decay", type=float, default=1e-4)
-    t.add_argument("--flip", action="store_true", help="horizontal-flip augmentation")
-    t.add_argument(
+    train = sub.add_parser("train", help="train a pose classifier on cached frozen-trunk features (resumable)")
+    train.add_argument("datasets", nargs="+", help="dataset folders to train on (their train splits)")
+    train.add_argument("--net", choices=list(NETS), help="the paper's network: sets --level, --flip and --max-train")
+    train.add_argument("--out", required=True, help="run folder (checkpoints, metrics.jsonl, summary.json)")
+    train.add_argument("--level", default=train_defaults["level"], help="label level (6, 18, 648, 3000, 15000)")
+    train.add_argument("--trunk", default=train_defaults["trunk"], choices=list(TRUNKS))
+    train.add_argument("--trunk-weights", help="AlexNet weights (.pth torchvision or bvlc .npy); default random")
+    train.add_argument("--train-trunk", action="store_true", help="train AlexNet end to end instead of frozen")
+    train.add_argument("--hidden", type=int, nargs="*", default=list(train_defaults["hidden"]))
+    train.add_argument("--dropout", type=float, default=train_defaults["dropout"])
+    train.add_argument("--epochs", type=int, default=train_defaults["epochs"])
+    train.add_argument("--batch-size", type=int, default=train_defaults["batch_size"])
+    train.add_argument("--lr", type=float, default=train_defaults["learning_rate"])
+    train.add_argument("--weight-decay", type=float, default=train_defaults["weight_decay"])
+    train.add_argument("--flip", action="store_true", help="horizontal-flip augmentation")
+    train.add_argument(
         "--max-train", type=_count, nargs="*", help="at most this many training images per dataset ('all': no limit)"
     )
-    t.add_argument(
+    train.add_argument(
         "--val",
         nargs="+",
         help="datasets whose val splits select the model (default: the training ones; the first with --net)",
     )
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() first (multi-host)")
-    t.set_defaults(func=_train)
+    train.add_argument("--seed", type=int, default=train_defaults["seed"])
+    train.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() first (multi-host)")
+    train.set_defaults(func=_train)
 
-    ev = sub.add_parser("eval", help="the paper's metrics of a trained run on a dataset split")
-    ev.add_argument("run")
-    ev.add_argument("dataset")
-    ev.add_argument("--split", default="test")
-    ev.add_argument("--topk", type=int, default=5)
-    ev.add_argument("--json", help="also write every number to this JSON file")
-    ev.set_defaults(func=_eval)
+    evaluate = sub.add_parser("eval", help="the paper's metrics of a trained run on a dataset split")
+    evaluate.add_argument("run")
+    evaluate.add_argument("dataset")
+    evaluate.add_argument("--split", default="test")
+    evaluate.add_argument("--topk", type=int, default=5)
+    evaluate.add_argument("--json", help="also write every number to this JSON file")
+    evaluate.set_defaults(func=_eval)
 
-    rp = sub.add_parser("reproduce", help="the paper's experiments end to end, with a report")
-    rp.add_argument("--scale", default="small", choices=["tiny", "small", "paper"])
-    rp.add_argument("--out", default="results/small", help="report folder (default results/small)")
-    rp.add_argument("--trunk", choices=list(TRUNKS), help="default: efficientnet (pixels at tiny scale)")
-    rp.add_argument("--trunk-weights", help="AlexNet weights file, with --trunk alexnet")
-    rp.add_argument(
+    reproduce = sub.add_parser("reproduce", help="the paper's experiments end to end, with a report")
+    reproduce.add_argument("--scale", default="small", choices=list(SCALES))
+    reproduce.add_argument("--out", default="results/small", help="report folder (default %(default)s)")
+    reproduce.add_argument("--trunk", choices=list(TRUNKS), help="default: the scale's (pixels at tiny scale)")
+    reproduce.add_argument("--trunk-weights", help="AlexNet weights file, with --trunk alexnet")
+    reproduce.add_argument(
         "--nets", nargs="+", choices=list(NETS), help="run only these networks (default: all of the scale's)"
     )
-    rp.set_defaults(func=_reproduce)
+    reproduce.set_defaults(func=_reproduce)
 
-    v = sub.add_parser("verify", help="check every checksum and count of a dataset folder")
-    v.add_argument("dir")
-    v.set_defaults(func=_verify)
+    verify = sub.add_parser("verify", help="check every checksum and count of a dataset folder")
+    verify.add_argument("dir")
+    verify.set_defaults(func=_verify)
 
-    e = sub.add_parser("export-speed", help="write a dataset as PNGs + SPEED-style JSON labels")
-    e.add_argument("dir")
-    e.add_argument("out")
-    e.add_argument("--splits", nargs="+", default=["train", "val", "test"])
-    e.set_defaults(func=_export_speed)
+    export = sub.add_parser("export-speed", help="write a dataset as PNGs + SPEED-style JSON labels")
+    export.add_argument("dir")
+    export.add_argument("out")
+    export.add_argument("--splits", nargs="+", default=["train", "val", "test"])
+    export.set_defaults(func=_export_speed)
 
-    i = sub.add_parser("import-speed", help="read a SPEED-layout folder (images + JSON) as a jaxpose dataset")
-    i.add_argument("dir")
-    i.add_argument("out")
-    i.add_argument("--levels", nargs="*", default=["3000"], help="label levels to assign (default 3000)")
-    i.add_argument("--seed", type=int, default=0)
-    i.set_defaults(func=_import_speed)
+    imp = sub.add_parser("import-speed", help="read a SPEED-layout folder (images + JSON) as a jaxpose dataset")
+    imp.add_argument("dir")
+    imp.add_argument("out")
+    imp.add_argument("--levels", nargs="*", default=["3000"], help="label levels to assign (default 3000)")
+    imp.add_argument("--seed", type=int, default=0)
+    imp.set_defaults(func=_import_speed)
     return parser
 
 

@@ -2,8 +2,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from jaxpose import so3
-from jaxpose.camera import PAPER_CAMERA, Camera, gl_projection, gl_view, project
+from jaxpose.pose import so3
+from jaxpose.pose.camera import PAPER_CAMERA, Camera, project
+from jaxpose.render.gl import gl_projection, gl_view
 
 
 def test_paper_camera_intrinsics():
@@ -65,7 +66,7 @@ def test_bad_fov(fov):
 
 
 def test_numpy_rotation_matrix_matches_scipy():
-    from jaxpose.camera import quat_to_matrix_np
+    from jaxpose.render.gl import quat_to_matrix_np
 
     r = Rotation.random(50, random_state=4)
     np.testing.assert_allclose(quat_to_matrix_np(so3.from_xyzw(r.as_quat())), r.as_matrix(), atol=1e-12)

@@ -18,7 +18,7 @@ def test_grids_command_names_a_bad_level(capsys):
 
 
 def test_demo_prints_a_markdown_table(capsys):
-    assert main(["demo", "18", "--samples", "1000"]) == 0
+    assert main(["grids", "18", "--samples", "1000"]) == 0
     out = capsys.readouterr().out
     assert "| 18 | 18 | {3, 5, 9} | 6 | 1 |" in out
 

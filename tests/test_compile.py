@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.signal import correlate
 
-from jaxpose import _compile
-from jaxpose._compile import conv_jit, conv_options
+from jaxpose.learn import _compile
+from jaxpose.learn._compile import conv_jit, conv_options
 
 
 def _conv(x, w):

@@ -5,10 +5,12 @@ import pytest
 from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
-from jaxpose import datasets, sensor, store
-from jaxpose.camera import PAPER_CAMERA
-from jaxpose.posegrid import PoseGrid
-from jaxpose.trajectory import flight_like_poses
+from jaxpose import datasets
+from jaxpose.datasets import store
+from jaxpose.datasets.trajectory import flight_like_poses
+from jaxpose.pose.camera import PAPER_CAMERA
+from jaxpose.pose.posegrid import PoseGrid
+from jaxpose.render import sensor
 
 PAPER_COUNTS = {
     "clean": 1601,

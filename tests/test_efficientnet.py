@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from flax import nnx
 
-from jaxpose import efficientnet as E
-from jaxpose._compile import conv_jit
-from jaxpose._pth import PthError, load_pth
-from jaxpose.alexnet import WeightsError
+from jaxpose.learn import efficientnet as E
+from jaxpose.learn._compile import conv_jit
+from jaxpose.learn.alexnet import WeightsError
+from jaxpose.learn.pth import PthError, load_pth
 
 torch = pytest.importorskip("torch")
 
@@ -154,12 +154,12 @@ def test_wrong_weights_are_named(abstract):
 def test_the_frozen_trunk_equals_the_model_it_loads(tmp_path):
     """make_trunk builds EfficientNet abstractly and fills it from the file: the same features as a model
     initialised first and then loaded, and no tensor left abstract."""
-    from jaxpose import train
+    from jaxpose import learn
 
     sd = _random_state_dict()
     path = tmp_path / "effl0.pth"
     torch.save(sd, path)
-    trunk = train.make_trunk("efficientnet", str(path), image_shape=(99, 99))
+    trunk = learn.make_trunk("efficientnet", str(path), image_shape=(99, 99))
     model = E.load_weights(E.EfficientNetLite0(rngs=nnx.Rngs(5)), {k: v.numpy() for k, v in sd.items()})
     images = np.random.default_rng(2).integers(0, 256, (2, 99, 99), dtype=np.uint8)
     want = E.trunk_features(model, E.preprocess(images), stage=5, grid=4)

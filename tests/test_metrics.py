@@ -3,9 +3,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 from sklearn import metrics as skm
 
-from jaxpose import metrics, so3
-from jaxpose.estimate import argmax_pose, topk_mean_pose
-from jaxpose.posegrid import PoseGrid
+from jaxpose.learn import metrics
+from jaxpose.pose import so3
+from jaxpose.pose.estimate import argmax_pose, topk_mean_pose
+from jaxpose.pose.posegrid import PoseGrid
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -24,6 +25,16 @@ def test_classification_metrics_equal_sklearn(seed):
     np.testing.assert_allclose(prf["recall"], r)
     np.testing.assert_allclose(prf["f1"], f)
     np.testing.assert_array_equal(prf["support"], s)
+
+
+def test_f_measure_by_hand():
+    """Three classes, counted by hand: class 0 TP 2 FP 1 FN 0, class 1 TP 1 FP 0 FN 1, class 2 TP 0 FP 1 FN 1."""
+    y_true, y_pred = [0, 0, 1, 1, 2], [0, 0, 1, 2, 0]
+    prf = metrics.precision_recall_f1(y_true, y_pred)
+    np.testing.assert_allclose(prf["precision"], [2 / 3, 1.0, 0.0])
+    np.testing.assert_allclose(prf["recall"], [1.0, 0.5, 0.0])
+    np.testing.assert_allclose(prf["f1"], [0.8, 2 / 3, 0.0])
+    assert metrics.classification_report(y_true, y_pred)["macro_f1"] == pytest.approx((0.8 + 2 / 3) / 3)
 
 
 def test_pose_errors_against_scipy():

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from jaxpose import so3
-from jaxpose.posegrid import PoseGrid, assign_labels, nearest_attitude, quantisation_error
+from jaxpose.pose import so3
+from jaxpose.pose.posegrid import PoseGrid, assign_labels, nearest_attitude, nearest_grid_attitude, quantisation_error
 
 
 def test_presets_are_the_papers_levels():
@@ -125,7 +125,7 @@ def test_assign_labels_chunking_does_not_change_results():
 
 def test_assign_labels_rejects_bad_input():
     grid = PoseGrid.preset("6")
-    with pytest.raises(ValueError, match=r"q must have shape \(N, 4\)"):
+    with pytest.raises(ValueError, match=r"q must have shape \(\*batch, 4\)"):
         assign_labels(np.zeros((3, 3)), 3.0, grid)
     with pytest.raises(ValueError, match="ranges must be finite"):
         assign_labels(np.ones((2, 4)), np.array([3.0, -1.0]), grid)
@@ -143,11 +143,11 @@ def test_nearest_attitude_angle_matches_scipy_brute_force():
 
 def test_grid_search_angles_match_scipy_brute_force_with_rolls():
     """The closed-form roll search behind assign_labels and quantisation_error, on m = 10."""
-    from jaxpose.posegrid import _nearest_label_attitude
+    from jaxpose.pose.posegrid import nearest_grid_attitude
 
     grid = PoseGrid((8.0,), n=12, m=10)
     q = Rotation.random(400, random_state=8)
-    idx, ang = _nearest_label_attitude(jnp.asarray(q.as_quat(scalar_first=True)), grid)
+    idx, ang = nearest_grid_attitude(jnp.asarray(q.as_quat(scalar_first=True)), grid)
     labels = Rotation.from_quat(grid.attitudes(), scalar_first=True)
     mags = np.stack([(q * labels[j].inv()).magnitude() for j in range(len(labels))], axis=1)
     np.testing.assert_array_equal(idx, mags.argmin(1))
@@ -165,3 +165,27 @@ def test_quantisation_error_sweep_and_vmap_over_seeds():
     idx, ang = jax.vmap(lambda q: nearest_attitude(q, att))(qs)
     assert idx.shape == (4, 256) and ang.shape == (4, 256)
     np.testing.assert_array_equal(idx[2], nearest_attitude(qs[2], att)[0])
+
+
+@pytest.mark.parametrize("level,m", [("3000", 10), ("15000", 10)])
+def test_the_pruned_roll_search_equals_the_full_search(level, m):
+    """The boresight bound prunes sphere points; its answer equals brute force over every label attitude, also
+    for attitudes near many points (small perturbations of the labels themselves) and on a coarse grid."""
+    grid = PoseGrid.preset(level)
+    rng = np.random.default_rng(11)
+    q = Rotation.random(3000, random_state=12)
+    near = Rotation.from_quat(grid.attitudes()[rng.integers(0, grid.attitudes_per_range, 1000)], scalar_first=True)
+    near = Rotation.from_rotvec(rng.normal(scale=0.05, size=(1000, 3))) * near
+    qs = np.concatenate([q.as_quat(scalar_first=True), near.as_quat(scalar_first=True)])
+    idx, ang = nearest_grid_attitude(qs, grid, chunk=512)
+    brute_idx, brute_ang = nearest_attitude(qs, grid.attitudes())
+    np.testing.assert_allclose(ang, brute_ang, atol=1e-9)
+    assert np.mean(np.asarray(idx) == np.asarray(brute_idx)) == 1.0
+
+
+def test_assign_labels_keeps_leading_batch_axes():
+    grid = PoseGrid.preset("648")
+    q = so3.random_uniform(jax.random.key(9), (4, 25))
+    got = assign_labels(q, 10.0, grid)
+    assert got.shape == (4, 25)
+    np.testing.assert_array_equal(got.reshape(-1), assign_labels(q.reshape(-1, 4), 10.0, grid))

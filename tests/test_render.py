@@ -5,9 +5,9 @@ import pytest
 from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
-from jaxpose import scene, so3
-from jaxpose.camera import PAPER_CAMERA, Camera, project
-from jaxpose.render import Lighting, Renderer, render_many
+from jaxpose.pose import so3
+from jaxpose.pose.camera import PAPER_CAMERA, Camera, project
+from jaxpose.render import Lighting, Renderer, render_many, scene
 
 CAMERAS = {
     "paper": PAPER_CAMERA,

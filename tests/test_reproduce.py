@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from jaxpose.cli import main
-from jaxpose.experiments import NETS, TYPE1_TESTS
-from jaxpose.reproduce import reproduce
+from jaxpose.paper.nets import NETS, TYPE1_TESTS
+from jaxpose.paper.reproduce import reproduce
 
 
 def _table(report: str, header_start: str) -> list[list[str]]:

@@ -4,9 +4,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from jaxpose import scene
-from jaxpose.render import Renderer
-from jaxpose.scene import SceneError
+from jaxpose.render import Renderer, scene
+from jaxpose.render.scene import SceneError
 
 REFERENCE = np.loadtxt(
     __import__("pathlib").Path(__file__).parent / "reference" / "tango_keypoints.csv",

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy import integrate, stats
 
-from jaxpose.sensor import PAPER_VARIANCES, gaussian_noise
+from jaxpose.render.sensor import PAPER_VARIANCES, gaussian_noise
 
 
 def _clipped_normal_moments(mu, sigma):

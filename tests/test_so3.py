@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 from scipy.stats import kstest
 
-from jaxpose import so3
+from jaxpose.pose import so3
 
 RNG = np.random.default_rng(0)
 

@@ -5,9 +5,11 @@ import json
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from jaxpose import scene, so3, speed, store
-from jaxpose.camera import PAPER_CAMERA, project
 from jaxpose.cli import main
+from jaxpose.datasets import speed, store
+from jaxpose.pose import so3
+from jaxpose.pose.camera import PAPER_CAMERA, project
+from jaxpose.render import scene
 
 
 def _speed_project(q, r, points, k):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import pdist
 
-from jaxpose import sphere
+from jaxpose.pose import sphere
 
 # A copy of shared/reference/thomson_energies.csv (best-known energies, as published).
 REFERENCE = Path(__file__).resolve().parent / "reference" / "thomson_energies.csv"
@@ -144,3 +144,18 @@ def test_corrupt_cache_entry_is_recomputed(tmp_path, monkeypatch):
     sphere._sphere_points_cached.cache_clear()
     np.testing.assert_array_equal(sphere.sphere_points(42), good)
     np.testing.assert_array_equal(np.load(entry), good)
+
+
+def test_icospheres_equal_trimeshs_vertex_for_vertex():
+    """The icosahedron and its subdivision are jaxpose's own (the pose layer needs no trimesh), in trimesh's
+    order: the sphere points, and so every label index built on them, are the ones trimesh gave."""
+    trimesh = pytest.importorskip("trimesh")
+    mesh = trimesh.creation.icosahedron()
+    v, f = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces)
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    for level in range(5):
+        ours_v, ours_f = sphere.icosphere(level)
+        np.testing.assert_allclose(ours_v, v, atol=1e-15)
+        np.testing.assert_array_equal(ours_f, f)
+        v, f = trimesh.remesh.subdivide(v, f)
+        v /= np.linalg.norm(v, axis=-1, keepdims=True)

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxpose import store
 from jaxpose.cli import main
+from jaxpose.datasets import store
 
 
 def _files(folder: Path) -> dict[str, bytes]:

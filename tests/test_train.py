@@ -11,9 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxpose import datasets, store, train
-from jaxpose._cache import cache_dir
+from jaxpose import datasets, learn
+from jaxpose._files import cache_dir
 from jaxpose.cli import main
+from jaxpose.datasets import store
+from jaxpose.learn import loop
 
 
 @pytest.fixture(scope="module")
@@ -34,17 +36,17 @@ def _train_cmd(ds, out, *extra):
 
 
 def test_feature_cache_is_computed_once(tiny):
-    trunk = train.make_trunk("pixels")
+    trunk = learn.make_trunk("pixels")
     t0 = time.perf_counter()
-    a = train.cached_features(tiny, trunk, progress=False)
+    a = learn.cached_features(tiny, trunk, progress=False)
     first = time.perf_counter() - t0
     t0 = time.perf_counter()
-    b = train.cached_features(tiny, trunk, progress=False)
+    b = learn.cached_features(tiny, trunk, progress=False)
     again = time.perf_counter() - t0
     np.testing.assert_array_equal(a, b)
     assert isinstance(b, np.memmap)  # read back from the cache file, not recomputed
     assert again < first
-    flipped = train.cached_features(tiny, trunk, flip=True, progress=False)
+    flipped = learn.cached_features(tiny, trunk, flip=True, progress=False)
     assert not np.array_equal(flipped, a)  # flip is part of the key
     # features of the images themselves, in dataset order
     np.testing.assert_allclose(np.asarray(trunk.apply(tiny.images(np.arange(4)))), a[:4], rtol=1e-6)
@@ -53,7 +55,7 @@ def test_feature_cache_is_computed_once(tiny):
 def _counting_trunk(identity, stop_after=None):
     """The pixels trunk under another cache key, counting its batches; it raises KeyboardInterrupt (Ctrl-C) on
     batch ``stop_after + 1``."""
-    real = train.make_trunk("pixels")
+    real = learn.make_trunk("pixels")
     calls = []
 
     def apply(images):
@@ -62,7 +64,7 @@ def _counting_trunk(identity, stop_after=None):
         calls.append(len(images))
         return real.apply(images)
 
-    return train.Trunk("pixels", identity, real.weights_source, apply, real.dim), calls, real
+    return learn.Trunk("pixels", identity, real.weights_source, apply, real.dim), calls, real
 
 
 def test_interrupted_feature_extraction_resumes_where_it_stopped(tiny, tmp_path):
@@ -71,9 +73,9 @@ def test_interrupted_feature_extraction_resumes_where_it_stopped(tiny, tmp_path)
     assert n_batches >= 8
     trunk, calls, real = _counting_trunk(ident, stop_after=7)
     with pytest.raises(KeyboardInterrupt):
-        train.cached_features(tiny, trunk, batch_size=4, progress=False, save_every=2)
+        learn.cached_features(tiny, trunk, batch_size=4, progress=False, save_every=2)
     trunk, calls, _ = _counting_trunk(ident)
-    got = train.cached_features(tiny, trunk, batch_size=4, progress=False, save_every=2)
+    got = learn.cached_features(tiny, trunk, batch_size=4, progress=False, save_every=2)
     # batches 0-5 were recorded as done (the record after batch 6 was pending), so 6 .. end are computed again
     assert len(calls) == n_batches - 6
     want = np.concatenate([np.asarray(real.apply(tiny.images(np.arange(s, min(s + 4, len(tiny)))))) for s in
@@ -82,20 +84,20 @@ def test_interrupted_feature_extraction_resumes_where_it_stopped(tiny, tmp_path)
     # the partial file and its record are gone; the cache entry (and its lock file) remain
     name = Path(got.filename).name
     assert sorted(p.name for p in cache_dir("features").glob(f"*{ident}*")) == [name[:-4] + ".lock", name]
-    assert isinstance(train.cached_features(tiny, trunk, batch_size=4, progress=False), np.memmap)
+    assert isinstance(learn.cached_features(tiny, trunk, batch_size=4, progress=False), np.memmap)
     assert len(calls) == n_batches - 6  # read back, not computed
 
 
 def test_training_learns_and_keeps_the_best_checkpoint(tiny, tmp_path):
-    config = train.TrainConfig(level="18", trunk="pixels", epochs=12, batch_size=16, flip=True)
-    summary = train.train([(tiny, None)], [(tiny, None)], config, tmp_path / "run", progress=False)
+    config = learn.TrainConfig(level="18", trunk="pixels", epochs=12, batch_size=16, flip=True)
+    summary = learn.train([(tiny, None)], [(tiny, None)], config, tmp_path / "run", progress=False)
     hist = _losses(tmp_path / "run")
     assert len(hist) == 12 and hist[-1][1] < hist[0][1]  # the training loss falls
     assert summary["best_val_accuracy"] == max(h[3] for h in hist)
-    probs, ids = train.predict(tmp_path / "run", tiny, "val")
+    probs, ids = learn.predict(tmp_path / "run", tiny, "val")
     acc = float(np.mean(probs.argmax(1) == tiny.labels("18")[ids]))
     assert acc == pytest.approx(summary["best_val_accuracy"])  # predict uses the best epoch's weights
-    r = train.evaluate(tmp_path / "run", tiny, "test")
+    r = learn.evaluate(tmp_path / "run", tiny, "test")
     assert 0 <= r["accuracy"] <= 1 and r["argmax"]["E_R_deg"]["count"] == len(tiny.split_ids("test"))
 
 
@@ -122,7 +124,7 @@ def test_kill_9_and_resume_continue_exactly(tiny, tmp_path):
 
 
 def test_nan_loss_stops_with_the_last_good_checkpoint(tiny, tmp_path, monkeypatch):
-    real = train._make_steps
+    real = loop.make_steps
 
     def poisoned(graphdef, tx, rest, **kw):
         step, logits = real(graphdef, tx, rest, **kw)
@@ -135,13 +137,13 @@ def test_nan_loss_stops_with_the_last_good_checkpoint(tiny, tmp_path, monkeypatc
 
         return wrapped, logits
 
-    monkeypatch.setattr(train, "_make_steps", poisoned)
-    config = train.TrainConfig(level="18", trunk="pixels", epochs=6, batch_size=16)
-    with pytest.raises(train.TrainingError, match=r"loss became nan at epoch 4.*checkpoint \(epoch 3\) is intact"):
-        train.train([(tiny, None)], [(tiny, None)], config, tmp_path / "run", progress=False)
-    monkeypatch.setattr(train, "_make_steps", real)
+    monkeypatch.setattr(loop, "make_steps", poisoned)
+    config = learn.TrainConfig(level="18", trunk="pixels", epochs=6, batch_size=16)
+    with pytest.raises(learn.TrainingError, match=r"loss became nan at epoch 4.*checkpoint \(epoch 3\) is intact"):
+        learn.train([(tiny, None)], [(tiny, None)], config, tmp_path / "run", progress=False)
+    monkeypatch.setattr(loop, "make_steps", real)
     assert len(_losses(tmp_path / "run")) == 3
-    train.train([(tiny, None)], [(tiny, None)], config, tmp_path / "run", progress=False)  # resumes from epoch 3
+    learn.train([(tiny, None)], [(tiny, None)], config, tmp_path / "run", progress=False)  # resumes from epoch 3
     assert [h[0] for h in _losses(tmp_path / "run")] == [1, 2, 3, 4, 5, 6]
 
 
@@ -167,11 +169,11 @@ def test_end_to_end_training_updates_the_trunk(tiny, tmp_path):
     import jax
     from flax import nnx
 
-    config = train.TrainConfig(level="18", trunk="alexnet", train_trunk=True, epochs=1, batch_size=16, hidden=(64,))
-    before = train.EndToEnd(18, (64,), 0.5, rngs=nnx.Rngs(0))
+    config = learn.TrainConfig(level="18", trunk="alexnet", train_trunk=True, epochs=1, batch_size=16, hidden=(64,))
+    before = learn.EndToEnd(18, (64,), 0.5, rngs=nnx.Rngs(0))
     w0 = np.asarray(before.trunk.conv1.kernel[...])
-    train.train([(tiny, 32)], [(tiny, None)], config, tmp_path / "e2e", progress=False)
-    fn, _, _ = train.load_run(tmp_path / "e2e", tiny)
+    learn.train([(tiny, 32)], [(tiny, None)], config, tmp_path / "e2e", progress=False)
+    run = learn.load_run(tmp_path / "e2e", tiny)
     import orbax.checkpoint as ocp
 
     mgr = ocp.CheckpointManager((tmp_path / "e2e" / "ckpt" / "last").absolute())
@@ -181,14 +183,14 @@ def test_end_to_end_training_updates_the_trunk(tiny, tmp_path):
         np.asarray(v) for k, v in leaves if "conv1" in jax.tree_util.keystr(k) and "kernel" in jax.tree_util.keystr(k)
     ]
     assert conv1 and not np.allclose(conv1[0], w0)  # the convolutional trunk was trained
-    assert fn(tiny.images(np.arange(16))).shape == (16, 18)
+    assert run.probs(tiny.images(np.arange(16))).shape == (16, 18)
 
 
 def test_bad_training_settings(tiny, tmp_path, capsys):
     with pytest.raises(ValueError, match="epochs must be a positive integer"):
-        train.TrainConfig(epochs=0)
+        learn.TrainConfig(epochs=0)
     with pytest.raises(ValueError, match="train_trunk=True trains AlexNet"):
-        train.TrainConfig(trunk="efficientnet", train_trunk=True)
+        learn.TrainConfig(trunk="efficientnet", train_trunk=True)
     run = tmp_path / "r"
     assert main(["train", str(tiny.path), "--out", str(run), "--trunk", "pixels", "--epochs", "1"]) == 0
     assert main(["train", str(tiny.path), "--out", str(run), "--trunk", "pixels", "--epochs", "2", "--lr", "0.1"]) == 2
@@ -198,12 +200,12 @@ def test_bad_training_settings(tiny, tmp_path, capsys):
 def test_hidden_features_and_tsne_figure(tiny, tmp_path):
     from PIL import Image
 
-    from jaxpose.figures import tsne_by_range
+    from jaxpose.paper.figures import tsne_by_range
 
     run = tmp_path / "run"
-    config = train.TrainConfig(level="18", trunk="pixels", epochs=2, batch_size=16, hidden=(32,))
-    train.train([(tiny, None)], [(tiny, None)], config, run, progress=False)
-    probs, ids, feats = train.predict(run, tiny, "all", hidden=True)
+    config = learn.TrainConfig(level="18", trunk="pixels", epochs=2, batch_size=16, hidden=(32,))
+    learn.train([(tiny, None)], [(tiny, None)], config, run, progress=False)
+    probs, ids, feats = learn.predict(run, tiny, "all", hidden=True)
     assert probs.shape == (len(tiny), 18) and feats.shape == (len(tiny), 32)
     png = tsne_by_range(feats, tiny.poses["range"][ids], tmp_path / "tsne.png")
     with Image.open(png) as im:
@@ -211,16 +213,16 @@ def test_hidden_features_and_tsne_figure(tiny, tmp_path):
 
 
 def test_messages_for_a_missing_level_and_a_checkpoint_of_another_shape(tiny, tmp_path):
-    config = train.TrainConfig(level="648", trunk="pixels", epochs=1)
-    with pytest.raises(train.TrainingError, match=r"has no labels at level '648'; it has \['18'\]"):
-        train.train([(tiny, None)], [(tiny, None)], config, tmp_path / "x", progress=False)
+    config = learn.TrainConfig(level="648", trunk="pixels", epochs=1)
+    with pytest.raises(learn.TrainingError, match=r"has no labels at level '648'; it has \['18'\]"):
+        learn.train([(tiny, None)], [(tiny, None)], config, tmp_path / "x", progress=False)
     run = tmp_path / "run"
-    train.train([(tiny, None)], [(tiny, None)], train.TrainConfig(trunk="pixels", epochs=1), run, progress=False)
+    learn.train([(tiny, None)], [(tiny, None)], learn.TrainConfig(trunk="pixels", epochs=1), run, progress=False)
     other = json.loads((run / "run.json").read_text())
     other["config"]["hidden"] = [7]  # the checkpoint holds a 1024-wide head
     (run / "run.json").write_text(json.dumps(other))
-    with pytest.raises(train.TrainingError, match="checkpoint does not fit"):
-        train.predict(run, tiny)
+    with pytest.raises(learn.TrainingError, match="checkpoint does not fit"):
+        learn.predict(run, tiny)
 
 
 def test_train_command_with_a_paper_net(tiny, tmp_path, capsys):
@@ -233,11 +235,11 @@ def test_train_command_with_a_paper_net(tiny, tmp_path, capsys):
 
 
 def test_a_trunk_is_built_once_per_process(tmp_path, monkeypatch):
-    a, b = train.make_trunk("alexnet-torchvision"), train.make_trunk("alexnet-torchvision")
+    a, b = learn.make_trunk("alexnet-torchvision"), learn.make_trunk("alexnet-torchvision")
     assert a is b  # training then evaluating a run builds (and compiles) the trunk once
-    assert train.make_trunk("alexnet-torchvision", seed=1).identity != a.identity
+    assert learn.make_trunk("alexnet-torchvision", seed=1).identity != a.identity
     monkeypatch.setenv("JAXPOSE_CPU_CONV", "xla")  # another compilation: another trunk object, the same weights
-    c = train.make_trunk("alexnet-torchvision")
+    c = learn.make_trunk("alexnet-torchvision")
     assert c is not a and c.identity == a.identity
 
 

@@ -1,9 +1,9 @@
-"""Pinhole camera: intrinsics, projection of body points, and the OpenGL matrices that agree with it.
+"""Pinhole camera: intrinsics and the projection of body points (jax and numpy only).
 
 Convention (see ``PAPER_NOTES.md``, "Camera"): computer-vision camera frame (x right, y down, z along the
 boresight); pixel ``(u, v)`` has its centre at integer coordinates, ``u`` along columns and ``v`` along rows
-counted from the top, as OpenCV has it. OpenGL puts pixel centres at ``i + 0.5``; ``gl_projection`` absorbs the
-half-pixel so that a rendered point lands exactly where ``project`` puts it.
+counted from the top, as OpenCV has it. The renderer's OpenGL matrices that agree with it are in
+:mod:`jaxpose.render.gl`.
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from jaxpose import so3
+from jaxpose.pose import so3
 
-__all__ = ["Camera", "PAPER_CAMERA", "project", "to_camera", "gl_projection", "gl_view"]
+__all__ = ["Camera", "PAPER_CAMERA", "project", "to_camera"]
 
 
 @dataclass(frozen=True)
@@ -85,51 +85,3 @@ def project(
     u = camera.fx * x[..., 0] / x[..., 2] + camera.cx
     v = camera.fy * x[..., 1] / x[..., 2] + camera.cy
     return jnp.stack([u, v], axis=-1)
-
-
-def gl_projection(camera: Camera, near: float, far: float) -> np.ndarray:
-    """4 x 4 clip matrix that takes computer-vision camera coordinates straight to OpenGL clip space.
-
-    Column ``u`` lands on window x ``u + 0.5`` and row ``v`` on window y ``v + 0.5``, so reading the framebuffer
-    back row by row (bottom first) gives the image top row first with no flip. The y axis is mirrored against
-    OpenGL's, which reverses the winding of front faces (the renderer draws both sides). Depth runs from -1 at
-    ``near`` to +1 at ``far``.
-    """
-    if not (0 < near < far):
-        raise ValueError(f"need 0 < near < far, got near={near!r}, far={far!r}")
-    w, h = camera.width, camera.height
-    return np.array(
-        [
-            [2 * camera.fx / w, 0.0, (2 * camera.cx + 1) / w - 1, 0.0],
-            [0.0, 2 * camera.fy / h, (2 * camera.cy + 1) / h - 1, 0.0],
-            [0.0, 0.0, (far + near) / (far - near), -2 * far * near / (far - near)],
-            [0.0, 0.0, 1.0, 0.0],
-        ]
-    )
-
-
-def quat_to_matrix_np(q: np.ndarray) -> np.ndarray:
-    """``so3.to_matrix`` in numpy float64, whatever JAX's x64 setting (the renderer's bytes must not depend on it)."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
-
-
-def gl_view(q: Float[Array, "*batch 4"], t: Float[Array, "*batch 3"]) -> np.ndarray:
-    """4 x 4 (batched) rigid transform from body to camera coordinates, ``[[R_BC, t_BC], [0, 1]]`` (numpy)."""
-    r = quat_to_matrix_np(q)
-    t = np.asarray(t, dtype=np.float64)
-    batch = np.broadcast_shapes(r.shape[:-2], t.shape[:-1])
-    m = np.zeros((*batch, 4, 4))
-    m[..., :3, :3] = r
-    m[..., :3, 3] = t
-    m[..., 3, 3] = 1.0
-    return m

@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpose import store
+from jaxpose._progress import progress_bar
+from jaxpose.datasets import store
 
 __all__ = ["quat2dcm", "export_speed", "import_speed"]
 
@@ -47,7 +48,6 @@ def quat2dcm(q: np.ndarray) -> np.ndarray:
 def export_speed(dataset: str | Path, out: str | Path, splits=("train", "val", "test")) -> Path:
     """Write a jaxpose dataset as PNG images and SPEED-style JSON label files; returns ``out``."""
     from PIL import Image
-    from tqdm.auto import tqdm
 
     ds = store.Dataset(dataset)
     out = Path(out)
@@ -63,7 +63,7 @@ def export_speed(dataset: str | Path, out: str | Path, splits=("train", "val", "
         folder = out / "images" / split
         folder.mkdir(parents=True, exist_ok=True)
         records = []
-        for s in tqdm(range(0, len(ids), 256), desc=f"export {split}", unit="batch"):
+        for s in progress_bar(iterable=range(0, len(ids), 256), desc=f"export {split}", unit="batch"):
             batch = ids[s : s + 256]
             for i, img in zip(batch, ds.images(batch), strict=True):
                 name = f"img{int(i):06d}.png"
@@ -90,7 +90,7 @@ def import_speed(
     import jax
     from PIL import Image
 
-    from jaxpose.posegrid import PoseGrid, assign_labels
+    from jaxpose.pose.posegrid import PoseGrid, assign_labels
 
     folder = Path(folder)
     rows = []

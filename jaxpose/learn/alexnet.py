@@ -14,7 +14,7 @@ flattens it in channel-major (NCHW) order, the order of torchvision's and
 Caffe's fc6 weights, so imported fc6 weights need no reordering.
 
 Weights load without executing code from the file: torchvision ``.pth``
-through :mod:`jaxpose._pth` (a restricted unpickler; no PyTorch needed), and the ``bvlc_alexnet.npy`` dump
+through :mod:`jaxpose.learn.pth` (a restricted unpickler; no PyTorch needed), and the ``bvlc_alexnet.npy`` dump
 (a pickled dict of layer name to ``[weights, biases]``, TensorFlow layout:
 HWIO kernels, fc6 rows in HWC order) through an unpickler that admits only
 numpy arrays, lists and dicts. A missing key, an extra key or a wrong shape
@@ -88,7 +88,7 @@ def _max_pool(x):
 def grouped_conv(x: jax.Array, k: jax.Array, groups: int, padding) -> jax.Array:
     """A stride-1 NHWC/HWIO convolution with ``groups`` groups, as one convolution per group, concatenated (the
     same sums: under XLA:CPU's default YNNPACK convolutions ``feature_group_count`` ran several times slower than
-    the separate convolutions; under :func:`jaxpose._compile.conv_jit`'s Eigen ones the split is a little
+    the separate convolutions; under :func:`jaxpose.learn._compile.conv_jit`'s Eigen ones the split is a little
     faster: ``bench/bench_trunk_layers.py``)."""
     c, o = x.shape[-1] // groups, k.shape[-1] // groups
     parts = [
@@ -329,9 +329,9 @@ def bvlc_to_params(layers: Mapping[str, list], source: str = "bvlc_alexnet.npy")
 
 
 def load_torchvision_pth(path: str | Path) -> dict[str, np.ndarray]:
-    """Tensors of a torchvision ``.pth`` state dict, read by :func:`jaxpose._pth.load_pth` (no code from the
+    """Tensors of a torchvision ``.pth`` state dict, read by :func:`jaxpose.learn.pth.load_pth` (no code from the
     file runs, and PyTorch need not be installed)."""
-    from jaxpose._pth import PthError, load_pth
+    from jaxpose.learn.pth import PthError, load_pth
 
     path = Path(path)
     if not path.is_file():

@@ -1,6 +1,6 @@
 """The paper's metrics: accuracy, one-vs-rest precision / recall / F-measure, E_R, E_T, confidence, availability.
 
-Classification metrics follow ``sklearn.metrics`` exactly (tested against it): per-class precision, recall and F1
+Classification metrics are ``sklearn.metrics``'s: per-class precision, recall and F1
 with 0 where a ratio is 0/0, macro averages over the classes present in the true or predicted labels.
 ``E_R = 2 acos(|z_s|)``, ``z = q_true * conj(q_est)`` (degrees) and ``E_T = ||t_est - t_true||`` (metres).
 The paper's confidence is the ratio of the top-1 to the top-2 class probability; "high confidence" is a ratio
@@ -12,7 +12,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-from jaxpose import so3
+from jaxpose.pose import so3
 
 _angle_between = jax.jit(so3.angle_between)  # one compiled call, not a compile per eager op
 
@@ -39,24 +39,14 @@ def accuracy(y_true, y_pred) -> float:
 
 
 def precision_recall_f1(y_true, y_pred, labels=None) -> dict[str, np.ndarray]:
-    """Per-class one-vs-rest precision, recall, F1 and support over ``labels`` (default: classes present)."""
+    """Per-class one-vs-rest precision, recall, F1 and support over ``labels`` (default: the classes present in
+    the true or predicted labels), 0 where a ratio is 0/0: ``sklearn.metrics.precision_recall_fscore_support``."""
+    from sklearn.metrics import precision_recall_fscore_support
+
     y_true, y_pred = np.asarray(y_true), np.asarray(y_pred)
     labels = np.union1d(y_true, y_pred) if labels is None else np.asarray(labels)
-    idx = {int(c): i for i, c in enumerate(labels)}
-    k = len(labels)
-    tp, pred_n, true_n = np.zeros(k), np.zeros(k), np.zeros(k)
-    for a, b in zip(y_true.tolist(), y_pred.tolist(), strict=True):
-        if a in idx:
-            true_n[idx[a]] += 1
-        if b in idx:
-            pred_n[idx[b]] += 1
-        if a == b and a in idx:
-            tp[idx[a]] += 1
-    with np.errstate(divide="ignore", invalid="ignore"):
-        precision = np.where(pred_n > 0, tp / pred_n, 0.0)
-        recall = np.where(true_n > 0, tp / true_n, 0.0)
-        f1 = np.where(precision + recall > 0, 2 * precision * recall / (precision + recall), 0.0)
-    return {"labels": labels, "precision": precision, "recall": recall, "f1": f1, "support": true_n.astype(int)}
+    p, r, f, support = precision_recall_fscore_support(y_true, y_pred, labels=labels, zero_division=0)
+    return {"labels": labels, "precision": p, "recall": r, "f1": f, "support": np.asarray(support, int)}
 
 
 def classification_report(y_true, y_pred) -> dict[str, float]:

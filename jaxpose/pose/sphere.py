@@ -26,10 +26,9 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-import trimesh
 from jaxtyping import Array, ArrayLike, Float
 
-from jaxpose._cache import cache_dir, save_npy_atomic
+from jaxpose._files import atomic_save_npy, cache_dir
 
 __all__ = [
     "DescentState",
@@ -260,19 +259,49 @@ def icosphere_level(n: int) -> int | None:
     return k if 10 * 4**k + 2 == n else None
 
 
+#: The icosahedron: 12 unit vertices (cyclic permutations of (0, +-1, +-phi), normalised) and 20 faces, in the
+#: order trimesh uses, so sphere points and every label index built on them stay what they were.
+_PHI = (1.0 + math.sqrt(5.0)) / 2.0
+_ICOSAHEDRON_VERTICES = np.array(
+    [
+        [-1, _PHI, 0], [1, _PHI, 0], [-1, -_PHI, 0], [1, -_PHI, 0],
+        [0, -1, _PHI], [0, 1, _PHI], [0, -1, -_PHI], [0, 1, -_PHI],
+        [_PHI, 0, -1], [_PHI, 0, 1], [-_PHI, 0, -1], [-_PHI, 0, 1],
+    ]
+)  # fmt: skip
+_ICOSAHEDRON_FACES = np.array(
+    [
+        [0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11],
+        [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8],
+        [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9],
+        [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1],
+    ]
+)  # fmt: skip
+
+
 def subdivide(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Split every triangle into four at its edge midpoints, projected onto the sphere."""
-    v, f = trimesh.remesh.subdivide(np.asarray(vertices, np.float64), np.asarray(faces))
-    return v / np.linalg.norm(v, axis=-1, keepdims=True), f
+    """Split every triangle into four at its edge midpoints, projected onto the sphere.
+
+    The old vertices keep their indices; one midpoint per edge follows, edges sorted by (higher index, lower
+    index); each face ``(a, b, c)`` becomes ``(a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca)``."""
+    v, f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
+    edges = np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)  # ab, bc, ca of every face
+    # sorted by (higher, lower) index: the order trimesh's row hash gives, so the points keep their indices
+    unique, inverse = np.unique(edges[:, ::-1], axis=0, return_inverse=True)
+    mid = v[unique].mean(axis=1)
+    ab, bc, ca = (inverse.reshape(-1, 3) + len(v)).T
+    a, b, c = f.T
+    new_faces = np.stack([a, ab, ca, ab, b, bc, ca, bc, c, ab, bc, ca], axis=-1).reshape(-1, 3)
+    new_v = np.concatenate([v, mid])
+    return new_v / np.linalg.norm(new_v, axis=-1, keepdims=True), new_faces
 
 
 def icosphere(level: int) -> tuple[np.ndarray, np.ndarray]:
     """The icosahedron subdivided ``level`` times: ``10 * 4**level + 2`` unit vertices."""
     if level < 0:
         raise ValueError(f"level must be >= 0, got {level}")
-    mesh = trimesh.creation.icosahedron()
-    v, f = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces)
-    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    v = _ICOSAHEDRON_VERTICES / np.linalg.norm(_ICOSAHEDRON_VERTICES, axis=-1, keepdims=True)
+    f = _ICOSAHEDRON_FACES.copy()
     for _ in range(level):
         v, f = subdivide(v, f)
     return v, f
@@ -322,7 +351,7 @@ def _sphere_points_cached(n: int, seed: int, cache: bool) -> np.ndarray:
     with jax.enable_x64(True):
         pts = _compute_sphere_points(n, seed)
     if path is not None:
-        save_npy_atomic(path, pts)
+        atomic_save_npy(path, pts)
     return pts
 
 

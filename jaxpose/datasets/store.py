@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
+
+from jaxpose._files import atomic_save_npy, atomic_write_bytes, json_bytes
+from jaxpose._progress import progress_bar
 
 __all__ = ["FORMAT", "StoreError", "Dataset", "write", "verify", "pose_table", "SPLITS"]
 
@@ -40,28 +42,6 @@ def _sha256(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
-
-
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _atomic_npy(path: Path, array: np.ndarray) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        np.save(f, array, allow_pickle=False)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _json_bytes(obj) -> bytes:
-    return (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode()
 
 
 def pose_table(q, t, split, labels: dict[str, np.ndarray]) -> np.ndarray:
@@ -156,42 +136,36 @@ def write(
         if _sha256(poses_path) != hashlib.sha256(buf).hexdigest():
             raise StoreError(f"{poses_path}: differs from the poses these parameters give (another version?)")
     else:
-        _atomic_bytes(poses_path, buf)
+        atomic_write_bytes(poses_path, buf)
     poses_sha = hashlib.sha256(buf).hexdigest()
     part_path = out / "parts" / f"part-{shard}-of-{num_shards}.json"
     part = json.loads(part_path.read_text()) if part_path.exists() else {**header, "shard": shard, "done": {}}
     done: dict = part["done"]
     plan = [p for p in _plan(count, shard_size) if p[0] % num_shards == shard]
     h, w = image_shape
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=sum(c for _, _, c in plan), unit="img", desc=f"{params.get('recipe', 'dataset')}")
+    bar = progress_bar(
+        progress, total=sum(c for _, _, c in plan), unit="img", desc=f"{params.get('recipe', 'dataset')}"
+    )
     for i, start, n in plan:
         path = out / _shard_name(i)
         if str(i) in done and path.exists():
-            if bar is not None:
-                bar.update(n)
+            bar.update(n)
             continue
         if path.exists():  # renamed into place, killed before the part file said so: the file is whole
             shape, dtype, _ = _npy_header(path)
             if shape == (n, h, w) and dtype == np.uint8:
                 done[str(i)] = _sha256(path)
-                _atomic_bytes(part_path, _json_bytes(part))
-                if bar is not None:
-                    bar.update(n)
+                atomic_write_bytes(part_path, json_bytes(part))
+                bar.update(n)
                 continue
         images = np.asarray(render(np.arange(start, start + n)))
         if images.shape != (n, h, w) or images.dtype != np.uint8:
             raise StoreError(f"render returned {images.dtype} {images.shape} for shard {i}, expected uint8 {(n, h, w)}")
-        _atomic_npy(path, images)
+        atomic_save_npy(path, images)
         done[str(i)] = _sha256(path)
-        _atomic_bytes(part_path, _json_bytes(part))
-        if bar is not None:
-            bar.update(n)
-    if bar is not None:
-        bar.close()
+        atomic_write_bytes(part_path, json_bytes(part))
+        bar.update(n)
+    bar.close()
     _try_merge(out, header, poses_sha)
     return out
 
@@ -219,7 +193,7 @@ def _try_merge(out: Path, header: dict, poses_sha: str) -> bool:
         "poses": {"file": "poses.npy", "sha256": poses_sha},
         "shards": [{"file": _shard_name(i), "start": s, "count": c, "sha256": done[str(i)]} for i, s, c in plan],
     }
-    _atomic_bytes(out / "manifest.json", _json_bytes(manifest))
+    atomic_write_bytes(out / "manifest.json", json_bytes(manifest))
     return True
 
 

@@ -1,4 +1,4 @@
-"""Headless OpenGL rendering of a :class:`~jaxpose.scene.Model`: poses in, 8-bit grayscale images out.
+"""Headless OpenGL rendering of a :class:`~jaxpose.render.scene.Model`: poses in, 8-bit grayscale images out.
 
 One standalone moderngl context with ``backend="egl"`` (Mesa's llvmpipe on a CPU machine, the NVIDIA driver on a
 GPU) holds every resource, created once: vertex buffers, textures, the shadow map, multisampled and resolve
@@ -6,59 +6,24 @@ framebuffers. Each image costs a few uniform writes, one draw per material and o
 memory. The sun is a directional light (given in the body frame by default, so the shadow map is drawn once),
 surfaces are Blinn-Phong per material with albedo textures, the model shadows itself, the background is black.
 
-Pixels agree with :func:`jaxpose.camera.project` (see :func:`jaxpose.camera.gl_projection`); the same inputs give
-the same bytes.
+Pixels agree with :func:`jaxpose.pose.camera.project` (the matrices are :mod:`jaxpose.render.gl`'s); the same
+inputs give the same bytes. :mod:`jaxpose.render.pool` runs one renderer per core.
 """
 
 from __future__ import annotations
 
-import math
-import os
-from dataclasses import dataclass
-
 import numpy as np
 
-from jaxpose.camera import PAPER_CAMERA, Camera, gl_projection, gl_view
-from jaxpose.scene import Model
+from jaxpose._progress import progress_bar
+from jaxpose.pose.camera import PAPER_CAMERA, Camera
+from jaxpose.render.gl import Lighting, frame_uniforms, light_matrix
+from jaxpose.render.scene import Model
 
-__all__ = ["Lighting", "Renderer", "RenderPool", "RenderError", "render", "render_many", "DEFAULT_SUN"]
-
-#: Direction toward the sun in the Tango body frame: above the solar panel (+z), from the side.
-DEFAULT_SUN = (0.45, -0.35, 0.82)
+__all__ = ["Renderer", "RenderError", "render"]
 
 
 class RenderError(RuntimeError):
     """The OpenGL context could not be created or used."""
-
-
-@dataclass(frozen=True)
-class Lighting:
-    """Illumination: a sun (unit direction toward it, ``frame`` "body" or "camera"), ambient and Earth fill.
-
-    ``fill`` is a dim shadowless directional light from ``fill_direction`` (same frame as the sun), standing
-    in for Earth albedo; ``ambient`` lights every surface evenly. Defaults are the paper's "coarse knowledge of
-    the illumination": one sun, faint ambient, no fill.
-    """
-
-    sun: tuple[float, float, float] = DEFAULT_SUN
-    frame: str = "body"
-    intensity: float = 1.5
-    ambient: float = 0.08
-    fill: float = 0.0
-    fill_direction: tuple[float, float, float] = (0.0, 0.0, -1.0)
-    shadows: bool = True
-
-    def __post_init__(self):
-        if self.frame not in ("body", "camera"):
-            raise ValueError(f"Lighting frame must be 'body' or 'camera', got {self.frame!r}")
-        for name in ("sun", "fill_direction"):
-            v = np.asarray(getattr(self, name), dtype=np.float64)
-            if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) == 0:
-                raise ValueError(f"Lighting {name} must be a finite non-zero 3-vector, got {getattr(self, name)!r}")
-        for name in ("intensity", "ambient", "fill"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"Lighting {name} must be finite and >= 0, got {v!r}")
 
 
 _VERTEX = """
@@ -133,22 +98,6 @@ _DEPTH_FRAGMENT = """
 #version 330
 void main() {}
 """
-
-
-def _unit(v) -> np.ndarray:
-    v = np.asarray(v, dtype=np.float64)
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
-def _light_matrix(sun: np.ndarray, radius: float) -> np.ndarray:
-    """Orthographic 4 x 4 view-projection looking along -sun at the body origin, covering the radius."""
-    z = -_unit(sun)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = _unit(np.cross(helper, z))
-    y = np.cross(z, x)
-    m = np.eye(4)
-    m[0, :3], m[1, :3], m[2, :3] = x / radius, y / radius, z / radius
-    return m
 
 
 def _create_context(backend: str, device_index: int):
@@ -281,7 +230,7 @@ class Renderer:
             return
         import moderngl
 
-        light = _light_matrix(sun_body, self._radius)
+        light = light_matrix(sun_body, self._radius)
         self.depth_program["mvp"].write(light.T.astype(np.float32).tobytes())
         self.program["light_mvp"].write(light.T.astype(np.float32).tobytes())
         self.shadow_fbo.use()
@@ -321,32 +270,13 @@ class Renderer:
             out = np.empty((n, cam.height, cam.width), np.uint8)
         elif out.shape != (n, cam.height, cam.width) or out.dtype != np.uint8 or not out.flags.c_contiguous:
             raise ValueError(f"out must be a C-contiguous uint8 array of shape {(n, cam.height, cam.width)}")
-        q = q / np.linalg.norm(q, axis=1, keepdims=True)
-        view = gl_view(q, t)
-        rot = view[:, :3, :3]
-        eye = -np.einsum("nji,nj->ni", rot, t)  # camera centre in the body frame: -R^T t
-        sun_in = np.broadcast_to(_unit(self.lighting.sun if sun is None else sun), (n, 3))
-        fill_in = np.broadcast_to(_unit(self.lighting.fill_direction), (n, 3))
-        if self.lighting.frame == "camera":
-            sun_body = np.einsum("nji,nj->ni", rot, sun_in)
-            fill_body = np.einsum("nji,nj->ni", rot, fill_in)
-        else:
-            sun_body, fill_body = np.asarray(sun_in), np.asarray(fill_in)
-        dist = np.linalg.norm(t, axis=1)
-        near = np.maximum(dist - 1.05 * self._radius, 1e-3 * np.maximum(dist, 1.0))
-        far = dist + 1.05 * self._radius
-        proj = np.stack([gl_projection(self._render_camera, a, b) for a, b in zip(near, far, strict=True)])
-        mvp = np.ascontiguousarray(np.transpose(proj @ view, (0, 2, 1)), dtype=np.float32)
-        eye32 = eye.astype(np.float32)
-        sun32, fill32 = sun_body.astype(np.float32), fill_body.astype(np.float32)
+        u = frame_uniforms(self._render_camera, q, t, self._radius, self.lighting, sun)
+        mvp, eye32, sun_body = u.mvp, u.eye, u.sun_body
+        sun32, fill32 = u.sun_body.astype(np.float32), u.fill_body.astype(np.float32)
         flat = out.reshape(-1)
         stride = cam.height * cam.width
         ctx, p = self.ctx, self.program
-        bar = None
-        if progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=n, unit="img", desc="render")
+        bar = progress_bar(progress, total=n, unit="img", desc="render")
         for i in range(n):
             if self.lighting.shadows:
                 self._draw_shadow(sun_body[i])
@@ -375,10 +305,8 @@ class Renderer:
                 s = self.supersample
                 block = self._scratch.reshape(cam.height, s, cam.width, s).astype(np.float32).mean(axis=(1, 3))
                 out[i] = np.rint(block).astype(np.uint8)
-            if bar is not None:
-                bar.update(1)
-        if bar is not None:
-            bar.close()
+            bar.update(1)
+        bar.close()
         return out
 
 
@@ -387,102 +315,3 @@ def render(model: Model, q: np.ndarray, t: np.ndarray, camera: Camera = PAPER_CA
     sun = kwargs.pop("sun", None)
     with Renderer(model, camera, **kwargs) as r:
         return r.render(q, t, sun=sun)
-
-
-# --------------------------------------------------------------------------------------------------------------
-# One process per core: llvmpipe renders fastest with its rasteriser in the calling thread (LP_NUM_THREADS=0)
-# and one such process per core (2 cores: 820 MSAA images/s against 420 for one multi-threaded process).
-
-_worker: Renderer | None = None
-
-
-def _init_worker(model, camera, kwargs):
-    global _worker
-    os.environ.setdefault("LP_NUM_THREADS", "0")
-    _worker = Renderer(model, camera, **kwargs)
-
-
-def _render_chunk(args):
-    q, t, sun = args
-    return _worker.render(q, t, sun=sun)
-
-
-class RenderPool:
-    """Worker processes (default: one per core), each holding a :class:`Renderer` of the same model.
-
-    ``render`` splits a batch into chunks and returns the same bytes as one renderer would. Use as a context
-    manager; workers start once and serve every call.
-    """
-
-    def __init__(self, model: Model, camera: Camera = PAPER_CAMERA, *, processes: int | None = None, **kwargs):
-        from concurrent.futures import ProcessPoolExecutor
-        from multiprocessing import get_context
-
-        self.camera = camera
-        self.processes = processes or len(os.sched_getaffinity(0))
-        if self.processes < 1:
-            raise ValueError(f"processes must be >= 1, got {processes!r}")
-        self._pool = ProcessPoolExecutor(
-            self.processes,
-            mp_context=get_context("spawn"),
-            initializer=_init_worker,
-            initargs=(model, camera, kwargs),
-        )
-
-    def render(
-        self,
-        q: np.ndarray,
-        t: np.ndarray,
-        *,
-        sun: np.ndarray | None = None,
-        chunk: int = 128,
-        progress: bool = False,
-        out: np.ndarray | None = None,
-    ) -> np.ndarray:
-        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
-        t = np.atleast_2d(np.asarray(t, dtype=np.float64))
-        n = len(q)
-        if len(t) != n:
-            raise ValueError(f"render needs q (N, 4) and t (N, 3) with the same N, got {q.shape} and {t.shape}")
-        sun_arr = None if sun is None else np.broadcast_to(np.asarray(sun, dtype=np.float64), (n, 3))
-        out = np.empty((n, self.camera.height, self.camera.width), np.uint8) if out is None else out
-        starts = range(0, n, chunk)
-        jobs = [(q[s : s + chunk], t[s : s + chunk], None if sun is None else sun_arr[s : s + chunk]) for s in starts]
-        bar = None
-        if progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=n, unit="img", desc=f"render x{self.processes}")
-        for s, images in zip(starts, self._pool.map(_render_chunk, jobs), strict=True):
-            out[s : s + len(images)] = images
-            if bar is not None:
-                bar.update(len(images))
-        if bar is not None:
-            bar.close()
-        return out
-
-    def close(self) -> None:
-        self._pool.shutdown()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-
-def render_many(
-    model: Model,
-    q: np.ndarray,
-    t: np.ndarray,
-    camera: Camera = PAPER_CAMERA,
-    *,
-    processes: int | None = None,
-    chunk: int = 128,
-    progress: bool = True,
-    **kwargs,
-) -> np.ndarray:
-    """Like :func:`render` across worker processes (a :class:`RenderPool`); identical bytes to one process."""
-    sun = kwargs.pop("sun", None)
-    with RenderPool(model, camera, processes=processes, **kwargs) as pool:
-        return pool.render(q, t, sun=sun, chunk=chunk, progress=progress)

@@ -27,10 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpose import scene as scene_mod
-from jaxpose.camera import PAPER_CAMERA, Camera
-from jaxpose.posegrid import PoseGrid, assign_labels
+from jaxpose._files import as_json
+from jaxpose.pose.camera import PAPER_CAMERA, Camera
+from jaxpose.pose.posegrid import PoseGrid, assign_labels
 from jaxpose.render import Lighting
+from jaxpose.render import scene as scene_mod
 
 __all__ = ["Recipe", "RECIPES", "ALIASES", "get_recipe", "recipe_poses", "synthesize", "default_out", "model_digest"]
 
@@ -118,7 +119,7 @@ def _splits(count: int, seed: int) -> np.ndarray:
 def recipe_poses(recipe: Recipe, scale: float = 1.0, seed: int = 0) -> dict[str, np.ndarray]:
     """Poses ``q`` (N, 4), ``t`` (N, 3), labels per level (N,) and the split (N,) of a recipe."""
     if recipe.trajectory:
-        from jaxpose.trajectory import flight_like_poses
+        from jaxpose.datasets.trajectory import flight_like_poses
 
         poses = flight_like_poses(recipe.trajectory, seed=seed)
         q, t = poses["q"], poses["t"]
@@ -149,7 +150,7 @@ def model_digest(model: scene_mod.Model) -> str:
 
 def default_out(recipe: Recipe, scale: float, seed: int, model: scene_mod.Model) -> Path:
     """``$JAXPOSE_CACHE/datasets/<recipe>-s<scale>-seed<seed>[-<model>]``: outside the repository."""
-    from jaxpose._cache import cache_dir
+    from jaxpose._files import cache_dir
 
     tag = "" if model.name == "tango" else f"-{model.name}-{model_digest(model)[:8]}"
     return cache_dir("datasets") / f"{recipe.name}-s{scale:g}-seed{seed}{tag}"
@@ -172,12 +173,12 @@ def synthesize(
     progress: bool = True,
     **overrides,
 ) -> Path:
-    """Build (or finish) a dataset folder; returns it. Resumable; see :mod:`jaxpose.store`."""
+    """Build (or finish) a dataset folder; returns it. Resumable; see :mod:`jaxpose.datasets.store`."""
     import moderngl
 
     import jaxpose
-    from jaxpose import sensor, store
-    from jaxpose.render import RenderPool
+    from jaxpose.datasets import store
+    from jaxpose.render import RenderPool, sensor
 
     recipe = get_recipe(recipe, **overrides)
     if model is None:
@@ -189,12 +190,12 @@ def synthesize(
     table = store.pose_table(poses["q"], poses["t"], poses["split"], poses["labels"])
     params = {
         "recipe": recipe.name,
-        "recipe_fields": {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(recipe).items()},
+        "recipe_fields": as_json(recipe),
         "scale": scale,
         "seed": seed,
         "model": {"name": model.name, "sha256": model_digest(model), "triangles": model.num_triangles},
-        "camera": dataclasses.asdict(camera),
-        "lighting": {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(lighting).items()},
+        "camera": as_json(camera),
+        "lighting": as_json(lighting),
         "msaa_samples": samples,
     }
     levels = {}

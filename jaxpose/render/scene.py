@@ -11,6 +11,7 @@ import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -37,10 +38,10 @@ EXTENT_RANGE = (1e-3, 1e3)
 #: Corners whose vertex normal is further than this from the face normal use the face normal (crisp edges).
 SMOOTH_ANGLE_DEG = 30.0
 
-_DATA = Path(__file__).resolve().parent.parent / "data"
-#: The procedural Tango saved as OBJ + MTL + PNG textures (``python -m jaxpose.scene`` writes it).
-TANGO_OBJ = _DATA / "tango" / "tango.obj"
-_KEYPOINTS_CSV = _DATA / "tango" / "tango_keypoints.csv"
+#: The procedural Tango saved as OBJ + MTL + PNG textures, package data of ``jaxpose.render`` (so a wheel carries
+#: it); ``python -m jaxpose.render.scene`` writes it.
+TANGO_OBJ = Path(str(resources.files(__package__) / "tango" / "tango.obj"))
+_KEYPOINTS_CSV = resources.files(__package__) / "tango" / "tango_keypoints.csv"
 
 
 class SceneError(ValueError):
@@ -470,7 +471,7 @@ def tango() -> Model:
 
     Built from the published landmarks (``tango_keypoints``): the panel's top corners are landmarks 1-4, the
     body's bottom corners 5-8 and the rods end at the antenna tips 9-11. The same model is saved under
-    ``data/tango/`` as OBJ (``TANGO_OBJ``) so it loads like any user's file.
+    ``jaxpose/render/tango/`` as OBJ (``TANGO_OBJ``) so it loads like any user's file.
     """
     return from_trimesh(_tango_trimesh(), name="tango", keypoints=tango_keypoints(), where="tango()")
 
@@ -485,5 +486,5 @@ def save_obj(obj, path: str | Path) -> Path:
     return path
 
 
-if __name__ == "__main__":  # python -m jaxpose.scene : regenerate data/tango/tango.obj
+if __name__ == "__main__":  # python -m jaxpose.render.scene : regenerate jaxpose/render/tango/tango.obj
     print(save_obj(_tango_trimesh(), TANGO_OBJ))

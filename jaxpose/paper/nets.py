@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 
-__all__ = ["Net", "NETS", "Scale", "SCALES", "TYPE1_TESTS"]
+__all__ = ["Net", "NETS", "PAPER", "PAPER_TRAIN", "Scale", "SCALES", "TYPE1_TESTS"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,4 +98,15 @@ SCALES: dict[str, Scale] = {
         trunk="efficientnet",
         compare_trunks=("alexnet", "pixels"),
     ),
+}
+
+#: The paper's numbers (PAPER_NOTES.md, "Results to reproduce").
+PAPER = {
+    "net6_accuracy": 0.994,
+    "net7_clean648": {"E_R_deg": 22.91, "E_T_m": 0.53, "accuracy": 0.833},
+    "net8_clean3k": {"E_R_deg": 11.94, "E_T_m": 0.12, "accuracy": 0.35},
+    "net8_imitation": {"E_R_deg": 30.75, "E_T_m": 1.12},
+    "net8_imitation_high": {"E_R_deg": 14.35, "E_T_m": 0.83, "availability": 0.68},
+    "svd_high": {"E_R_deg": 2.76, "E_T_m": 0.53, "availability": 0.20},
+    "epnp_ransac": {"E_R_deg": 140.71, "E_T_m": 1.45},
 }

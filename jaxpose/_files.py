@@ -1,0 +1,59 @@
+"""Files jaxpose writes: where derived files live, atomic writes, and dataclasses as JSON.
+
+Every file jaxpose writes goes through :func:`atomic_write_bytes` or :func:`atomic_save_npy`: a temporary name
+in the same folder (private to this process), ``fsync``, then a rename, so a reader never sees a half-written
+file and ``kill -9`` at any moment leaves either the old file or the new one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["as_json", "atomic_save_npy", "atomic_write_bytes", "cache_dir", "json_bytes"]
+
+
+def cache_dir(*parts: str) -> Path:
+    """``$JAXPOSE_CACHE`` (default ``~/.cache/jaxpose``) joined with ``parts``, created."""
+    root = Path(os.environ.get("JAXPOSE_CACHE", Path.home() / ".cache" / "jaxpose"))
+    path = root.joinpath(*parts)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _atomic(path: Path, write) -> None:
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (temporary file, fsync, rename)."""
+    _atomic(path, lambda f: f.write(data))
+
+
+def atomic_save_npy(path: Path, array: np.ndarray) -> None:
+    """``np.save`` (no pickles) to ``path`` atomically."""
+    _atomic(path, lambda f: np.save(f, array, allow_pickle=False))
+
+
+def json_bytes(obj) -> bytes:
+    """``obj`` as indented, key-sorted JSON with a final newline: the same object gives the same bytes."""
+    return (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode()
+
+
+def as_json(obj) -> dict:
+    """A dataclass as the plain dict its JSON file reads back as (tuples become lists, at any depth)."""
+    return json.loads(json.dumps(dataclasses.asdict(obj)))

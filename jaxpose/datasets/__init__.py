@@ -1,0 +1,37 @@
+"""Datasets: the paper's recipes, the on-disk store (numpy + JSON shards, checksummed, resumable), SPEED-format
+exchange and flight-like relative trajectories.
+
+Reading a dataset needs numpy only; making one needs the renderer (``pip install 'jaxpose[render]'``).
+"""
+
+from jaxpose.datasets import recipes, speed, store, trajectory
+from jaxpose.datasets.recipes import (
+    ALIASES,
+    RECIPES,
+    Recipe,
+    default_out,
+    get_recipe,
+    model_digest,
+    recipe_poses,
+    scaled_n,
+    synthesize,
+)
+from jaxpose.datasets.store import Dataset, StoreError
+
+__all__ = [
+    "ALIASES",
+    "RECIPES",
+    "Dataset",
+    "Recipe",
+    "StoreError",
+    "default_out",
+    "get_recipe",
+    "model_digest",
+    "recipe_poses",
+    "recipes",
+    "scaled_n",
+    "speed",
+    "store",
+    "synthesize",
+    "trajectory",
+]

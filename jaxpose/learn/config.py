@@ -1,0 +1,56 @@
+"""The settings of a training run, the trunks it may use, and the error a run stops with."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from jaxpose._files import as_json
+
+__all__ = ["TRUNKS", "TrainConfig", "TrainingError"]
+
+#: Frozen trunks: EfficientNet-Lite0 (ImageNet weights), AlexNet as the paper draws it (random or a weights file),
+#: torchvision's AlexNet layout, and raw 32 x 32 pixels (a baseline).
+TRUNKS = ("efficientnet", "alexnet", "alexnet-torchvision", "pixels")
+
+
+class TrainingError(RuntimeError):
+    """Training cannot go on (a non-finite loss, a run folder of another config); the message says why."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Settings of one training run; the paper gives none of the optimiser's, so these are our defaults."""
+
+    level: str = "18"
+    trunk: str = "efficientnet"  # "efficientnet" (ImageNet weights), "alexnet" (weights file or random), "pixels"
+    trunk_weights: str | None = None  # AlexNet .pth / .npy; None: ImageNet for efficientnet, random for alexnet
+    # One wide hidden layer, light dropout: on cached EfficientNet features the paper's dropout 0.5 underfits
+    # many-label levels (clean-648 at small scale: 0.5 % validation accuracy with 0.5, 45 % with 2048 units, 0).
+    hidden: tuple[int, ...] = (2048,)
+    dropout: float = 0.1
+    epochs: int = 40
+    batch_size: int = 64
+    learning_rate: float = 1e-3
+    weight_decay: float = 1e-4
+    warmup_epochs: int = 2
+    flip: bool = False  # horizontal-flip augmentation (the paper's net1..net5)
+    train_trunk: bool = False
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("epochs", "batch_size"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"TrainConfig {name} must be a positive integer, got {v!r}")
+        if not (0 <= self.dropout < 1):
+            raise ValueError(f"TrainConfig dropout must be in [0, 1), got {self.dropout!r}")
+        if not (self.learning_rate > 0 and math.isfinite(self.learning_rate)):
+            raise ValueError(f"TrainConfig learning_rate must be positive, got {self.learning_rate!r}")
+        if self.trunk not in TRUNKS:
+            raise ValueError(f"unknown trunk {self.trunk!r}; choose one of {', '.join(TRUNKS)}")
+        if self.train_trunk and self.trunk != "alexnet":
+            raise ValueError("train_trunk=True trains AlexNet end to end; set trunk='alexnet'")
+
+    def to_json(self) -> dict:
+        return as_json(self)

@@ -1,0 +1,74 @@
+"""The trained part: a fully connected head on frozen features, or AlexNet and a head trained end to end."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from jaxpose.datasets import store
+from jaxpose.learn.alexnet import AlexNet
+from jaxpose.learn.config import TrainConfig, TrainingError
+from jaxpose.learn.trunks import Trunk, make_trunk
+
+__all__ = ["EndToEnd", "Head", "build_model", "num_classes"]
+
+
+class Head(nnx.Module):
+    """Fully connected classifier: ``hidden`` ReLU layers with dropout, then the label logits."""
+
+    def __init__(self, in_dim: int, hidden: Sequence[int], num_classes: int, dropout: float, *, rngs: nnx.Rngs):
+        dims = [in_dim, *hidden]
+        self.norm = nnx.LayerNorm(in_dim, rngs=rngs)
+        self.layers = nnx.List([nnx.Linear(a, b, rngs=rngs) for a, b in zip(dims[:-1], dims[1:], strict=True)])
+        self.out = nnx.Linear(dims[-1], num_classes, rngs=rngs)
+        self.rate = dropout
+
+    def _drop(self, x, key):
+        if key is None or self.rate == 0:
+            return x
+        keep = jax.random.bernoulli(key, 1 - self.rate, x.shape)
+        return jnp.where(keep, x / (1 - self.rate), 0.0)
+
+    def __call__(self, x, key=None, return_hidden=False):
+        x = self.norm(x)
+        for i, layer in enumerate(self.layers):
+            x = self._drop(jax.nn.relu(layer(x)), None if key is None else jax.random.fold_in(key, i))
+        return (self.out(x), x) if return_hidden else self.out(x)
+
+
+class EndToEnd(nnx.Module):
+    """AlexNet's convolutional trunk and a :class:`Head`, trained together from gray images."""
+
+    def __init__(self, num_classes: int, hidden, dropout, *, rngs: nnx.Rngs):
+        self.trunk = AlexNet("original", num_classes=1, hidden=1, rngs=rngs)
+        self.head = Head(9216, hidden, num_classes, dropout, rngs=rngs)
+
+    def __call__(self, images, key=None, return_hidden=False):
+        f = self.trunk.features_gray(images)
+        return self.head(jnp.transpose(f, (0, 3, 1, 2)).reshape(f.shape[0], -1), key, return_hidden)
+
+
+def build_model(config: TrainConfig, first: store.Dataset) -> tuple[int, Trunk | None, nnx.Module]:
+    """``(num_classes, trunk, model)`` of a config on the dataset that sets its label count and image size
+    (``trunk`` is None when the model trains end to end)."""
+    classes = num_classes(first, config.level)
+    trunk = (
+        None if config.train_trunk else make_trunk(config.trunk, config.trunk_weights, config.seed, first.image_shape)
+    )
+    rngs = nnx.Rngs(config.seed)
+    if config.train_trunk:
+        model = EndToEnd(classes, config.hidden, config.dropout, rngs=rngs)
+    else:
+        model = Head(trunk.dim, config.hidden, classes, config.dropout, rngs=rngs)
+    return classes, trunk, model
+
+
+def num_classes(ds: store.Dataset, level: str) -> int:
+    """How many labels ``ds`` has at ``level`` (from its manifest)."""
+    levels = ds.manifest.get("levels", {})
+    if level not in levels:
+        raise TrainingError(f"{ds.path} has no labels at level {level!r}; it has {sorted(levels)} (see --level)")
+    return int(levels[level]["num_labels"])

@@ -1,0 +1,267 @@
+"""Training: a frozen trunk's features cached on disk, a fully connected head trained on them, Orbax checkpoints.
+
+The paper freezes AlexNet's convolutional layers and trains the fully connected ones. A frozen trunk is a fixed
+function, so its features are computed once per (dataset, trunk weights, flip) and cached under
+``$JAXPOSE_CACHE/features/``; every epoch and every experiment reuses them. ``train_trunk=True`` trains the
+whole network end to end from the images instead (for a trunk without ImageNet weights).
+
+The step is functional (``nnx.split`` once, a plain ``jax.jit`` step that differentiates only the trainable
+parameters and donates the old state); dropout draws from ``fold_in(seed, step)``, batches come in a
+permutation of ``(seed, epoch)``, so a run is a function of its config. Every epoch is checkpointed with Orbax
+(``ckpt/last``) and the best validation accuracy kept (``ckpt/best``); the same command after ``kill -9``
+continues from the last epoch with the same next loss. A non-finite loss stops with :class:`TrainingError`,
+leaving the last good checkpoint. Batches are sharded over every device JAX sees (``jax.sharding``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import orbax.checkpoint as ocp
+from flax import nnx
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from jaxpose._progress import progress_bar
+from jaxpose.datasets import store
+from jaxpose.learn import checkpoints
+from jaxpose.learn._compile import conv_jit
+from jaxpose.learn.batching import epoch_batches, in_batches, pad
+from jaxpose.learn.config import TrainConfig, TrainingError
+from jaxpose.learn.features import cached_features, dataset_digest
+from jaxpose.learn.heads import build_model
+from jaxpose.learn.run import RunFolder
+
+__all__ = ["train", "make_steps"]
+
+
+def _mesh():
+    return Mesh(np.array(jax.devices()), ("data",))
+
+
+def _schedule(config: TrainConfig, steps_per_epoch: int):
+    total = config.epochs * steps_per_epoch
+    warm = min(config.warmup_epochs * steps_per_epoch, max(total - 1, 0))
+    return optax.warmup_cosine_decay_schedule(0.0, config.learning_rate, max(warm, 1), max(total, 2))
+
+
+def make_steps(graphdef, tx, rest, conv: bool = False):
+    """Jitted train and logits functions; ``rest`` is the non-parameter state (never differentiated). ``conv``:
+    the model has convolutions (end-to-end training), so its forward-only logits compile with
+    :func:`jaxpose.learn._compile.conv_jit`; the train step keeps XLA's default (with Eigen's convolutions an AlexNet
+    end-to-end step was no faster: the backward convolutions lose what the forward ones gain)."""
+    jit = conv_jit if conv else jax.jit
+
+    def loss_fn(params, x, y, w, key):
+        model = nnx.merge(graphdef, params, rest)
+        logits = model(x, key)
+        ce = optax.softmax_cross_entropy_with_integer_labels(logits, y)
+        loss = jnp.sum(w * ce) / jnp.maximum(jnp.sum(w), 1.0)
+        correct = jnp.sum(w * (jnp.argmax(logits, -1) == y))
+        return loss, correct
+
+    def train_step(params, opt_state, x, y, w, key):
+        (loss, correct), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, x, y, w, key)
+        updates, opt_state = tx.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, loss, correct
+
+    @jit
+    def logits_fn(params, x):
+        return nnx.merge(graphdef, params, rest)(x)
+
+    return jax.jit(train_step, donate_argnums=(0, 1)), logits_fn
+
+
+def _evaluate(logits_fn, params, x, y, batch_size, sharding):
+    """Accuracy, mean loss and probabilities of inputs ``x`` (features or images) against labels ``y``."""
+    (p,) = in_batches(lambda xb: (jax.nn.softmax(logits_fn(params, jax.device_put(xb, sharding))),), x, batch_size, 1)
+    loss = float(-np.mean(np.log(np.maximum(p[np.arange(len(y)), y], 1e-30)))) if len(y) else float("nan")
+    acc = float(np.mean(p.argmax(1) == y)) if len(y) else float("nan")
+    return acc, loss, p
+
+
+def _inputs(sources, trunk, config, split, progress):
+    """Stack (features or images, labels) of ``split`` from ``(dataset, max_count)`` sources."""
+    xs, fx, ys = [], [], []
+    for ds, count in sources:
+        ids = ds.split_ids(split)
+        if count is not None:
+            ids = ids[: int(count)]
+        y = ds.labels(config.level)[ids]
+        if config.train_trunk:
+            xs.append(ds.images(ids))
+        else:
+            xs.append(np.asarray(cached_features(ds, trunk, progress=progress)[ids]))
+            if config.flip and split == "train":
+                fx.append(np.asarray(cached_features(ds, trunk, flip=True, progress=progress)[ids]))
+        ys.append(y)
+    x = np.concatenate(xs)
+    return x, (np.concatenate(fx) if fx else None), np.concatenate(ys).astype(np.int32)
+
+
+def _score(row: dict) -> float:
+    """Validation accuracy, then lower validation loss to break ties; training loss when there is no val split."""
+    if math.isfinite(row["val_accuracy"]):
+        return row["val_accuracy"] - 1e-6 * min(row["val_loss"], 1e5)
+    return -row["train_loss"]
+
+
+def run_identity(config: TrainConfig, trunk, train_sources, val_sources) -> dict:
+    """What makes a run this run (``run.json``): its config, the digests of its data and its trunk's identity."""
+    return {
+        "config": config.to_json(),
+        "train": [[dataset_digest(d), c] for d, c in train_sources],
+        "val": [[dataset_digest(d), c] for d, c in val_sources],
+        "trunk": None if trunk is None else trunk.identity,
+    }
+
+
+class _NonFinite(Exception):
+    def __init__(self, epoch: int, step: int, value: float):
+        super().__init__(epoch, step, value)
+        self.epoch, self.step, self.value = epoch, step, value
+
+
+def _run_epoch(epoch, state, data, config, train_step, key, steps_per_epoch, sharding):
+    """One epoch of steps over the training data: ``(params, opt_state)`` and the epoch's loss / accuracy."""
+    params, opt_state = state
+    x_tr, x_tr_flip, y_tr = data
+    bs = config.batch_size
+    rng = np.random.default_rng(np.random.SeedSequence([config.seed, epoch]))
+    flip_mask = rng.random(len(y_tr)) < 0.5 if x_tr_flip is not None else None
+    losses, corrects, sizes = [], [], []  # device scalars: read once per epoch, so steps queue up
+    for k, idx in enumerate(epoch_batches(len(y_tr), bs, rng)):
+        xb = np.asarray(x_tr[idx])
+        if flip_mask is not None:
+            xb = np.where(flip_mask[idx][:, None], np.asarray(x_tr_flip[idx]), xb)
+        w = pad(np.ones(len(idx), np.float32), bs)
+        step_key = jax.random.fold_in(key, (epoch - 1) * steps_per_epoch + k)
+        params, opt_state, loss, correct = train_step(
+            params,
+            opt_state,
+            jax.device_put(pad(xb, bs), sharding),
+            jax.device_put(pad(y_tr[idx], bs), sharding),
+            jax.device_put(w, sharding),
+            step_key,
+        )
+        losses.append(loss)
+        corrects.append(correct)
+        sizes.append(len(idx))
+    losses, corrects = np.asarray(jax.device_get(losses)), np.asarray(jax.device_get(corrects))
+    bad = np.flatnonzero(~np.isfinite(losses))
+    if bad.size:
+        raise _NonFinite(epoch, int(bad[0]), float(losses[bad[0]]))
+    seen = int(np.sum(sizes))
+    return (params, opt_state), float(np.dot(losses, sizes)) / seen, float(np.sum(corrects)) / seen, seen
+
+
+def train(
+    train_sources: Sequence[tuple[store.Dataset, int | None]],
+    val_sources: Sequence[tuple[store.Dataset, int | None]],
+    config: TrainConfig,
+    out: str | Path,
+    *,
+    progress: bool = True,
+) -> dict:
+    """Train a classifier of ``config.level`` labels; resumes ``out`` if it holds a run of the same config.
+
+    ``train_sources``: (dataset, at most this many of its train-split images); validation uses the val split.
+    Returns the run summary (also ``out/summary.json``); per-epoch metrics are in ``out/metrics.jsonl``.
+    """
+    folder = RunFolder(out)
+    num_classes, trunk, model = build_model(config, train_sources[0][0])
+    folder.claim(run_identity(config, trunk, train_sources, val_sources))
+
+    t_feat = time.perf_counter()
+    data = _inputs(train_sources, trunk, config, "train", progress)
+    x_va, _, y_va = _inputs(val_sources, trunk, config, "val", progress)
+    feature_seconds = time.perf_counter() - t_feat
+    y_tr = data[2]
+    if len(y_tr) == 0:
+        raise TrainingError("no training images: the train splits are empty")
+
+    graphdef, params, rest = nnx.split(model, nnx.Param, ...)
+    bs = config.batch_size
+    n_dev = len(jax.devices())
+    if bs % n_dev:
+        raise TrainingError(f"batch_size {bs} is not a multiple of the {n_dev} devices")
+    steps_per_epoch = -(-len(y_tr) // bs)
+    tx = optax.adamw(_schedule(config, steps_per_epoch), weight_decay=config.weight_decay)
+    opt_state = tx.init(params)
+    mesh = _mesh()
+    data_sharding, replicated = NamedSharding(mesh, P("data")), NamedSharding(mesh, P())
+    state = (jax.device_put(params, replicated), jax.device_put(opt_state, replicated))
+    train_step, logits_fn = make_steps(graphdef, tx, rest, conv=config.train_trunk)
+
+    last, best = checkpoints.managers(folder.path)
+    try:
+        start_epoch = 0
+        if last.latest_step() is not None:
+            abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, {"params": state[0], "opt_state": state[1]})
+            restored = last.restore(last.latest_step(), args=checkpoints.restore_args(abstract))
+            state = (restored["params"], restored["opt_state"])
+            start_epoch = int(last.latest_step())
+        # keep the metrics of the epochs the checkpoint holds, drop any written after it
+        best_score = max((_score(r) for r in folder.keep_metrics_through(start_epoch)), default=-math.inf)
+        key = jax.random.key(config.seed)
+        bar = progress_bar(progress, total=config.epochs, initial=start_epoch, unit="epoch", desc="train")
+        for epoch in range(start_epoch + 1, config.epochs + 1):
+            t0 = time.perf_counter()
+            try:
+                state, train_loss, train_acc, seen = _run_epoch(
+                    epoch, state, data, config, train_step, key, steps_per_epoch, data_sharding
+                )
+            except _NonFinite as bad:  # this epoch is not saved: the last checkpoint is the previous epoch's
+                last.wait_until_finished()
+                raise TrainingError(
+                    f"loss became {bad.value} at epoch {bad.epoch}, step {bad.step}; stopped. The last good "
+                    f"checkpoint (epoch {last.latest_step()}) is intact in {folder.path / 'ckpt' / 'last'}; lower "
+                    f"learning_rate (now {config.learning_rate:g}) or check the inputs for NaN"
+                ) from None
+            val_acc, val_loss, _ = _evaluate(logits_fn, state[0], x_va, y_va, bs, data_sharding)
+            dt = time.perf_counter() - t0
+            row = {
+                "epoch": epoch,
+                "train_loss": train_loss,
+                "train_accuracy": train_acc,
+                "val_loss": val_loss,
+                "val_accuracy": val_acc,
+                "seconds": dt,
+                "examples_per_s": seen / dt,
+            }
+            last.save(epoch, args=ocp.args.PyTreeSave({"params": state[0], "opt_state": state[1]}))
+            if _score(row) > best_score:  # model selection on the validation split
+                best_score = _score(row)
+                best.save(epoch, args=ocp.args.PyTreeSave({"params": state[0]}), metrics={"score": best_score})
+            folder.append_metrics(row)
+            bar.set_postfix(
+                loss=f"{train_loss:.3f}", acc=f"{train_acc:.3f}", val=f"{val_acc:.3f}", ex_s=f"{seen / dt:.0f}"
+            )
+            bar.update(1)
+        bar.close()
+        last.wait_until_finished()
+        best.wait_until_finished()
+        history = folder.metrics()
+        summary = {
+            "config": config.to_json(),
+            "trunk": None if trunk is None else {"name": trunk.name, "weights": trunk.weights_source, "dim": trunk.dim},
+            "num_classes": num_classes,
+            "train_images": int(len(y_tr)),
+            "val_images": int(len(y_va)),
+            "best_epoch": int(best.best_step()) if best.best_step() is not None else config.epochs,
+            "best_val_accuracy": max((h["val_accuracy"] for h in history), default=float("nan")),
+            "feature_seconds": feature_seconds,
+            "devices": [str(d) for d in jax.devices()],
+        }
+        folder.write_summary(summary)
+    finally:
+        last.close()
+        best.close()
+    return summary

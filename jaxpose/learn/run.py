@@ -1,0 +1,161 @@
+"""A run folder and the trained model it holds.
+
+A run folder ``OUT`` has ``run.json`` (what the run is: its config, the digests of its data, its trunk),
+``metrics.jsonl`` (one row per finished epoch), ``summary.json`` (written at the end) and the Orbax checkpoints
+``ckpt/last`` (every epoch, for resuming) and ``ckpt/best`` (the epoch model selection chose).
+:class:`RunFolder` reads and writes those files; :func:`load_run` gives the :class:`Run` of the best checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+from flax import nnx
+
+from jaxpose._files import atomic_write_bytes
+from jaxpose.datasets import store
+from jaxpose.learn import checkpoints
+from jaxpose.learn._compile import conv_jit
+from jaxpose.learn.batching import in_batches
+from jaxpose.learn.config import TrainConfig, TrainingError
+from jaxpose.learn.features import cached_features
+from jaxpose.learn.heads import build_model
+from jaxpose.learn.trunks import Trunk
+
+__all__ = ["Run", "RunFolder", "load_run", "predict"]
+
+
+@dataclasses.dataclass(frozen=True)
+class RunFolder:
+    """The files of one training run under ``path``."""
+
+    path: Path
+
+    def __post_init__(self):
+        object.__setattr__(self, "path", Path(self.path))
+
+    @property
+    def run_json(self) -> Path:
+        return self.path / "run.json"
+
+    @property
+    def metrics_jsonl(self) -> Path:
+        return self.path / "metrics.jsonl"
+
+    @property
+    def summary_json(self) -> Path:
+        return self.path / "summary.json"
+
+    def claim(self, identity: dict) -> None:
+        """Make this folder the run ``identity``: write ``run.json``, or check that it already holds this run."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        if self.run_json.exists():
+            if json.loads(self.run_json.read_text()) != identity:
+                raise TrainingError(
+                    f"{self.path} holds a run of another config or data; use another --out or delete it"
+                )
+        else:
+            atomic_write_bytes(self.run_json, (json.dumps(identity, indent=1, sort_keys=True) + "\n").encode())
+
+    def identity(self) -> dict:
+        if not self.run_json.exists():
+            raise TrainingError(f"{self.path}: no run.json, so not a training run folder (train one with --out)")
+        return json.loads(self.run_json.read_text())
+
+    def config(self) -> TrainConfig:
+        """The :class:`TrainConfig` the run was trained with."""
+        cfg = self.identity()["config"]
+        return TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
+
+    def metrics(self) -> list[dict]:
+        """The rows of ``metrics.jsonl``, one per finished epoch."""
+        if not self.metrics_jsonl.exists():
+            return []
+        return [json.loads(ln) for ln in self.metrics_jsonl.read_text().splitlines()]
+
+    def keep_metrics_through(self, epoch: int) -> list[dict]:
+        """Drop the rows after ``epoch`` (the checkpoint a run resumes from) and return those kept."""
+        rows = [r for r in self.metrics() if r["epoch"] <= epoch]
+        atomic_write_bytes(self.metrics_jsonl, "".join(json.dumps(r) + "\n" for r in rows).encode())
+        return rows
+
+    def append_metrics(self, row: dict) -> None:
+        with open(self.metrics_jsonl, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
+    def write_summary(self, summary: dict) -> None:
+        atomic_write_bytes(self.summary_json, (json.dumps(summary, indent=1) + "\n").encode())
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Run:
+    """The best checkpoint of a run, ready to predict: its config, trunk (None: end to end) and label count."""
+
+    folder: RunFolder
+    config: TrainConfig
+    trunk: Trunk | None
+    num_classes: int
+    logits_and_hidden: Callable  # inputs (B, D) features or (B, H, W) images -> (logits, penultimate activations)
+
+    def probs(self, x, hidden: bool = False):
+        """Class probabilities (B, L) of a batch of inputs; with ``hidden`` also the penultimate layer (B, H)."""
+        logits, h = self.logits_and_hidden(x)
+        probs = np.asarray(jax.nn.softmax(logits))
+        return (probs, np.asarray(h)) if hidden else probs
+
+    def inputs(self, ds: store.Dataset, ids: np.ndarray, progress: bool = False) -> np.ndarray:
+        """What the model reads for images ``ids`` of ``ds``: cached trunk features, or the images (end to end)."""
+        if self.config.train_trunk:
+            return ds.images(ids)
+        return np.asarray(cached_features(ds, self.trunk, progress=progress)[ids])
+
+    def predict(self, ds: store.Dataset, split: str = "test", batch_size: int = 64, progress: bool = False):
+        """Probabilities (N, L), ids and penultimate activations (N, H) of a split of ``ds``."""
+        ids = ds.split_ids(split)
+        probs, feats = in_batches(lambda xb: self.probs(xb, hidden=True), self.inputs(ds, ids, progress), batch_size, 2)
+        return probs, ids, feats
+
+
+def load_run(out: str | Path, first: store.Dataset) -> Run:
+    """The :class:`Run` of the best checkpoint in run folder ``out``; ``first`` sets the label count and image
+    size (the run's first training set, or any dataset of the same level and image size)."""
+    folder = RunFolder(out)
+    config = folder.config()
+    num_classes, trunk, model = build_model(config, first)
+    graphdef, params, rest = nnx.split(model, nnx.Param, ...)
+    _, best = checkpoints.managers(folder.path)
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, {"params": params})
+    try:
+        if best.best_step() is None:
+            raise TrainingError(f"{folder.path}: no checkpoint yet (train it first)")
+        params = best.restore(best.best_step(), args=checkpoints.restore_args(abstract))["params"]
+    except (ValueError, KeyError) as e:
+        raise TrainingError(
+            f"{folder.path / 'ckpt' / 'best'}: checkpoint does not fit a {num_classes}-label model on "
+            f"{first.path} ({e})"
+        ) from None
+    finally:
+        best.close()
+    jit = conv_jit if config.train_trunk else jax.jit
+    logits_fn = jit(lambda p, x: nnx.merge(graphdef, p, rest)(x, return_hidden=True))
+    return Run(folder, config, trunk, num_classes, lambda x: logits_fn(params, x))
+
+
+def predict(
+    out: str | Path,
+    ds: store.Dataset,
+    split: str = "test",
+    batch_size: int = 64,
+    progress: bool = False,
+    hidden: bool = False,
+):
+    """Class probabilities (N, L) of a split of ``ds`` under the run's best checkpoint, and the ids; with
+    ``hidden`` also the penultimate layer's activations (N, H), the features of the paper's t-SNE figure."""
+    probs, ids, feats = load_run(out, ds).predict(ds, split, batch_size, progress)
+    return (probs, ids, feats) if hidden else (probs, ids)

@@ -1,0 +1,260 @@
+"""``jaxpose reproduce``: the paper's Type 1 and Type 2 experiments end to end, and their report.
+
+Builds whatever datasets are missing (reusing those in ``$JAXPOSE_CACHE/datasets``), trains net1..net8 (and net8
+under the literal 15000-label reading), evaluates them as the paper does, and writes ``OUT/report.md`` with every
+table next to the paper's numbers, the figures as PNG, ``OUT/results.json`` with every number, the commands, the
+settings, the trunk and its weights source, the software versions and the time of each step.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from jaxpose import datasets, learn
+from jaxpose._files import atomic_write_bytes
+from jaxpose.datasets import store
+from jaxpose.learn import metrics
+from jaxpose.paper import figures
+from jaxpose.paper.nets import NETS, PAPER, PAPER_TRAIN, SCALES, TYPE1_TESTS, Scale
+from jaxpose.paper.report import render_report
+from jaxpose.render import scene
+
+__all__ = ["reproduce"]
+
+
+def _count_at_scale(recipe: str, paper_count: int | None, ds: store.Dataset) -> int | None:
+    if paper_count is None:
+        return None
+    n_train = len(ds.split_ids("train"))
+    return max(1, min(n_train, int(round(paper_count / PAPER_TRAIN[recipe] * n_train))))
+
+
+def _train_net(net, trunk: str, trunk_weights, sc: Scale, ds: dict, run_dir: Path, progress: bool):
+    """Train ``net`` at scale ``sc`` on ``trunk`` into ``run_dir`` (resuming it): ``(summary, the jaxpose train
+    line that does the same)``. The model is selected on the first training set's val split."""
+    sources = [(ds[r], _count_at_scale(r, c, ds[r])) for r, c in net.train]
+    config = learn.TrainConfig(
+        level=net.level,
+        trunk=trunk,
+        trunk_weights=trunk_weights,
+        epochs=sc.epochs,
+        batch_size=sc.batch_size,
+        hidden=sc.hidden,
+        flip=net.flip,
+    )
+    summary = learn.train(sources, [(sources[0][0], None)], config, run_dir, progress=progress)
+    counts = " ".join("all" if c is None else str(c) for _, c in sources)
+    return summary, (
+        f"jaxpose train {' '.join(str(d.path) for d, _ in sources)} --level {net.level} --trunk {trunk} "
+        + (f"--trunk-weights {trunk_weights} " if trunk_weights else "")
+        + f"--epochs {sc.epochs} --batch-size {sc.batch_size} --hidden {' '.join(map(str, sc.hidden))} "
+        f"--max-train {counts}"
+        + (" --flip" if net.flip else "")
+        # the model is selected on the first training set's val split (net5: clean, not gaussian-1)
+        + (f" --val {sources[0][0].path}" if len(sources) > 1 else "")
+        + f" --out {run_dir}"
+    )
+
+
+def _versions() -> dict:
+    import flax
+    import jax
+    import moderngl
+    import optax
+    import orbax.checkpoint
+    import sklearn
+
+    import jaxpose
+
+    return {
+        "jaxpose": jaxpose.__version__,
+        "python": sys.version.split()[0],
+        "jax": jax.__version__,
+        "flax": flax.__version__,
+        "optax": optax.__version__,
+        "orbax-checkpoint": orbax.checkpoint.__version__,
+        "moderngl": moderngl.__version__,
+        "scikit-learn": sklearn.__version__,
+        "numpy": np.__version__,
+        "platform": platform.platform(),
+        "devices": [str(d) for d in jax.devices()],
+    }
+
+
+def _datasets(sc: Scale, nets, progress: bool, commands: list[str]) -> dict[str, store.Dataset]:
+    """Stage 1: every dataset the nets train or test on, built where missing (resumable)."""
+    needed = sorted({r for n in nets for r, _ in NETS[n].train} | {r for n in nets for r in NETS[n].tests})
+    model = scene.tango() if needed else None
+    ds: dict[str, store.Dataset] = {}
+    for recipe in needed:
+        s = sc.scale_of(recipe)
+        path = datasets.default_out(datasets.get_recipe(recipe), s, 0, model)
+        datasets.synthesize(recipe, path, scale=s, model=model, progress=progress)
+        ds[recipe] = store.Dataset(path)
+        commands.append(f"jaxpose synth {recipe} --scale {s:g} --out {path}")
+    return ds
+
+
+def _evaluate_nets(nets, ds, out: Path, results: dict) -> None:
+    """Stage 3: each net on its test sets (Type 1 at 6 labels, Type 2 above), the t-SNE and imitation figures."""
+    loaded = {name: learn.load_run(out / "runs" / name, ds[NETS[name].train[0][0]]) for name in nets}
+    for name in nets:
+        net = NETS[name]
+        for recipe in net.tests:
+            split = "all" if recipe == "imitation-25" else "test"
+            probs, ids, feats = loaded[name].predict(ds[recipe], split)
+            r = learn.score_probs(probs, ids, ds[recipe], net.level, split)
+            if net.level == "6":
+                results["type1"].setdefault(name, {})[recipe] = {k: r[k] for k in ("accuracy", "macro_f1")}
+            else:
+                results["type2"].setdefault(name, {})[recipe] = r
+            if name == "net6":
+                figures.tsne_by_range(
+                    feats, ds[recipe].poses["range"][ids], out / "net6_tsne.png", title="net6 on clean-18 (test)"
+                )
+                results["figures"].append("net6_tsne.png")
+            if recipe == "imitation-25" and name == "net8":
+                results["figures"] += _imitation_montages(r, ds[recipe], out)
+
+
+def _compare_trunks(trunk, sc: Scale, ds, out: Path, results: dict, commands: list[str], progress: bool) -> None:
+    """Stage 4: net6's protocol on each of the scale's other trunks."""
+    runs = results["runs"]
+    results["trunks"][trunk] = {
+        "accuracy": results["type2"]["net6"]["clean-18"]["accuracy"],
+        "weights": runs["net6"]["trunk"]["weights"] if runs["net6"]["trunk"] else "end to end",
+    }
+    for other in sc.compare_trunks:
+        if other == trunk:
+            continue
+        run_dir = out / "runs" / f"net6-{other}"
+        summ, command = _train_net(NETS["net6"], other, None, sc, ds, run_dir, progress)
+        commands.append(command)
+        commands.append(f"jaxpose eval {run_dir} {ds['clean-18'].path} --split test")
+        probs, ids = learn.predict(run_dir, ds["clean-18"], "test")
+        acc = metrics.accuracy(ds["clean-18"].labels("18")[ids], probs.argmax(1))
+        results["trunks"][other] = {"accuracy": acc, "weights": summ["trunk"]["weights"]}
+
+
+def _epoch_seconds(runs_dir: Path) -> dict:
+    """Each run's own epochs and training seconds, from its ``metrics.jsonl`` (also for runs reused from an
+    earlier call, which cost almost nothing in the step times)."""
+    rows = {run.name: learn.RunFolder(run).metrics() for run in sorted(runs_dir.iterdir())}
+    return {k: {"epochs": len(v), "seconds": sum(r["seconds"] for r in v)} for k, v in rows.items() if v}
+
+
+def reproduce(
+    scale: str | Scale = "small",
+    out: str | Path = "results/small",
+    *,
+    trunk: str | None = None,
+    trunk_weights: str | None = None,
+    nets: tuple[str, ...] | None = None,
+    progress: bool = True,
+) -> dict:
+    """Run the experiments at ``scale`` (tiny / small / paper) into ``out``; returns the results dictionary."""
+    if isinstance(scale, str) and scale not in SCALES:
+        raise ValueError(f"unknown scale {scale!r}; choose one of {', '.join(SCALES)}")
+    sc = SCALES[scale] if isinstance(scale, str) else scale
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    trunk = trunk or sc.trunk
+    chosen = bool(nets)
+    nets = nets or tuple(n for n in NETS if n not in sc.skip)
+    unknown = [n for n in nets if n not in NETS]
+    if unknown:
+        raise ValueError(f"unknown network(s) {', '.join(unknown)}; choose from {', '.join(NETS)}")
+    steps: dict[str, float] = {}
+    commands = [
+        f"jaxpose reproduce --scale {sc.name} --out {out}"
+        + (f" --trunk {trunk}" if trunk != sc.trunk else "")
+        + (f" --trunk-weights {trunk_weights}" if trunk_weights else "")
+        + (f" --nets {' '.join(nets)}" if chosen else "")
+    ]
+
+    t0 = time.perf_counter()
+    ds = _datasets(sc, nets, progress, commands)
+    steps["datasets"] = time.perf_counter() - t0
+
+    runs: dict[str, dict] = {}
+    for name in nets:  # stage 2: training (each run resumes its folder)
+        t0 = time.perf_counter()
+        runs[name], command = _train_net(NETS[name], trunk, trunk_weights, sc, ds, out / "runs" / name, progress)
+        steps[f"train {name}"] = time.perf_counter() - t0
+        commands.append(command)
+
+    results: dict = {
+        "scale": sc.name,
+        "trunk": trunk,
+        "paper": PAPER,
+        "runs": runs,
+        "type1": {},
+        "type2": {},
+        "figures": [],
+        "skipped": [n for n in NETS if n not in nets],
+        "trunks": {},
+    }
+    t0 = time.perf_counter()
+    _evaluate_nets(nets, ds, out, results)
+    steps["evaluation"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    if "net6" in nets:
+        _compare_trunks(trunk, sc, ds, out, results, commands, progress)
+    steps["trunk comparison"] = time.perf_counter() - t0
+
+    if results["type1"]:
+        values = {
+            recipe: {n: results["type1"][n][recipe]["accuracy"] for n in results["type1"]} for recipe in TYPE1_TESTS
+        }
+        figures.bar_chart(values, out / "type1_accuracy.png", title="Type 1: accuracy per test set and network")
+        results["figures"].append("type1_accuracy.png")
+    results["datasets"] = {
+        r: {"path": str(d.path), "images": len(d), "scale": sc.scale_of(r), "splits": d.manifest["splits"]}
+        for r, d in ds.items()
+    }
+    results["commands"] = commands
+    results["steps_seconds"] = steps
+    results["epoch_seconds"] = _epoch_seconds(out / "runs")
+    results["versions"] = _versions()
+    results["date"] = time.strftime("%Y-%m-%d")
+    atomic_write_bytes(out / "results.json", (json.dumps(_strip(results), indent=1) + "\n").encode())
+    atomic_write_bytes(out / "report.md", render_report(results).encode())
+    return results
+
+
+def _strip(results: dict) -> dict:
+    """results.json without the per-image lists (kept in the runs' own files)."""
+
+    def clean(obj):
+        if isinstance(obj, dict):
+            return {k: clean(v) for k, v in obj.items() if k not in ("per_image", "ids", "predicted", "ratio")}
+        return obj
+
+    return clean(results)
+
+
+def _imitation_montages(r: dict, ds: store.Dataset, out: Path) -> list[str]:
+    ratio = np.asarray(r["confidence"]["ratio"])
+    ids = np.asarray(r["ids"])
+    e_r = np.asarray(r["argmax"]["per_image"]["E_R_deg"])
+    e_t = np.asarray(r["argmax"]["per_image"]["E_T_m"])
+    high = ratio > metrics.HIGH_CONFIDENCE
+    written = []
+    for name, sel in (("high", np.flatnonzero(high)), ("low", np.flatnonzero(~high))):
+        if len(sel) == 0:
+            continue
+        sel = sel[:12]
+        caps = [f"#{ids[i]} ratio {ratio[i]:.1f}\nE_R {e_r[i]:.1f} deg E_T {e_t[i]:.2f} m" for i in sel]
+        fig = f"imitation_{name}_confidence.png"
+        figures.montage(
+            ds.images(ids[sel]), caps, out / fig, cols=6, title=f"net8 on imitation-25 (stand-in): {name}-confidence"
+        )
+        written.append(fig)
+    return written

@@ -1,0 +1,365 @@
+"""Pose labels: the discretised pose space and Algorithm 1 of the paper.
+
+A :class:`PoseGrid` is ``len(radii)`` spheres of ``n`` camera locations
+(:func:`jaxpose.pose.sphere.sphere_points`) with ``m`` boresight rolls each. Every
+label is a camera on a sphere looking at the target centre: attitude
+``q(R_BC) = so3.look_at(p, roll)`` and translation ``t_BC = (0, 0, r)``.
+
+Rolls are ``360 k / m`` degrees, ``k = 0..m-1`` (the paper's "m - 1
+intervals" would count 0 and 360 twice; see ``PAPER_NOTES.md``). Label
+index order is range-major, then sphere point, then roll::
+
+    label = (range_index * n + point_index) * m + roll_index
+
+Algorithm 1 (the paper) picks, among the labels at the image's range, the one
+with the smallest rotation angle to the image's attitude. Every sphere shares
+the same attitudes, so :func:`assign_labels` finds the nearest attitude once
+(a chunked ``|Q A^T|`` product, under ``jit``) and adds the range offset;
+images off the grid's ranges use the nearest grid range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float, Int
+
+from jaxpose.pose import so3
+from jaxpose.pose.sphere import sphere_points
+
+__all__ = [
+    "PRESETS",
+    "LabelPoses",
+    "PoseGrid",
+    "assign_labels",
+    "nearest_attitude",
+    "nearest_grid_attitude",
+    "quantisation_error",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class LabelPoses:
+    """The poses of a grid's labels, one row per label (``L = len(radii) * n * m``)."""
+
+    q: np.ndarray  # (L, 4) q(R_BC), w >= 0
+    t: np.ndarray  # (L, 3) t_BC = (0, 0, r)
+    radius: np.ndarray  # (L,)
+    range_index: np.ndarray  # (L,) int
+    point_index: np.ndarray  # (L,) int
+    roll_index: np.ndarray  # (L,) int
+
+
+@dataclasses.dataclass(frozen=True)
+class PoseGrid:
+    """A discretisation of the pose space: ``radii`` (m), ``n`` locations per sphere, ``m`` rolls.
+
+    ``seed`` picks the sphere points where their recipe is random
+    (:func:`jaxpose.pose.sphere.sphere_points`). A pytree whose leaves are the radii (``n``, ``m`` and ``seed``
+    set shapes, so they are static): a grid passes through ``jax.jit``, and ``jax.vmap`` runs over radii, e.g.
+    ``jax.vmap(lambda r: assign_labels(q, ranges, PoseGrid(r, 60, 10)))(radii_batch)``. Radii that are traced
+    are taken as they are (checked only when concrete).
+    """
+
+    radii: tuple[float, ...]
+    n: int
+    m: int = 1
+    seed: int = 0
+
+    def __post_init__(self):
+        for name, value, least in (("n", self.n, 2), ("m", self.m, 1)):
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < least:
+                raise ValueError(f"PoseGrid {name} must be an integer >= {least}, got {value!r}")
+        object.__setattr__(self, "n", int(self.n))
+        object.__setattr__(self, "m", int(self.m))
+        radii = self.radii
+        if isinstance(radii, jax.core.Tracer) or (
+            isinstance(radii, tuple | list) and any(isinstance(r, jax.core.Tracer) for r in radii)
+        ):
+            radii = jnp.asarray(radii)
+            if radii.ndim != 1 or radii.shape[0] < 1:
+                raise ValueError(f"PoseGrid radii must be one range or a 1-d list of ranges, got shape {radii.shape}")
+            object.__setattr__(self, "radii", radii)
+            return
+        if np.isscalar(radii):
+            radii = (radii,)
+        try:
+            radii = tuple(float(r) for r in radii)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"PoseGrid radii must be numbers, got {self.radii!r}") from err
+        if not radii:
+            raise ValueError("PoseGrid radii must hold at least one range, got none")
+        for r in radii:
+            if not (math.isfinite(r) and r > 0):
+                raise ValueError(f"PoseGrid radii must be finite and > 0 m, got {r!r} in {radii}")
+        if len(set(radii)) != len(radii):
+            raise ValueError(f"PoseGrid radii must be distinct, got {radii}")
+        if list(radii) != sorted(radii):
+            raise ValueError(f"PoseGrid radii must be in increasing order, got {radii}")
+        object.__setattr__(self, "radii", radii)
+
+    @classmethod
+    def preset(cls, name: str | int) -> PoseGrid:
+        """The paper's discretisation levels: ``"6"``, ``"18"``, ``"648"``, ``"3000"``, ``"15000"``.
+
+        ``"3000"`` is radii 8..12 m, n = 60, m = 10 (3000 labels); ``"15000"`` is
+        the paper's table row read literally (n = 300, m = 10, 15000 labels).
+        """
+        key = str(name)
+        if key not in PRESETS:
+            raise ValueError(f"unknown pose-grid preset {name!r}; choose one of {sorted(PRESETS, key=int)}")
+        return PRESETS[key]
+
+    @property
+    def num_labels(self) -> int:
+        return len(self.radii) * self.n * self.m
+
+    @property
+    def attitudes_per_range(self) -> int:
+        return self.n * self.m
+
+    def points(self) -> np.ndarray:
+        """Unit sphere points ``(n, 3)``: camera directions in the body frame."""
+        return sphere_points(self.n, self.seed)
+
+    def attitudes(self) -> np.ndarray:
+        """Label attitudes of one sphere, ``(n * m, 4)``, point-major then roll."""
+        return _attitudes(self.n, self.m, self.seed).copy()
+
+    def labels(self) -> LabelPoses:
+        """Every label's pose and indices, in label order."""
+        att = _attitudes(self.n, self.m, self.seed)
+        nr, a = len(self.radii), self.attitudes_per_range
+        radius = np.repeat(np.asarray(self.radii), a)
+        idx = np.arange(self.num_labels)
+        t = np.zeros((self.num_labels, 3))
+        t[:, 2] = radius
+        return LabelPoses(
+            q=np.tile(att, (nr, 1)),
+            t=t,
+            radius=radius,
+            range_index=idx // a,
+            point_index=(idx // self.m) % self.n,
+            roll_index=idx % self.m,
+        )
+
+    def camera_positions(self) -> np.ndarray:
+        """Camera positions in the body frame, ``(L, 3)``: ``r * p`` for each label."""
+        lab = self.labels()
+        return lab.radius[:, None] * self.points()[lab.point_index]
+
+
+def _grid_flatten(grid: PoseGrid):
+    return (grid.radii,), (grid.n, grid.m, grid.seed)
+
+
+def _grid_unflatten(aux, children) -> PoseGrid:
+    # Leaves may be tracers, batched or placeholder objects: rebuilt as they are, without the checks.
+    grid = object.__new__(PoseGrid)
+    for name, value in zip(("radii", "n", "m", "seed"), (*children, *aux), strict=True):
+        object.__setattr__(grid, name, value)
+    return grid
+
+
+jax.tree_util.register_pytree_node(PoseGrid, _grid_flatten, _grid_unflatten)
+
+
+PRESETS: dict[str, PoseGrid] = {
+    "6": PoseGrid((3.0,), 6, 1),
+    "18": PoseGrid((3.0, 5.0, 9.0), 6, 1),
+    "648": PoseGrid((8.0, 9.0, 10.0, 11.0), 162, 1),
+    "3000": PoseGrid((8.0, 9.0, 10.0, 11.0, 12.0), 60, 10),
+    "15000": PoseGrid((8.0, 9.0, 10.0, 11.0, 12.0), 300, 10),
+}
+
+
+@functools.lru_cache(maxsize=32)
+def _attitudes(n: int, m: int, seed: int) -> np.ndarray:
+    pts = sphere_points(n, seed)
+    rolls = 2.0 * np.pi * np.arange(m) / m
+    with jax.enable_x64(True):
+        q = so3.look_at(jnp.repeat(pts, m, axis=0), jnp.tile(rolls, n))
+        return np.asarray(q, np.float64)
+
+
+def _flat_map(kernel, q: Array, chunk: int, *extra):
+    """``kernel(q (B, 4), *extra)`` over the flattened leading axes of ``q`` in chunks of ``chunk`` rows (memory
+    ``chunk * A`` whatever the batch), results reshaped back to ``q.shape[:-1]``."""
+    batch = q.shape[:-1]
+    flat = q.reshape(-1, 4)
+    count = flat.shape[0]
+    if count <= chunk:
+        outs = kernel(flat, *extra)
+    else:
+        pad = -count % chunk
+        padded = jnp.concatenate([flat, jnp.ones((pad, 4), flat.dtype)]).reshape(-1, chunk, 4)
+        outs = jax.lax.map(lambda qc: kernel(qc, *extra), padded)
+        outs = tuple(o.reshape(-1)[:count] for o in outs)
+    return tuple(o.reshape(batch) for o in outs)
+
+
+def _check_quaternions(q: Array) -> None:
+    if q.ndim < 1 or q.shape[-1] != 4:
+        raise ValueError(f"q must have shape (*batch, 4), got {q.shape}")
+
+
+@functools.partial(jax.jit, static_argnames=("chunk",))
+def nearest_attitude(
+    q: Float[ArrayLike, "*batch 4"], attitudes: Float[ArrayLike, "A 4"], chunk: int = 4096
+) -> tuple[Int[Array, " *batch"], Float[Array, " *batch"]]:
+    """Index of the nearest of any set of ``attitudes`` (smallest rotation angle, by brute force) and that angle
+    (rad), for each of ``q``.
+
+    Smallest angle is largest ``|<q, a>|``; ties go to the lowest index, as the strict ``<`` of Algorithm 1 does.
+    For a :class:`PoseGrid`'s own attitudes :func:`nearest_grid_attitude` is faster.
+    """
+    q = jnp.asarray(q)
+    _check_quaternions(q)
+    a = so3.normalize(jnp.asarray(attitudes, q.dtype))
+
+    def kernel(qc, a):
+        d = jnp.abs(so3.normalize(qc) @ a.T)
+        i = jnp.argmax(d, axis=-1)
+        return i.astype(jnp.int32), _angle_from_dot(jnp.take_along_axis(d, i[:, None], axis=-1)[:, 0])
+
+    return _flat_map(kernel, q, chunk, a)
+
+
+def _angle_from_dot(dot: Array) -> Array:
+    """Rotation angle between unit quaternions from ``|<q1, q2>|``."""
+    return 2.0 * jnp.arccos(jnp.clip(dot, 0.0, 1.0))
+
+
+#: Sphere points whose exact best-roll dot is computed per image before the bound is checked (grids with m > 1).
+_CANDIDATES = 4
+
+
+def _best_of(dots: Array, index: Array) -> tuple[Array, Array]:
+    """Per row, the largest of ``dots`` (B, C) and its ``index`` (B, C); ties go to the lowest index."""
+    top = jnp.max(dots, axis=-1, keepdims=True)
+    big = jnp.iinfo(jnp.int32).max
+    return jnp.min(jnp.where(dots == top, index, big), axis=-1), top[:, 0]
+
+
+def _grid_kernel(q: Array, base: Array, m: int) -> tuple[Array, Array]:
+    """Nearest of the ``n * m`` attitudes ``look_at(p_j, 2 pi k / m)`` for a batch ``q`` (B, 4).
+
+    A roll turns a label about the camera boresight: ``q_jk = qz(-phi_k) * q_j`` with ``q_j = base[j]`` (roll 0).
+    With ``d = q * conj(q_j)``, ``<q, q_jk> = d_w cos(phi_k / 2) - d_z sin(phi_k / 2)``, so every roll of a
+    sphere point costs two products once ``d_w`` and ``d_z`` are known. And ``A_j = |(d_w, d_z)| = cos(beta_j / 2)``,
+    ``beta_j`` the angle between the image's and the label's boresight directions, bounds every roll's ``|dot|``
+    (the attitude angle bounds the direction angle), while the best roll of the point with the largest ``A``
+    reaches at least ``A_max cos(pi / 2m)``. So only the few points with ``A_j >= A_max cos(pi / 2m)`` can hold
+    the answer: the ``_CANDIDATES`` points of largest ``A`` are searched over their rolls, and where a further
+    point could still compete (an image near many sphere points) the chunk is searched in full.
+    """
+    n = base.shape[0]
+    # d_w = <q, p> and d_z = <q, (-p_z, -p_y, p_x, p_w)> for every base attitude p.
+    pz = jnp.stack([-base[:, 3], -base[:, 2], base[:, 1], base[:, 0]], axis=-1)
+    qn = so3.normalize(q)
+    dw, dz = qn @ base.T, qn @ pz.T  # (B, n)
+    if m == 1:
+        j, dot = _best_of(jnp.abs(dw), jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), dw.shape))
+        return j.astype(jnp.int32), _angle_from_dot(dot)
+    half = jnp.pi * jnp.arange(m, dtype=q.dtype) / m  # phi_k / 2
+    cos, sin = jnp.cos(half), jnp.sin(half)
+
+    def search(dw_c, dz_c, j_c):  # (B, C) each: every roll of the C sphere points j_c
+        dots = jnp.abs(dw_c[..., None] * cos - dz_c[..., None] * sin).reshape(dw_c.shape[0], -1)
+        label = (j_c[..., None] * m + jnp.arange(m, dtype=jnp.int32)).reshape(dots.shape)
+        return _best_of(dots, label)
+
+    def full(_):
+        return search(dw, dz, jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), dw.shape))
+
+    if n <= _CANDIDATES:
+        idx, dot = full(None)
+        return idx.astype(jnp.int32), _angle_from_dot(dot)
+    a2, j = jax.lax.top_k(dw * dw + dz * dz, _CANDIDATES + 1)
+    j = j.astype(jnp.int32)
+    take = functools.partial(jnp.take_along_axis, indices=j[:, :_CANDIDATES], axis=-1)
+    # A point outside the candidates has |dot| <= A_(C+1) < A_max cos(pi / 2m) <= the best: it cannot win. The
+    # margin keeps rounding from deciding it.
+    bound = a2[:, 0] * (jnp.cos(jnp.pi / (2 * m)) ** 2) * (1 - 64 * jnp.finfo(q.dtype).eps)
+    pruned_ok = jnp.all(a2[:, _CANDIDATES] < bound)
+    idx, dot = jax.lax.cond(pruned_ok, lambda _: search(take(dw), take(dz), j[:, :_CANDIDATES]), full, operand=None)
+    return idx.astype(jnp.int32), _angle_from_dot(dot)
+
+
+@functools.partial(jax.jit, static_argnames=("m", "chunk"))
+def _nearest_grid(q: Array, base: Array, m: int, chunk: int) -> tuple[Array, Array]:
+    return _flat_map(lambda qc, b: _grid_kernel(qc, b, m), q, chunk, base)
+
+
+def nearest_grid_attitude(
+    q: Float[ArrayLike, "*batch 4"], grid: PoseGrid, chunk: int = 4096
+) -> tuple[Int[Array, " *batch"], Float[Array, " *batch"]]:
+    """Index within one sphere (``point * m + roll``) and angle (rad) of each attitude's nearest label attitude
+    on ``grid``, without visiting all ``n * m`` of them (see :func:`_grid_kernel`). Ties go to the lowest index."""
+    q = jnp.asarray(q)
+    _check_quaternions(q)
+    base = jnp.asarray(grid.attitudes()[:: grid.m], q.dtype)  # roll 0 of every sphere point
+    return _nearest_grid(q, base, grid.m, chunk)
+
+
+def _nearest_range_index(ranges: Array, radii: Array) -> Array:
+    return jnp.argmin(jnp.abs(ranges[..., None] - radii), axis=-1).astype(jnp.int32)
+
+
+def assign_labels(
+    q: Float[ArrayLike, "*batch 4"], ranges: Float[ArrayLike, " *batch"], grid: PoseGrid, chunk: int = 4096
+) -> Int[Array, " *batch"]:
+    """Algorithm 1, vectorised: the label of each image ``(q, range)`` on ``grid``.
+
+    ``q`` are image attitudes ``q(R_BC)`` with any leading batch axes, ``ranges`` their ``|t_BC|`` in metres
+    (broadcast against them; a scalar is fine). Off-grid ranges take the nearest grid range (ties to the smaller
+    radius). A pure array function: it composes with ``jax.jit`` and ``jax.vmap`` (also over a grid's radii:
+    ``PoseGrid`` is a pytree). Concrete ranges that are not finite and > 0 are refused with ``ValueError``;
+    under a trace such an image, or a zero or non-finite quaternion, gets the label -1.
+    """
+    q = jnp.asarray(q)
+    _check_quaternions(q)
+    ranges = jnp.broadcast_to(jnp.asarray(ranges, q.dtype), q.shape[:-1])
+    if not isinstance(ranges, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(ranges) & (ranges > 0))):
+        raise ValueError("ranges must be finite and > 0 m")
+    att_idx, _ = nearest_grid_attitude(q, grid, chunk)
+    r_idx = _nearest_range_index(ranges, jnp.asarray(grid.radii, q.dtype))
+    valid = jnp.isfinite(ranges) & (ranges > 0) & jnp.all(jnp.isfinite(q), axis=-1) & jnp.any(q != 0, axis=-1)
+    return jnp.where(valid, r_idx * grid.attitudes_per_range + att_idx, -1)
+
+
+def quantisation_error(
+    grid: PoseGrid, samples: int = 100_000, seed: int = 0, roll_free: bool = False
+) -> dict[str, float]:
+    """Angle (degrees) from random attitudes to their nearest label: the floor on
+    E_R that pure classification on ``grid`` can reach.
+
+    Attitudes are uniform on SO(3), or with ``roll_free=True`` cameras at
+    uniformly random directions with zero roll (what ``m = 1`` datasets such
+    as clean-648 contain).
+
+    The search is the one :func:`assign_labels` uses, a ``vmap`` over the
+    samples (``lax.map`` in chunks); the grid sets the shape, so sweep levels with a Python loop::
+
+        for name in ["6", "18", "648", "3000", "15000"]:
+            print(name, quantisation_error(PoseGrid.preset(name)))
+    """
+    key = jax.random.key(seed)
+    if roll_free:
+        d = jax.random.normal(key, (samples, 3))
+        q = so3.look_at(d / jnp.linalg.norm(d, axis=-1, keepdims=True))
+    else:
+        q = so3.random_uniform(key, (samples,))
+    _, ang = nearest_grid_attitude(q, grid)
+    deg = np.degrees(np.asarray(ang, np.float64))
+    return {
+        "mean_deg": float(deg.mean()),
+        "median_deg": float(np.median(deg)),
+        "p99_deg": float(np.percentile(deg, 99)),
+        "max_deg": float(deg.max()),
+    }

@@ -1,0 +1,103 @@
+"""The package's layers: the pose library imports light, and a wheel built from the tree works on its own."""
+
+import json
+import os
+import subprocess
+import sys
+import sysconfig
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+HEAVY = ("moderngl", "trimesh", "flax", "orbax", "optax", "sklearn", "matplotlib", "PIL", "skimage", "scipy")
+
+
+def _loaded_after(code: str) -> list[str]:
+    probe = f"{code}\nimport sys, json; print(json.dumps(sorted({{m.split('.')[0] for m in sys.modules}})))"
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True, cwd=ROOT)
+    return json.loads(out.stdout.splitlines()[-1])
+
+
+def test_the_pose_layer_imports_no_renderer_mesh_or_training_library():
+    code = (
+        "import jax, jaxpose, jaxpose.pose\n"
+        "from jaxpose.pose import so3, sphere, posegrid, estimate, camera\n"
+        "g = jaxpose.PoseGrid.preset('6'); jaxpose.assign_labels(so3.identity((2,)), 3.0, g)"
+    )
+    loaded = _loaded_after(code)
+    assert "jaxpose" in loaded and "jax" in loaded
+    assert not [m for m in HEAVY if m in loaded], f"the pose layer pulled in {[m for m in HEAVY if m in loaded]}"
+
+
+def test_each_layer_imports_only_what_it_declares():
+    render = _loaded_after("import jaxpose.render, jaxpose.datasets")
+    assert not {"flax", "orbax", "optax", "sklearn", "matplotlib"} & set(render)
+    learn = _loaded_after("import jaxpose.learn")
+    assert not {"moderngl", "matplotlib"} & set(learn)
+
+
+@pytest.fixture(scope="module")
+def wheel_env(tmp_path_factory):
+    """A wheel of this tree installed into a new virtual environment that borrows the test environment's
+    dependencies (as plain paths: its editable jaxpose is not visible there)."""
+    tmp = tmp_path_factory.mktemp("wheel")
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(tmp), str(ROOT)],
+        check=True,
+        capture_output=True,
+        cwd=tmp,
+    )
+    (wheel,) = tmp.glob("jaxpose-*.whl")
+    venv = tmp / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
+    python = venv / "bin" / "python"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "--python", str(python), "install", "-q", "--no-deps", str(wheel)],
+        check=True,
+        capture_output=True,
+    )
+    site = subprocess.run(
+        [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+    (Path(site) / "borrowed-deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    env = dict(os.environ, JAXPOSE_CACHE=str(tmp / "cache"), PYOPENGL_PLATFORM="egl")
+    return wheel, venv, env
+
+
+def test_the_wheel_carries_the_tango_and_runs_grids(wheel_env):
+    wheel, venv, env = wheel_env
+    out = subprocess.run(
+        [str(venv / "bin" / "jaxpose"), "grids", "6", "18", "--samples", "500", "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+        env=env,
+        cwd=wheel.parent,
+    )
+    assert [r["labels"] for r in json.loads(out.stdout)] == [6, 18]
+
+
+def test_a_tiny_render_from_the_installed_wheel(wheel_env):
+    wheel, venv, env = wheel_env
+    code = """
+import json, os, numpy as np, jaxpose
+from jaxpose.pose import Camera, so3
+from jaxpose.render import Renderer, scene
+model = scene.load(scene.TANGO_OBJ)  # the packaged OBJ, MTL and textures
+q = np.asarray(so3.look_at(np.array([[2.0, -1.5, 1.5]])))
+with Renderer(model, Camera.from_fov(64, 64, 31.5), samples=0) as r:
+    img = r.render(q, np.array([[0.0, 0.0, 3.0]]))
+print(json.dumps({"file": jaxpose.__file__, "shape": img.shape, "lit": int((img > 0).sum()),
+                  "keypoints": len(scene.tango().keypoints)}))
+"""
+    out = subprocess.run(
+        [str(venv / "bin" / "python"), "-c", code], capture_output=True, text=True, env=env, cwd=wheel.parent
+    )
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout.splitlines()[-1])
+    assert got["file"].startswith(str(venv))  # the installed wheel, not this tree
+    assert got["shape"] == [1, 64, 64] and got["lit"] > 100 and got["keypoints"] == 11
