@@ -30,6 +30,31 @@ def test_the_pose_layer_imports_no_renderer_mesh_or_training_library():
     assert not [m for m in HEAVY if m in loaded], f"the pose layer pulled in {[m for m in HEAVY if m in loaded]}"
 
 
+def test_the_command_line_parser_and_grids_need_only_the_pose_layer():
+    loaded = _loaded_after(
+        "from jaxpose.cli import build_parser, main\nbuild_parser()\nmain(['grids', '6', '--samples', '100', '--json'])"
+    )
+    assert not [m for m in HEAVY if m in loaded]
+
+
+def test_a_command_without_its_extra_names_the_extra(monkeypatch, capsys):
+    import builtins
+
+    from jaxpose.cli import main
+
+    real = builtins.__import__
+
+    def no_trimesh(name, *args, **kwargs):
+        if name.split(".")[0] == "trimesh":
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_trimesh)
+    assert main(["montage", "--out", "/nonexistent/x.png", "--locations", "2", "--ranges", "3"]) == 2
+    err = capsys.readouterr().err
+    assert "needs the [render] extra (pip install 'jaxpose[render]')" in err and "trimesh" in err
+
+
 def test_each_layer_imports_only_what_it_declares():
     render = _loaded_after("import jaxpose.render, jaxpose.datasets")
     assert not {"flax", "orbax", "optax", "sklearn", "matplotlib"} & set(render)

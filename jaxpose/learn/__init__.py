@@ -22,30 +22,40 @@ module             holds
 =================  ==============================================================================
 """
 
-from jaxpose.learn.config import TRUNKS, TrainConfig, TrainingError
-from jaxpose.learn.evaluate import evaluate, score_probs
-from jaxpose.learn.features import cached_features, dataset_digest
-from jaxpose.learn.heads import EndToEnd, Head, build_model
-from jaxpose.learn.loop import train
-from jaxpose.learn.run import Run, RunFolder, load_run, predict
-from jaxpose.learn.trunks import Trunk, make_trunk
+import importlib
 
-__all__ = [
-    "TRUNKS",
-    "EndToEnd",
-    "Head",
-    "Run",
-    "RunFolder",
-    "TrainConfig",
-    "Trunk",
-    "TrainingError",
-    "build_model",
-    "cached_features",
-    "dataset_digest",
-    "evaluate",
-    "load_run",
-    "make_trunk",
-    "predict",
-    "score_probs",
-    "train",
-]
+# Names resolve on first use (PEP 562), so that ``jaxpose.learn.config`` or ``jaxpose.learn.metrics`` can be
+# imported without loading flax, optax and orbax.
+_WHERE = {
+    "TRUNKS": "config",
+    "TrainConfig": "config",
+    "TrainingError": "config",
+    "evaluate": "evaluate",
+    "score_probs": "evaluate",
+    "cached_features": "features",
+    "dataset_digest": "features",
+    "EndToEnd": "heads",
+    "Head": "heads",
+    "build_model": "heads",
+    "train": "loop",
+    "Run": "run",
+    "RunFolder": "run",
+    "load_run": "run",
+    "predict": "run",
+    "Trunk": "trunks",
+    "make_trunk": "trunks",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        value = getattr(importlib.import_module(f"jaxpose.learn.{_WHERE[name]}"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'jaxpose.learn' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_WHERE))

@@ -1,9 +1,8 @@
 """``conv_jit``: ``jax.jit`` for convolution-heavy functions, with XLA:CPU's Eigen convolutions.
 
-XLA:CPU hands convolutions to YNNPACK by default. On this project's 2-core x86 machine Eigen's convolutions are
-faster for the trunks jaxpose runs: the torchvision-layout AlexNet trunk 201-211 against 132-143 images/s,
-EfficientNet-Lite0 110-129 against 70-76, the paper's AlexNet 114-116 against 98-104 (three runs of
-``bench/bench_train.py --trunk-only``, which prints both). Dots stay with YNNPACK, which is faster for the heads.
+XLA:CPU hands convolutions to YNNPACK by default. On a 2-core x86 CPU Eigen's convolutions are faster for the
+trunks jaxpose runs (``bench/bench_train.py --trunk-only`` prints both; the README's benchmark table has the
+numbers). Dots stay with YNNPACK, which is faster for the heads.
 
 The option is set per function (``compiler_options``), never through the process-wide ``XLA_FLAGS``, so other
 JAX code in the same process keeps XLA's defaults. It applies only on the CPU backend, only where this jaxlib

@@ -75,7 +75,7 @@ def local_response_norm(x: jax.Array, size: int = 5, alpha: float = 1e-4, beta: 
 
 def _max_pool(x):
     """3 x 3 max pool, stride 2, no padding (NHWC): the maximum of nine strided slices, which XLA:CPU fuses
-    into one loop (3-4x faster than its ``reduce_window``; equal values)."""
+    into one loop (faster than its ``reduce_window``; equal values)."""
     h, w = (x.shape[1] - 3) // 2 + 1, (x.shape[2] - 3) // 2 + 1
     out = x[:, : 2 * h - 1 : 2, : 2 * w - 1 : 2]
     for i in range(3):
@@ -87,9 +87,7 @@ def _max_pool(x):
 
 def grouped_conv(x: jax.Array, k: jax.Array, groups: int, padding) -> jax.Array:
     """A stride-1 NHWC/HWIO convolution with ``groups`` groups, as one convolution per group, concatenated (the
-    same sums: under XLA:CPU's default YNNPACK convolutions ``feature_group_count`` ran several times slower than
-    the separate convolutions; under :func:`jaxpose.learn._compile.conv_jit`'s Eigen ones the split is a little
-    faster: ``bench/bench_trunk_layers.py``)."""
+    same sums, and faster than ``feature_group_count`` on XLA:CPU: ``bench/bench_trunk_layers.py`` times both)."""
     c, o = x.shape[-1] // groups, k.shape[-1] // groups
     parts = [
         jax.lax.conv_general_dilated(

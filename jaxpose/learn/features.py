@@ -42,9 +42,8 @@ def cached_features(
 ) -> np.ndarray:
     """The trunk's features of every image of ``ds`` (N, D) float32, from the cache or computed once and cached.
 
-    Batches of 16 run as fast as any on a 2-core CPU (EfficientNet-Lite0 108-129 images/s against 110-116 at 32
-    and 105-125 at 64, three runs of ``bench/bench_train.py --trunk-only``; 96 against 79 at 32 under XLA's
-    default convolutions); the next batch is read while the last one computes.
+    Batches of 16 run as fast as any on a 2-core CPU (``bench/bench_train.py --trunk-only`` sweeps the batch
+    size); the next batch is read while the last one computes.
 
     Resumable: rows go into ``<key>.partial.npy`` as they come, and every ``save_every`` batches the count of
     rows on disk is recorded in ``<key>.partial.json`` (after a flush). An interrupted extraction (Ctrl-C,

@@ -235,10 +235,6 @@ def _angle_from_dot(dot: Array) -> Array:
     return 2.0 * jnp.arccos(jnp.clip(dot, 0.0, 1.0))
 
 
-#: Sphere points whose exact best-roll dot is computed per image before the bound is checked (grids with m > 1).
-_CANDIDATES = 4
-
-
 def _best_of(dots: Array, index: Array) -> tuple[Array, Array]:
     """Per row, the largest of ``dots`` (B, C) and its ``index`` (B, C); ties go to the lowest index."""
     top = jnp.max(dots, axis=-1, keepdims=True)
@@ -246,54 +242,128 @@ def _best_of(dots: Array, index: Array) -> tuple[Array, Array]:
     return jnp.min(jnp.where(dots == top, index, big), axis=-1), top[:, 0]
 
 
-def _grid_kernel(q: Array, base: Array, m: int) -> tuple[Array, Array]:
+#: Bins per cube face of the boresight lookup table (6 * 24**2 = 3456 cells, each about 3 degrees across).
+_CUBE_BINS = 24
+
+
+def _cube_directions(face_axis, face_sign, u, v) -> np.ndarray:
+    """Unit directions of cube-face coordinates ``(u, v)`` in [-1, 1] on the face ``face_sign * e_axis``."""
+    x = np.zeros((*np.shape(u), 3))
+    others = [a for a in range(3) if a != face_axis]
+    x[..., face_axis], x[..., others[0]], x[..., others[1]] = face_sign, u, v
+    return x / np.linalg.norm(x, axis=-1, keepdims=True)
+
+
+def _cube_cells(bins: int) -> tuple[np.ndarray, np.ndarray]:
+    """Centres (6 bins^2, 3) and angular radii (rad) of the cells of a cube map, in :func:`_cube_cell` order."""
+    mid = (np.arange(bins) + 0.5) / bins * 2 - 1
+    edge = np.arange(bins + 1) / bins * 2 - 1
+    iu, iv = np.meshgrid(np.arange(bins), np.arange(bins), indexing="ij")
+    centres, radii = [], []
+    for axis in range(3):
+        for sign in (1.0, -1.0):
+            c = _cube_directions(axis, sign, mid[iu], mid[iv])
+            # the farthest point of a cell from its centre lies on its boundary: corners and edge midpoints
+            rim = [(edge[iu + a], edge[iv + b]) for a in (0, 1) for b in (0, 1)]
+            rim += [(edge[iu + a], mid[iv]) for a in (0, 1)] + [(mid[iu], edge[iv + b]) for b in (0, 1)]
+            r = np.max(
+                [np.arccos(np.clip(np.sum(c * _cube_directions(axis, sign, u, v), -1), -1, 1)) for u, v in rim], 0
+            )
+            centres.append(c.reshape(-1, 3))
+            radii.append(r.reshape(-1))
+    return np.concatenate(centres), np.concatenate(radii)
+
+
+def _cube_cell(b: Array, bins: int) -> Array:
+    """Cell index of directions ``b`` (..., 3): face (axis, sign), then the bins of the other two coordinates."""
+    axis = jnp.argmax(jnp.abs(b), axis=-1)
+    major = jnp.take_along_axis(b, axis[..., None], axis=-1)[..., 0]
+    first = jnp.where(axis == 0, 1, 0)
+    second = jnp.where(axis == 2, 1, 2)
+    scale = 1.0 / jnp.abs(major)
+    u = jnp.take_along_axis(b, first[..., None], axis=-1)[..., 0] * scale
+    v = jnp.take_along_axis(b, second[..., None], axis=-1)[..., 0] * scale
+    iu = jnp.clip(jnp.floor((u + 1) * (bins / 2)).astype(jnp.int32), 0, bins - 1)
+    iv = jnp.clip(jnp.floor((v + 1) * (bins / 2)).astype(jnp.int32), 0, bins - 1)
+    return ((axis * 2 + (major < 0)) * bins + iu) * bins + iv
+
+
+@functools.lru_cache(maxsize=32)
+def _candidate_table(n: int, m: int, seed: int) -> np.ndarray | None:
+    """For each cube-map cell of image boresight directions, the sphere points that can hold the nearest label
+    (``(cells, K)`` int32, padded with the cell's first point), or None where pruning cannot pay (m = 1, or
+    candidates for more than half the points).
+
+    A label's boresight is ``-p_j``. For an image boresight ``b`` in a cell of centre ``c`` and radius
+    ``rho``, the angle ``beta_j`` between ``b`` and ``-p_j`` is within ``rho`` of its value at ``c``. The
+    best roll of a point reaches ``A_j cos(pi / 2m)``, ``A_j = cos(beta_j / 2)`` bounds every roll of it
+    (see :func:`_grid_kernel`), so a point with ``cos(max(beta_j(c) - rho, 0) / 2) <
+    cos((beta_min(c) + rho) / 2) cos(pi / 2m)`` can never win anywhere in the cell; every other point is kept.
+    """
+    if m == 1:
+        return None
+    centres, radii = _cube_cells(_CUBE_BINS)
+    bore = -sphere_points(n, seed)
+    rho = radii[:, None] * (1 + 1e-4) + 1e-5  # room for the rounding of b and of the cell search
+    rows, width = [], 0
+    for s in range(0, len(centres), 256):  # memory 256 * n
+        beta = np.arccos(np.clip(centres[s : s + 256] @ bore.T, -1.0, 1.0))
+        r = rho[s : s + 256]
+        keep = np.cos(np.maximum(beta - r, 0) / 2) >= np.cos((beta.min(1, keepdims=True) + r) / 2) * math.cos(
+            math.pi / (2 * m)
+        )
+        for b, k in zip(beta, keep, strict=True):
+            js = np.flatnonzero(k)
+            rows.append(js[np.argsort(b[js], kind="stable")])
+            width = max(width, len(js))
+    if 2 * width > n:
+        return None
+    table = np.empty((len(rows), width), np.int32)
+    for i, js in enumerate(rows):
+        table[i, : len(js)], table[i, len(js) :] = js, js[0]
+    return table
+
+
+def _grid_kernel(q: Array, base: Array, table: Array | None, m: int) -> tuple[Array, Array]:
     """Nearest of the ``n * m`` attitudes ``look_at(p_j, 2 pi k / m)`` for a batch ``q`` (B, 4).
 
     A roll turns a label about the camera boresight: ``q_jk = qz(-phi_k) * q_j`` with ``q_j = base[j]`` (roll 0).
     With ``d = q * conj(q_j)``, ``<q, q_jk> = d_w cos(phi_k / 2) - d_z sin(phi_k / 2)``, so every roll of a
-    sphere point costs two products once ``d_w`` and ``d_z`` are known. And ``A_j = |(d_w, d_z)| = cos(beta_j / 2)``,
-    ``beta_j`` the angle between the image's and the label's boresight directions, bounds every roll's ``|dot|``
-    (the attitude angle bounds the direction angle), while the best roll of the point with the largest ``A``
-    reaches at least ``A_max cos(pi / 2m)``. So only the few points with ``A_j >= A_max cos(pi / 2m)`` can hold
-    the answer: the ``_CANDIDATES`` points of largest ``A`` are searched over their rolls, and where a further
-    point could still compete (an image near many sphere points) the chunk is searched in full.
+    sphere point costs two products once ``d_w = <q, q_j>`` and ``d_z`` are known. And ``A_j = |(d_w, d_z)| =
+    cos(beta_j / 2)``, ``beta_j`` the angle between the image's and the label's boresight directions, bounds
+    every roll's ``|dot|`` (the attitude angle bounds the direction angle), while the best roll of the point of
+    largest ``A`` reaches at least ``A_max cos(pi / 2m)``. :func:`_candidate_table` turns that bound into a
+    short list of points per cell of boresight directions: an image looks up its cell and searches the rolls
+    of those points only. Without a table (m = 1, or a grid where pruning cannot pay) every point is searched.
     """
-    n = base.shape[0]
-    # d_w = <q, p> and d_z = <q, (-p_z, -p_y, p_x, p_w)> for every base attitude p.
-    pz = jnp.stack([-base[:, 3], -base[:, 2], base[:, 1], base[:, 0]], axis=-1)
     qn = so3.normalize(q)
-    dw, dz = qn @ base.T, qn @ pz.T  # (B, n)
-    if m == 1:
-        j, dot = _best_of(jnp.abs(dw), jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), dw.shape))
-        return j.astype(jnp.int32), _angle_from_dot(dot)
-    half = jnp.pi * jnp.arange(m, dtype=q.dtype) / m  # phi_k / 2
-    cos, sin = jnp.cos(half), jnp.sin(half)
-
-    def search(dw_c, dz_c, j_c):  # (B, C) each: every roll of the C sphere points j_c
-        dots = jnp.abs(dw_c[..., None] * cos - dz_c[..., None] * sin).reshape(dw_c.shape[0], -1)
-        label = (j_c[..., None] * m + jnp.arange(m, dtype=jnp.int32)).reshape(dots.shape)
-        return _best_of(dots, label)
-
-    def full(_):
-        return search(dw, dz, jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), dw.shape))
-
-    if n <= _CANDIDATES:
-        idx, dot = full(None)
-        return idx.astype(jnp.int32), _angle_from_dot(dot)
-    a2, j = jax.lax.top_k(dw * dw + dz * dz, _CANDIDATES + 1)
-    j = j.astype(jnp.int32)
-    take = functools.partial(jnp.take_along_axis, indices=j[:, :_CANDIDATES], axis=-1)
-    # A point outside the candidates has |dot| <= A_(C+1) < A_max cos(pi / 2m) <= the best: it cannot win. The
-    # margin keeps rounding from deciding it.
-    bound = a2[:, 0] * (jnp.cos(jnp.pi / (2 * m)) ** 2) * (1 - 64 * jnp.finfo(q.dtype).eps)
-    pruned_ok = jnp.all(a2[:, _CANDIDATES] < bound)
-    idx, dot = jax.lax.cond(pruned_ok, lambda _: search(take(dw), take(dz), j[:, :_CANDIDATES]), full, operand=None)
+    if table is None:
+        dw = qn @ base.T  # (B, n)
+        j = jnp.broadcast_to(jnp.arange(base.shape[0], dtype=jnp.int32), dw.shape)
+        if m == 1:
+            idx, dot = _best_of(jnp.abs(dw), j)
+            return idx.astype(jnp.int32), _angle_from_dot(dot)
+        pz = jnp.stack([-base[:, 3], -base[:, 2], base[:, 1], base[:, 0]], axis=-1)
+        dz = qn @ pz.T
+    else:
+        w, x, y, z = jnp.moveaxis(qn, -1, 0)
+        boresight = jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1)  # R^T e_z
+        j = table[_cube_cell(boresight, _CUBE_BINS)]  # (B, K)
+        cand = base[j]  # (B, K, 4)
+        dw = jnp.einsum("bi,bki->bk", qn, cand)
+        # d_z = <q, (-p_z, -p_y, p_x, p_w)>
+        dz = qn[:, None, 0] * -cand[..., 3] - qn[:, None, 1] * cand[..., 2] + qn[:, None, 2] * cand[..., 1]
+        dz = dz + qn[:, None, 3] * cand[..., 0]
+    half = jnp.pi * jnp.arange(m, dtype=qn.dtype) / m  # phi_k / 2
+    dots = jnp.abs(dw[..., None] * jnp.cos(half) - dz[..., None] * jnp.sin(half)).reshape(qn.shape[0], -1)
+    label = (j[..., None] * m + jnp.arange(m, dtype=jnp.int32)).reshape(dots.shape)
+    idx, dot = _best_of(dots, label)
     return idx.astype(jnp.int32), _angle_from_dot(dot)
 
 
 @functools.partial(jax.jit, static_argnames=("m", "chunk"))
-def _nearest_grid(q: Array, base: Array, m: int, chunk: int) -> tuple[Array, Array]:
-    return _flat_map(lambda qc, b: _grid_kernel(qc, b, m), q, chunk, base)
+def _nearest_grid(q: Array, base: Array, table: Array | None, m: int, chunk: int) -> tuple[Array, Array]:
+    return _flat_map(lambda qc, b, t: _grid_kernel(qc, b, t, m), q, chunk, base, table)
 
 
 def nearest_grid_attitude(
@@ -304,7 +374,8 @@ def nearest_grid_attitude(
     q = jnp.asarray(q)
     _check_quaternions(q)
     base = jnp.asarray(grid.attitudes()[:: grid.m], q.dtype)  # roll 0 of every sphere point
-    return _nearest_grid(q, base, grid.m, chunk)
+    table = _candidate_table(grid.n, grid.m, grid.seed)
+    return _nearest_grid(q, base, None if table is None else jnp.asarray(table), grid.m, chunk)
 
 
 def _nearest_range_index(ranges: Array, radii: Array) -> Array:

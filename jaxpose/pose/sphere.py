@@ -329,8 +329,8 @@ def sphere_points(n: int, seed: int = 0, cache: bool = True) -> np.ndarray:
       random rotation drawn from ``seed``, then relaxed.
 
     Always computed in float64, whatever ``jax_enable_x64`` says, and kept in
-    memory and (``cache=True``) under ``$JAXPOSE_CACHE/sphere``: n = 10242
-    takes about 14 s the first time (``bench/bench_sphere_points.py``).
+    memory and (``cache=True``) under ``$JAXPOSE_CACHE/sphere`` (the first
+    n = 10242 takes seconds: ``bench/bench_sphere_points.py``).
     """
     _check_count(n, "sphere_points")
     return _sphere_points_cached(int(n), int(seed), bool(cache)).copy()
