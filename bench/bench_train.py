@@ -165,12 +165,12 @@ def main() -> None:
     from flax import nnx
 
     head = learn.Head(9216, (1024,), 18, 0.5, rngs=nnx.Rngs(0))
-    graphdef, params, rest = nnx.split(head, nnx.Param, ...)
+    graphdef, params, other_state = nnx.split(head, nnx.Param, ...)
     import optax
 
     tx = optax.adamw(1e-3, weight_decay=1e-4)
     opt_state = tx.init(params)
-    step, _ = loop.make_steps(graphdef, tx, rest)
+    step, _ = loop.make_steps(graphdef, tx, other_state)
     x = np.random.default_rng(1).normal(size=(64, 9216)).astype(np.float32)
     y = np.random.default_rng(2).integers(0, 18, 64).astype(np.int32)
     w = np.ones(64, np.float32)

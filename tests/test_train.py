@@ -126,8 +126,8 @@ def test_kill_9_and_resume_continue_exactly(tiny, tmp_path):
 def test_nan_loss_stops_with_the_last_good_checkpoint(tiny, tmp_path, monkeypatch):
     real = loop.make_steps
 
-    def poisoned(graphdef, tx, rest, **kw):
-        step, logits = real(graphdef, tx, rest, **kw)
+    def poisoned(graphdef, tx, other_state, **kw):
+        step, logits = real(graphdef, tx, other_state, **kw)
         calls = {"n": 0}
 
         def wrapped(params, opt_state, x, y, w, key):

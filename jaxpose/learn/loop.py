@@ -52,15 +52,15 @@ def _schedule(config: TrainConfig, steps_per_epoch: int):
     return optax.warmup_cosine_decay_schedule(0.0, config.learning_rate, max(warm, 1), max(total, 2))
 
 
-def make_steps(graphdef, tx, rest, conv: bool = False):
-    """Jitted train and logits functions; ``rest`` is the non-parameter state (never differentiated). ``conv``:
+def make_steps(graphdef, tx, other_state, conv: bool = False):
+    """Jitted train and logits functions; ``other_state`` is the non-parameter state (never differentiated). ``conv``:
     the model has convolutions (end-to-end training), so its forward-only logits compile with
     :func:`jaxpose.learn._compile.conv_jit`; the train step keeps XLA's default (with Eigen's convolutions an AlexNet
     end-to-end step was no faster: the backward convolutions lose what the forward ones gain)."""
     jit = conv_jit if conv else jax.jit
 
     def loss_fn(params, x, y, w, key):
-        model = nnx.merge(graphdef, params, rest)
+        model = nnx.merge(graphdef, params, other_state)
         logits = model(x, key)
         ce = optax.softmax_cross_entropy_with_integer_labels(logits, y)
         loss = jnp.sum(w * ce) / jnp.maximum(jnp.sum(w), 1.0)
@@ -74,7 +74,7 @@ def make_steps(graphdef, tx, rest, conv: bool = False):
 
     @jit
     def logits_fn(params, x):
-        return nnx.merge(graphdef, params, rest)(x)
+        return nnx.merge(graphdef, params, other_state)(x)
 
     return jax.jit(train_step, donate_argnums=(0, 1)), logits_fn
 
@@ -89,7 +89,7 @@ def _evaluate(logits_fn, params, x, y, batch_size, sharding):
 
 def _inputs(sources, trunk, config, split, progress):
     """Stack (features or images, labels) of ``split`` from ``(dataset, max_count)`` sources."""
-    xs, fx, ys = [], [], []
+    xs, flipped, ys = [], [], []
     for ds, count in sources:
         ids = ds.split_ids(split)
         if count is not None:
@@ -100,10 +100,10 @@ def _inputs(sources, trunk, config, split, progress):
         else:
             xs.append(np.asarray(cached_features(ds, trunk, progress=progress)[ids]))
             if config.flip and split == "train":
-                fx.append(np.asarray(cached_features(ds, trunk, flip=True, progress=progress)[ids]))
+                flipped.append(np.asarray(cached_features(ds, trunk, flip=True, progress=progress)[ids]))
         ys.append(y)
     x = np.concatenate(xs)
-    return x, (np.concatenate(fx) if fx else None), np.concatenate(ys).astype(np.int32)
+    return x, (np.concatenate(flipped) if flipped else None), np.concatenate(ys).astype(np.int32)
 
 
 def _score(row: dict) -> float:
@@ -187,7 +187,7 @@ def train(
     if len(y_tr) == 0:
         raise TrainingError("no training images: the train splits are empty")
 
-    graphdef, params, rest = nnx.split(model, nnx.Param, ...)
+    graphdef, params, other_state = nnx.split(model, nnx.Param, ...)
     bs = config.batch_size
     n_dev = len(jax.devices())
     if bs % n_dev:
@@ -198,7 +198,7 @@ def train(
     mesh = _mesh()
     data_sharding, replicated = NamedSharding(mesh, P("data")), NamedSharding(mesh, P())
     state = (jax.device_put(params, replicated), jax.device_put(opt_state, replicated))
-    train_step, logits_fn = make_steps(graphdef, tx, rest, conv=config.train_trunk)
+    train_step, logits_fn = make_steps(graphdef, tx, other_state, conv=config.train_trunk)
 
     last, best = checkpoints.managers(folder.path)
     try:

@@ -128,7 +128,7 @@ def load_run(out: str | Path, first: store.Dataset) -> Run:
     folder = RunFolder(out)
     config = folder.config()
     num_classes, trunk, model = build_model(config, first)
-    graphdef, params, rest = nnx.split(model, nnx.Param, ...)
+    graphdef, params, other_state = nnx.split(model, nnx.Param, ...)
     _, best = checkpoints.managers(folder.path)
     abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, {"params": params})
     try:
@@ -143,7 +143,7 @@ def load_run(out: str | Path, first: store.Dataset) -> Run:
     finally:
         best.close()
     jit = conv_jit if config.train_trunk else jax.jit
-    logits_fn = jit(lambda p, x: nnx.merge(graphdef, p, rest)(x, return_hidden=True))
+    logits_fn = jit(lambda p, x: nnx.merge(graphdef, p, other_state)(x, return_hidden=True))
     return Run(folder, config, trunk, num_classes, lambda x: logits_fn(params, x))
 
 

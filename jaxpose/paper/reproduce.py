@@ -35,17 +35,17 @@ def _count_at_scale(recipe: str, paper_count: int | None, ds: store.Dataset) -> 
     return max(1, min(n_train, int(round(paper_count / PAPER_TRAIN[recipe] * n_train))))
 
 
-def _train_net(net, trunk: str, trunk_weights, sc: Scale, ds: dict, run_dir: Path, progress: bool):
-    """Train ``net`` at scale ``sc`` on ``trunk`` into ``run_dir`` (resuming it): ``(summary, the jaxpose train
+def _train_net(net, trunk: str, trunk_weights, scale_cfg: Scale, ds: dict, run_dir: Path, progress: bool):
+    """Train ``net`` at scale ``scale_cfg`` on ``trunk`` into ``run_dir`` (resuming it): ``(summary, the jaxpose train
     line that does the same)``. The model is selected on the first training set's val split."""
     sources = [(ds[r], _count_at_scale(r, c, ds[r])) for r, c in net.train]
     config = learn.TrainConfig(
         level=net.level,
         trunk=trunk,
         trunk_weights=trunk_weights,
-        epochs=sc.epochs,
-        batch_size=sc.batch_size,
-        hidden=sc.hidden,
+        epochs=scale_cfg.epochs,
+        batch_size=scale_cfg.batch_size,
+        hidden=scale_cfg.hidden,
         flip=net.flip,
     )
     summary = learn.train(sources, [(sources[0][0], None)], config, run_dir, progress=progress)
@@ -53,8 +53,8 @@ def _train_net(net, trunk: str, trunk_weights, sc: Scale, ds: dict, run_dir: Pat
     return summary, (
         f"jaxpose train {' '.join(str(d.path) for d, _ in sources)} --level {net.level} --trunk {trunk} "
         + (f"--trunk-weights {trunk_weights} " if trunk_weights else "")
-        + f"--epochs {sc.epochs} --batch-size {sc.batch_size} --hidden {' '.join(map(str, sc.hidden))} "
-        f"--max-train {counts}"
+        + f"--epochs {scale_cfg.epochs} --batch-size {scale_cfg.batch_size} "
+        f"--hidden {' '.join(map(str, scale_cfg.hidden))} --max-train {counts}"
         + (" --flip" if net.flip else "")
         # the model is selected on the first training set's val split (net5: clean, not gaussian-1)
         + (f" --val {sources[0][0].path}" if len(sources) > 1 else "")
@@ -87,13 +87,13 @@ def _versions() -> dict:
     }
 
 
-def _datasets(sc: Scale, nets, progress: bool, commands: list[str]) -> dict[str, store.Dataset]:
+def _datasets(scale_cfg: Scale, nets, progress: bool, commands: list[str]) -> dict[str, store.Dataset]:
     """Stage 1: every dataset the nets train or test on, built where missing (resumable)."""
     needed = sorted({r for n in nets for r, _ in NETS[n].train} | {r for n in nets for r in NETS[n].tests})
     model = scene.tango() if needed else None
     ds: dict[str, store.Dataset] = {}
     for recipe in needed:
-        s = sc.scale_of(recipe)
+        s = scale_cfg.scale_of(recipe)
         path = datasets.default_out(datasets.get_recipe(recipe), s, 0, model)
         datasets.synthesize(recipe, path, scale=s, model=model, progress=progress)
         ds[recipe] = store.Dataset(path)
@@ -123,18 +123,18 @@ def _evaluate_nets(nets, ds, out: Path, results: dict) -> None:
                 results["figures"] += _imitation_montages(r, ds[recipe], out)
 
 
-def _compare_trunks(trunk, sc: Scale, ds, out: Path, results: dict, commands: list[str], progress: bool) -> None:
+def _compare_trunks(trunk, scale_cfg: Scale, ds, out: Path, results: dict, commands: list[str], progress: bool) -> None:
     """Stage 4: net6's protocol on each of the scale's other trunks."""
     runs = results["runs"]
     results["trunks"][trunk] = {
         "accuracy": results["type2"]["net6"]["clean-18"]["accuracy"],
         "weights": runs["net6"]["trunk"]["weights"] if runs["net6"]["trunk"] else "end to end",
     }
-    for other in sc.compare_trunks:
+    for other in scale_cfg.compare_trunks:
         if other == trunk:
             continue
         run_dir = out / "runs" / f"net6-{other}"
-        summ, command = _train_net(NETS["net6"], other, None, sc, ds, run_dir, progress)
+        summ, command = _train_net(NETS["net6"], other, None, scale_cfg, ds, run_dir, progress)
         commands.append(command)
         commands.append(f"jaxpose eval {run_dir} {ds['clean-18'].path} --split test")
         probs, ids = learn.predict(run_dir, ds["clean-18"], "test")
@@ -161,36 +161,36 @@ def reproduce(
     """Run the experiments at ``scale`` (tiny / small / paper) into ``out``; returns the results dictionary."""
     if isinstance(scale, str) and scale not in SCALES:
         raise ValueError(f"unknown scale {scale!r}; choose one of {', '.join(SCALES)}")
-    sc = SCALES[scale] if isinstance(scale, str) else scale
+    scale_cfg = SCALES[scale] if isinstance(scale, str) else scale
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    trunk = trunk or sc.trunk
+    trunk = trunk or scale_cfg.trunk
     chosen = bool(nets)
-    nets = nets or tuple(n for n in NETS if n not in sc.skip)
+    nets = nets or tuple(n for n in NETS if n not in scale_cfg.skip)
     unknown = [n for n in nets if n not in NETS]
     if unknown:
         raise ValueError(f"unknown network(s) {', '.join(unknown)}; choose from {', '.join(NETS)}")
     steps: dict[str, float] = {}
     commands = [
-        f"jaxpose reproduce --scale {sc.name} --out {out}"
-        + (f" --trunk {trunk}" if trunk != sc.trunk else "")
+        f"jaxpose reproduce --scale {scale_cfg.name} --out {out}"
+        + (f" --trunk {trunk}" if trunk != scale_cfg.trunk else "")
         + (f" --trunk-weights {trunk_weights}" if trunk_weights else "")
         + (f" --nets {' '.join(nets)}" if chosen else "")
     ]
 
     t0 = time.perf_counter()
-    ds = _datasets(sc, nets, progress, commands)
+    ds = _datasets(scale_cfg, nets, progress, commands)
     steps["datasets"] = time.perf_counter() - t0
 
     runs: dict[str, dict] = {}
     for name in nets:  # stage 2: training (each run resumes its folder)
         t0 = time.perf_counter()
-        runs[name], command = _train_net(NETS[name], trunk, trunk_weights, sc, ds, out / "runs" / name, progress)
+        runs[name], command = _train_net(NETS[name], trunk, trunk_weights, scale_cfg, ds, out / "runs" / name, progress)
         steps[f"train {name}"] = time.perf_counter() - t0
         commands.append(command)
 
     results: dict = {
-        "scale": sc.name,
+        "scale": scale_cfg.name,
         "trunk": trunk,
         "paper": PAPER,
         "runs": runs,
@@ -206,7 +206,7 @@ def reproduce(
 
     t0 = time.perf_counter()
     if "net6" in nets:
-        _compare_trunks(trunk, sc, ds, out, results, commands, progress)
+        _compare_trunks(trunk, scale_cfg, ds, out, results, commands, progress)
     steps["trunk comparison"] = time.perf_counter() - t0
 
     if results["type1"]:
@@ -216,7 +216,7 @@ def reproduce(
         figures.bar_chart(values, out / "type1_accuracy.png", title="Type 1: accuracy per test set and network")
         results["figures"].append("type1_accuracy.png")
     results["datasets"] = {
-        r: {"path": str(d.path), "images": len(d), "scale": sc.scale_of(r), "splits": d.manifest["splits"]}
+        r: {"path": str(d.path), "images": len(d), "scale": scale_cfg.scale_of(r), "splits": d.manifest["splits"]}
         for r, d in ds.items()
     }
     results["commands"] = commands
