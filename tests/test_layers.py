@@ -126,3 +126,17 @@ print(json.dumps({"file": jaxpose.__file__, "shape": img.shape, "lit": int((img 
     got = json.loads(out.stdout.splitlines()[-1])
     assert got["file"].startswith(str(venv))  # the installed wheel, not this tree
     assert got["shape"] == [1, 64, 64] and got["lit"] > 100 and got["keypoints"] == 11
+
+
+def test_the_learn_layer_names_resolve_to_what_they_say():
+    """Lazy names in jaxpose.learn are the functions and classes, also after every submodule was imported
+    (a submodule of the same name would shadow a function)."""
+    import importlib
+    import pkgutil
+
+    import jaxpose.learn as learn
+
+    for info in pkgutil.iter_modules(learn.__path__):
+        importlib.import_module(f"jaxpose.learn.{info.name}")
+    for name in learn.__all__:
+        assert not isinstance(getattr(learn, name), type(learn)), f"jaxpose.learn.{name} is a module"

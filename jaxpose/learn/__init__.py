@@ -17,7 +17,7 @@ module             holds
 ``checkpoints``    the Orbax managers of a run (``ckpt/last``, ``ckpt/best``)
 ``loop``           :func:`train`: the functional jit step, resume, the NaN stop, model selection
 ``run``            :class:`RunFolder` (the files of a run), :class:`Run` and :func:`load_run` (its best model)
-``evaluate``       :func:`evaluate`, :func:`score_probs`: the paper's metrics of a run
+``evaluation``     :func:`evaluate`, :func:`score_probs`: the paper's metrics of a run
 ``metrics``        accuracy, F-measure, E_R, E_T, confidence
 =================  ==============================================================================
 """
@@ -30,8 +30,8 @@ _WHERE = {
     "TRUNKS": "config",
     "TrainConfig": "config",
     "TrainingError": "config",
-    "evaluate": "evaluate",
-    "score_probs": "evaluate",
+    "evaluate": "evaluation",
+    "score_probs": "evaluation",
     "cached_features": "features",
     "dataset_digest": "features",
     "EndToEnd": "heads",
