@@ -1,20 +1,29 @@
-"""Read a PyTorch ``.pth`` state dict (zip format) into numpy arrays without PyTorch and without running its code.
+"""Read a PyTorch ``.pth`` state dict (zip or legacy format) into numpy arrays without PyTorch and without running
+its code, and without trusting any number in it.
 
 The pickle inside a ``.pth`` names a few torch callables to rebuild tensors; a restricted unpickler maps exactly
 those to numpy and refuses any other global, so a malicious file cannot execute code (as
-``torch.load(weights_only=True)`` guarantees, but without needing torch installed).
+``torch.load(weights_only=True)`` guarantees, but without needing torch installed). Every tensor's offset, size and
+stride are then checked against the bytes its storage really holds before a view is made (no negative, overflowing
+or past-the-end index can reach memory outside the file's data), a storage or tensor larger than
+:data:`MAX_BYTES` is refused before it is read or allocated, and any malformed content is a :class:`PthError`
+naming the file (and the tensor).
 """
 
 from __future__ import annotations
 
 import collections
+import math
 import pickle
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["load_pth", "PthError"]
+__all__ = ["MAX_BYTES", "PthError", "load_pth"]
+
+#: The most bytes one storage or one tensor of a weights file may hold (AlexNet's largest layer is 151 MB).
+MAX_BYTES = 4 << 30
 
 _DTYPES = {
     "FloatStorage": np.float32,
@@ -30,7 +39,7 @@ _DTYPES = {
 
 
 class PthError(ValueError):
-    """A .pth file that is not a plain state dict of tensors."""
+    """A .pth file that is not a plain, well-formed state dict of tensors; the message names the file."""
 
 
 class _Storage:
@@ -38,32 +47,68 @@ class _Storage:
         self.dtype = dtype
 
 
-class _Deferred:
-    """A tensor of the legacy format, whose storage bytes follow the pickle in the file."""
+class _Tensor:
+    """A tensor as the pickle describes it: a storage (``[bytes or None, dtype]``; the legacy format fills the
+    bytes after the pickle), an offset, a size and a stride, all in elements and none trusted yet."""
 
-    def __init__(self, storage, args):
-        self.storage, self.args = storage, args
-
-    def materialize(self):
-        return _rebuild_tensor_v2((self.storage[0], self.storage[1]), *self.args)
+    def __init__(self, storage, offset, size, stride):
+        self.storage, self.offset, self.size, self.stride = storage, offset, size, stride
 
 
 def _rebuild_tensor_v2(storage, offset, size, stride, requires_grad=False, hooks=None, metadata=None):
-    if isinstance(storage, list) and storage[0] is None:  # legacy: bytes not read yet
-        return _Deferred(storage, (offset, size, stride))
-    data, dtype = storage
-    item = np.dtype(dtype).itemsize
-    if not size:
-        return np.array(np.frombuffer(data, dtype=dtype, count=1, offset=offset * item)[0])
-    flat = np.frombuffer(data, dtype=dtype, offset=offset * item)
-    view = np.lib.stride_tricks.as_strided(flat, shape=tuple(size), strides=tuple(s * item for s in stride))
-    return np.array(view)  # own the memory, contiguous
+    return _Tensor(storage, offset, size, stride)
+
+
+def _ints(value, what: str, where: str) -> tuple[int, ...]:
+    if not isinstance(value, tuple | list) or not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+        raise PthError(f"{where}: {what} must be a tuple of integers, got {value!r}")
+    return tuple(value)
+
+
+def _materialize(t: _Tensor, where: str) -> np.ndarray:
+    """The checked tensor as an owned, contiguous array."""
+    data, dtype = t.storage
+    dtype = np.dtype(dtype)
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise PthError(f"{where}: its storage has no data")
+    if len(data) % dtype.itemsize:
+        raise PthError(f"{where}: its storage of {len(data)} bytes is not a whole number of {dtype} elements")
+    count = len(data) // dtype.itemsize
+    offset = t.offset
+    if not isinstance(offset, int) or isinstance(offset, bool):
+        raise PthError(f"{where}: offset must be an integer, got {offset!r}")
+    size, stride = _ints(t.size, "size", where), _ints(t.stride, "stride", where)
+    if len(size) != len(stride):
+        raise PthError(f"{where}: size {size} and stride {stride} differ in length")
+    if offset < 0:
+        raise PthError(f"{where}: negative offset {offset}")
+    if any(n < 0 for n in size):
+        raise PthError(f"{where}: negative size {size}")
+    if any(s < 0 for s in stride):
+        raise PthError(f"{where}: negative stride {stride}")
+    elements = math.prod(size)
+    if elements * dtype.itemsize > MAX_BYTES:
+        raise PthError(f"{where}: {elements} elements of {dtype} is too large (more than {MAX_BYTES} bytes)")
+    if elements == 0:
+        return np.zeros(size, dtype)
+    if offset >= count:
+        raise PthError(f"{where}: offset {offset} is past the end of its storage ({count} elements)")
+    last = offset + sum((n - 1) * s for n, s in zip(size, stride, strict=True))
+    if last >= count:
+        raise PthError(
+            f"{where}: size {size} and stride {stride} from offset {offset} read element {last}, past "
+            f"the end of its storage ({count} elements)"
+        )
+    flat = np.frombuffer(data, dtype=dtype)[offset:]  # every index below is now inside it
+    view = np.lib.stride_tricks.as_strided(flat, shape=size, strides=tuple(s * dtype.itemsize for s in stride))
+    return np.array(view)
 
 
 class _Unpickler(pickle.Unpickler):
-    def __init__(self, file, archive: zipfile.ZipFile, prefix: str, path):
+    def __init__(self, file, archive: zipfile.ZipFile | None, prefix: str, path):
         super().__init__(file)
         self._archive, self._prefix, self._path = archive, prefix, path
+        self.storages: dict[str, list] = {}
 
     def find_class(self, module, name):
         if module == "collections" and name == "OrderedDict":
@@ -75,12 +120,29 @@ class _Unpickler(pickle.Unpickler):
         raise PthError(f"{self._path}: refuses to load {module}.{name} (not a plain tensor state dict)")
 
     def persistent_load(self, pid):
-        kind, storage, key = pid[0], pid[1], pid[2]
-        if kind != "storage" or not isinstance(storage, _Storage):
+        if not (isinstance(pid, tuple) and len(pid) >= 3 and pid[0] == "storage" and isinstance(pid[1], _Storage)):
             raise PthError(f"{self._path}: unexpected persistent id {pid!r}")
-        if self._archive is None:  # legacy format: remember the storage, fill it once its bytes are read
-            return self._legacy.setdefault(str(key), [None, storage.dtype])
-        return self._archive.read(f"{self._prefix}/data/{key}"), storage.dtype
+        storage, key = pid[1], str(pid[2])
+        if key in self.storages:
+            return self.storages[key]
+        holder = [None, storage.dtype]
+        if self._archive is not None:
+            name = f"{self._prefix}/data/{key}"
+            try:
+                info = self._archive.getinfo(name)
+            except KeyError:
+                raise PthError(f"{self._path}: storage {key} is missing ({name})") from None
+            if info.file_size > MAX_BYTES:
+                raise PthError(f"{self._path}: storage {key} holds {info.file_size} bytes, larger than {MAX_BYTES}")
+            holder[0] = data = self._archive.read(name)
+            item = np.dtype(storage.dtype).itemsize
+            if len(data) % item:
+                raise PthError(f"{self._path}: storage {key} of {len(data)} bytes is not a whole number of elements")
+            numel = pid[4] if len(pid) >= 5 else None
+            if isinstance(numel, int) and numel * item != len(data):
+                raise PthError(f"{self._path}: storage {key} declares {numel} elements but holds {len(data)} bytes")
+        self.storages[key] = holder
+        return holder
 
 
 _LEGACY_MAGIC = 0x1950A86A20F9469CFC6C
@@ -88,10 +150,10 @@ _LEGACY_MAGIC = 0x1950A86A20F9469CFC6C
 
 def _load_legacy(path: Path):
     """torch < 1.6 files: magic, protocol, system info, the pickle, its storage keys, then each storage's bytes."""
+    size = path.stat().st_size
     with open(path, "rb") as f:
-        head = _Unpickler(f, None, "", path)
         try:
-            magic = head.load()
+            magic = _Unpickler(f, None, "", path).load()
         except Exception:  # noqa: BLE001 - any failure here means "not a .pth"
             magic = None
         if magic != _LEGACY_MAGIC:
@@ -99,18 +161,38 @@ def _load_legacy(path: Path):
         _Unpickler(f, None, "", path).load()  # protocol version
         _Unpickler(f, None, "", path).load()  # system info
         main = _Unpickler(f, None, "", path)
-        main._legacy = {}
         obj = main.load()
         keys = _Unpickler(f, None, "", path).load()
+        if not isinstance(keys, list | tuple):
+            raise PthError(f"{path}: its storage keys are not a list")
         for key in keys:
-            holder = main._legacy[str(key)]
-            count = int(np.frombuffer(f.read(8), "<i8")[0])
+            holder = main.storages.get(str(key))
+            if holder is None:
+                raise PthError(f"{path}: storage {key} is listed but no tensor uses it")
+            head = f.read(8)
+            if len(head) != 8:
+                raise PthError(f"{path}: truncated (no byte count for storage {key})")
+            count = int(np.frombuffer(head, "<i8")[0])
             nbytes = count * np.dtype(holder[1]).itemsize
+            if count < 0 or nbytes > min(MAX_BYTES, size - f.tell()):
+                raise PthError(f"{path}: storage {key} declares {count} elements, more than the file holds")
             data = f.read(nbytes)
             if len(data) != nbytes:
                 raise PthError(f"{path}: truncated (storage {key} has {len(data)} of {nbytes} bytes)")
             holder[0] = data
-    return {k: v.materialize() if isinstance(v, _Deferred) else v for k, v in obj.items()}
+    return obj
+
+
+def _read(path: Path):
+    if not zipfile.is_zipfile(path):
+        return _load_legacy(path)
+    with zipfile.ZipFile(path) as archive:
+        pkl = [n for n in archive.namelist() if n.endswith("/data.pkl")]
+        if len(pkl) != 1:
+            raise PthError(f"{path}: no data.pkl inside: not a PyTorch checkpoint")
+        prefix = pkl[0][: -len("/data.pkl")]
+        with archive.open(pkl[0]) as f:
+            return _Unpickler(f, archive, prefix, path).load()
 
 
 def load_pth(path: str | Path) -> dict[str, np.ndarray]:
@@ -118,19 +200,24 @@ def load_pth(path: str | Path) -> dict[str, np.ndarray]:
     path = Path(path)
     if not path.is_file():
         raise PthError(f"{path}: no such file")
-    if not zipfile.is_zipfile(path):
-        obj = _load_legacy(path)
-        if not isinstance(obj, dict) or not all(isinstance(v, np.ndarray) for v in obj.values()):
-            raise PthError(f"{path}: not a state dict of tensors")
-        return obj
-    archive = zipfile.ZipFile(path)
-    with archive:
-        pkl = [n for n in archive.namelist() if n.endswith("/data.pkl")]
-        if len(pkl) != 1:
-            raise PthError(f"{path}: no data.pkl inside: not a PyTorch checkpoint")
-        prefix = pkl[0][: -len("/data.pkl")]
-        with archive.open(pkl[0]) as f:
-            obj = _Unpickler(f, archive, prefix, path).load()
-    if not isinstance(obj, dict) or not all(isinstance(v, np.ndarray) for v in obj.values()):
+    try:
+        obj = _read(path)
+    except PthError:
+        raise
+    except (
+        pickle.UnpicklingError,
+        zipfile.BadZipFile,
+        EOFError,
+        TypeError,
+        ValueError,
+        IndexError,
+        KeyError,
+        AttributeError,
+        OverflowError,
+        MemoryError,
+        RecursionError,
+    ) as e:
+        raise PthError(f"{path}: not a readable PyTorch file ({type(e).__name__}: {e})") from None
+    if not isinstance(obj, dict) or not all(isinstance(v, _Tensor) for v in obj.values()):
         raise PthError(f"{path}: not a state dict of tensors")
-    return dict(obj)
+    return {str(k): _materialize(v, f"{path}: tensor {k}") for k, v in obj.items()}
