@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["as_json", "atomic_save_npy", "atomic_write_bytes", "cache_dir", "json_bytes"]
+__all__ = ["as_json", "atomic_save_npy", "atomic_write_bytes", "cache_dir", "inside", "json_bytes"]
 
 
 def cache_dir(*parts: str) -> Path:
@@ -23,6 +23,19 @@ def cache_dir(*parts: str) -> Path:
     path = root.joinpath(*parts)
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+def inside(folder: str | Path, name, *, what: str, error: type[Exception] = ValueError) -> Path:
+    """``folder / name`` for a relative ``name`` read from a file (a manifest, a label file), refused with
+    ``error`` naming ``what`` where it is not a plain string or would leave ``folder`` (absolute, ``..``, or a
+    symbolic link that points out)."""
+    folder = Path(folder)
+    if not isinstance(name, str) or not name or "\x00" in name:
+        raise error(f"{what}: {name!r} is not a file name")
+    candidate = folder / name
+    if Path(name).is_absolute() or not candidate.resolve().is_relative_to(folder.resolve()):
+        raise error(f"{what}: {name!r} leaves {folder} (only names inside it are read)")
+    return candidate
 
 
 def _atomic(path: Path, write) -> None:

@@ -58,3 +58,21 @@ def test_export_and_import_round_trip(tmp_path):
         np.testing.assert_array_equal(imported.images(ids_in), ds.images(np.array(names)))
         np.testing.assert_allclose(imported.poses["q"][ids_in], ds.poses["q"][names])
         np.testing.assert_array_equal(imported.poses["label_6"][ids_in], ds.poses["label_6"][names])
+
+
+def test_import_refuses_image_names_that_leave_the_folder(tmp_path, capsys):
+    src = tmp_path / "clean"
+    assert main(["synth", "clean", "--scale", "0.02", "--shard-size", "10", "--processes", "1", "--out", str(src)]) == 0
+    out = tmp_path / "speed"
+    assert main(["export-speed", str(src), str(out)]) == 0
+    secret = tmp_path / "secret.png"
+    secret.write_bytes(
+        (out / "images" / "test" / json.loads((out / "test.json").read_text())[0]["filename"]).read_bytes()
+    )
+    for name in ("../../secret.png", str(secret)):
+        records = json.loads((out / "test.json").read_text())
+        records[0]["filename"] = name
+        (out / "test.json").write_text(json.dumps(records))
+        assert main(["import-speed", str(out), str(tmp_path / "imported")]) == 2
+        err = capsys.readouterr().err
+        assert "test.json: image filename" in err and "leaves" in err and len(err.strip().splitlines()) == 1

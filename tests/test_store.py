@@ -91,6 +91,38 @@ def test_truncated_and_altered_shards_are_named(small, tmp_path, capsys):
     assert "OK (32 images in 4 shards" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("name", ["../elsewhere.npy", "/etc/hostname", "images/../../x.npy", 7])
+def test_manifest_paths_that_leave_the_folder_are_refused(small, tmp_path, name):
+    """A manifest's file names are resolved against its folder: one that leaves it (or is not a name) is named,
+    by verify and by opening, and nothing outside is read, even when that file exists and is a valid shard."""
+    bad = _copy(small, tmp_path / "bad")
+    outside = tmp_path / "elsewhere.npy"
+    outside.write_bytes((bad / "images" / "shard-00000.npy").read_bytes())
+    manifest = json.loads((bad / "manifest.json").read_text())
+    manifest["shards"][0]["file"] = name
+    (bad / "manifest.json").write_text(json.dumps(manifest))
+    problems = store.verify(bad)
+    assert any(
+        "shard file" in p and "(only names inside it are read)" in p or "is not a file name" in p for p in problems
+    )
+    with pytest.raises(store.StoreError, match="shard file"):
+        store.Dataset(bad)
+    manifest["shards"][0]["file"] = "images/shard-00000.npy"
+    manifest["poses"]["file"] = "../poses.npy"
+    (bad / "manifest.json").write_text(json.dumps(manifest))
+    assert any("poses file" in p for p in store.verify(bad))
+
+
+def test_a_symbolic_link_out_of_the_folder_is_refused(small, tmp_path):
+    bad = _copy(small, tmp_path / "bad")
+    shard = bad / "images" / "shard-00001.npy"
+    target = tmp_path / "outside.npy"
+    shard.rename(target)
+    shard.symlink_to(target)
+    with pytest.raises(store.StoreError, match="leaves"):
+        store.Dataset(bad)
+
+
 def test_a_folder_of_another_dataset_is_refused(small, tmp_path, capsys):
     other = _copy(small, tmp_path / "other")
     assert main(["synth", "clean", "--scale", "0.03", "--shard-size", "10", "--out", str(other)]) == 2

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxpose._files import inside
 from jaxpose._progress import progress_bar
 from jaxpose.datasets import store
 
@@ -102,8 +103,10 @@ def import_speed(
                     for key in ("filename", "q_vbs2tango", "r_Vo2To_vbs_true"):
                         if key not in r:
                             raise store.StoreError(f"{f}: a record lacks {key!r}: {r}")
-                    path = folder / "images" / name / r["filename"]
-                    path = path if path.exists() else folder / "images" / r["filename"]
+                    what = f"{f}: image filename"
+                    path = inside(folder / "images", f"{name}/{r['filename']}", what=what, error=store.StoreError)
+                    if not path.exists():
+                        path = inside(folder / "images", r["filename"], what=what, error=store.StoreError)
                     if not path.exists():
                         raise store.StoreError(f"{f}: image {r['filename']!r} not found under {folder / 'images'}")
                     rows.append((split, path, r["q_vbs2tango"], r["r_Vo2To_vbs_true"]))

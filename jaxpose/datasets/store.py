@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpose._files import atomic_save_npy, atomic_write_bytes, json_bytes
+from jaxpose._files import atomic_save_npy, atomic_write_bytes, inside, json_bytes
 from jaxpose._progress import progress_bar
 
 __all__ = ["FORMAT", "StoreError", "Dataset", "write", "verify", "pose_table", "SPLITS"]
@@ -227,7 +227,11 @@ def verify(path: str | Path) -> list[str]:
     h, w = m["image_shape"]
     total = 0
     for s in m["shards"]:
-        f = path / s["file"]
+        try:
+            f = inside(path, s["file"], what=f"{manifest_path}: shard file", error=StoreError)
+        except StoreError as e:
+            problems.append(str(e))
+            continue
         if not f.exists():
             problems.append(f"{f}: missing")
             continue
@@ -247,7 +251,10 @@ def verify(path: str | Path) -> list[str]:
         total += s["count"]
     if total != m["count"]:
         problems.append(f"{manifest_path}: shards hold {total} images, the manifest says {m['count']}")
-    poses = path / m["poses"]["file"]
+    try:
+        poses = inside(path, m["poses"]["file"], what=f"{manifest_path}: poses file", error=StoreError)
+    except StoreError as e:
+        return [*problems, str(e)]
     if not poses.exists():
         problems.append(f"{poses}: missing")
     elif _sha256(poses) != m["poses"]["sha256"]:
@@ -276,10 +283,10 @@ class Dataset:
         self.manifest = json.loads(mp.read_text())
         self.image_shape = tuple(self.manifest["image_shape"])
         self.shard_size = int(self.manifest["shard_size"])
-        self.poses = np.load(self.path / self.manifest["poses"]["file"])
+        self.poses = np.load(self._file(self.manifest["poses"]["file"], "poses file"), allow_pickle=False)
         h, w = self.image_shape
         for s in self.manifest["shards"]:
-            f = self.path / s["file"]
+            f = self._file(s["file"], "shard file")
             if not f.exists():
                 raise StoreError(f"{f}: missing")
             _, _, offset = _npy_header(f)
@@ -304,9 +311,12 @@ class Dataset:
             raise StoreError(f"{self.path}: no labels at level {level!r}; it has {self.levels}")
         return self.poses[f"label_{level}"]
 
+    def _file(self, name, what: str) -> Path:
+        return inside(self.path, name, what=f"{self.path / 'manifest.json'}: {what}", error=StoreError)
+
     def _shard(self, i: int) -> np.ndarray:
         if i not in self._maps:
-            self._maps[i] = np.load(self.path / self.manifest["shards"][i]["file"], mmap_mode="r")
+            self._maps[i] = np.load(self._file(self.manifest["shards"][i]["file"], "shard file"), mmap_mode="r")
         return self._maps[i]
 
     def images(self, ids) -> np.ndarray:
