@@ -75,4 +75,6 @@ def test_import_refuses_image_names_that_leave_the_folder(tmp_path, capsys):
         (out / "test.json").write_text(json.dumps(records))
         assert main(["import-speed", str(out), str(tmp_path / "imported")]) == 2
         err = capsys.readouterr().err
-        assert "test.json: image filename" in err and "leaves" in err and len(err.strip().splitlines()) == 1
+        (line,) = [ln for ln in err.splitlines() if "error" in ln]
+        assert line.startswith("jaxpose import-speed: error: ") and "test.json: image filename" in line
+        assert "leaves" in line and "Traceback" not in err
