@@ -14,7 +14,16 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["as_json", "atomic_save_npy", "atomic_write_bytes", "cache_dir", "inside", "json_bytes"]
+__all__ = [
+    "as_json",
+    "atomic_save_npy",
+    "atomic_write_bytes",
+    "cache_dir",
+    "check_memory",
+    "inside",
+    "json_bytes",
+    "read_json",
+]
 
 
 def cache_dir(*parts: str) -> Path:
@@ -36,6 +45,41 @@ def inside(folder: str | Path, name, *, what: str, error: type[Exception] = Valu
     if Path(name).is_absolute() or not candidate.resolve().is_relative_to(folder.resolve()):
         raise error(f"{what}: {name!r} leaves {folder} (only names inside it are read)")
     return candidate
+
+
+def read_json(path: str | Path, *, error: type[Exception] = ValueError):
+    """The JSON document in ``path``; an unreadable file or invalid JSON is ``error`` naming the file (and the
+    line and column of the fault)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise error(f"{path}: cannot read ({e.strerror or e})") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: not valid JSON (not UTF-8 text)") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise error(f"{path}: not valid JSON (line {e.lineno} column {e.colno}: {e.msg})") from None
+
+
+def available_memory() -> int:
+    """Bytes of memory available now (physical pages free or reclaimable), or a large number where unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return 1 << 62
+
+
+def check_memory(nbytes: float, what: str) -> None:
+    """Refuse a request whose estimated memory ``nbytes`` exceeds what is available, before any work."""
+    have = available_memory()
+    if nbytes > have:
+        raise ValueError(f"{what} needs about {nbytes / 2**30:.1f} GiB of memory, {have / 2**30:.1f} GiB are available")
 
 
 def _atomic(path: Path, write) -> None:

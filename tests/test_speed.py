@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from jaxpose.cli import main
@@ -78,3 +79,31 @@ def test_import_refuses_image_names_that_leave_the_folder(tmp_path, capsys):
         (line,) = [ln for ln in err.splitlines() if "error" in ln]
         assert line.startswith("jaxpose import-speed: error: ") and "test.json: image filename" in line
         assert "leaves" in line and "Traceback" not in err
+
+
+def test_import_names_bad_records_and_unreadable_images(tmp_path):
+    src = tmp_path / "clean"
+    assert main(["synth", "clean", "--scale", "0.02", "--shard-size", "10", "--processes", "1", "--out", str(src)]) == 0
+    out = tmp_path / "speed"
+    assert main(["export-speed", str(src), str(out)]) == 0
+    good = json.loads((out / "test.json").read_text())
+    for field, value, message in (
+        ("q_vbs2tango", [float("nan"), 0, 0, 1], "is not a finite unit quaternion"),
+        ("q_vbs2tango", [0, 0, 0, 0], "is not a finite unit quaternion"),
+        ("q_vbs2tango", [0.5, 0.5, 0.5, 0.6], "is not a finite unit quaternion"),
+        ("r_Vo2To_vbs_true", [0, 0, -3], "is not a finite position in front of the camera"),
+        ("r_Vo2To_vbs_true", "far", "must be lists of numbers"),
+    ):
+        records = [dict(r) for r in good]
+        records[2][field] = value
+        (out / "test.json").write_text(json.dumps(records))
+        with pytest.raises(store.StoreError, match=rf"test.json: record 2 \('{good[2]['filename']}'\): .*{message}"):
+            speed.import_speed(out, tmp_path / "imported")
+    (out / "test.json").write_text(json.dumps(good))
+    png = out / "images" / "test" / good[0]["filename"]
+    png.write_bytes(png.read_bytes()[:60])  # truncated
+    with pytest.raises(store.StoreError, match=rf"{good[0]['filename']}: not a readable image"):
+        speed.import_speed(out, tmp_path / "imported")
+    (out / "test.json").write_text("[{")
+    with pytest.raises(store.StoreError, match=r"test.json: not valid JSON \(line 1 column 3"):
+        speed.import_speed(out, tmp_path / "imported")

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -91,8 +92,16 @@ def test_truncated_and_altered_shards_are_named(small, tmp_path, capsys):
     assert "OK (32 images in 4 shards" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("name", ["../elsewhere.npy", "/etc/hostname", "images/../../x.npy", 7])
-def test_manifest_paths_that_leave_the_folder_are_refused(small, tmp_path, name):
+@pytest.mark.parametrize(
+    "name,refusal",
+    [
+        ("../elsewhere.npy", "shard file: '../elsewhere.npy' leaves"),
+        ("/etc/hostname", "shard file: '/etc/hostname' leaves"),
+        ("images/../../x.npy", "leaves"),
+        (7, r"shard 0 must be \{file, start, count, sha256\}"),
+    ],
+)
+def test_manifest_paths_that_leave_the_folder_are_refused(small, tmp_path, name, refusal):
     """A manifest's file names are resolved against its folder: one that leaves it (or is not a name) is named,
     by verify and by opening, and nothing outside is read, even when that file exists and is a valid shard."""
     bad = _copy(small, tmp_path / "bad")
@@ -102,10 +111,8 @@ def test_manifest_paths_that_leave_the_folder_are_refused(small, tmp_path, name)
     manifest["shards"][0]["file"] = name
     (bad / "manifest.json").write_text(json.dumps(manifest))
     problems = store.verify(bad)
-    assert any(
-        "shard file" in p and "(only names inside it are read)" in p or "is not a file name" in p for p in problems
-    )
-    with pytest.raises(store.StoreError, match="shard file"):
+    assert any(re.search(refusal, p) for p in problems), problems
+    with pytest.raises(store.StoreError, match=refusal):
         store.Dataset(bad)
     manifest["shards"][0]["file"] = "images/shard-00000.npy"
     manifest["poses"]["file"] = "../poses.npy"
@@ -178,3 +185,47 @@ def test_writers_on_separate_machines_merge_after_gathering(tmp_path):
         shutil.copy(f, a / f.parent.name / f.name)
     assert main(["merge", str(a)]) == 0
     assert store.verify(a) == []
+
+
+@pytest.mark.parametrize(
+    "field,value,message",
+    [
+        ("count", "32", "'count' must be a count >= 0"),
+        ("image_shape", [227], r"'image_shape' must be \[H, W\]"),
+        ("shards", {"a": 1}, "'shards' must be a list"),
+        ("levels", {"6": {"num_labels": "six"}}, "'levels' must be"),
+        ("format", "jaxpose-dataset/0", "format 'jaxpose-dataset/0'"),
+    ],
+)
+def test_manifests_with_wrong_types_are_named(small, tmp_path, field, value, message):
+    bad = _copy(small, tmp_path / "bad")
+    manifest = json.loads((bad / "manifest.json").read_text())
+    manifest[field] = value
+    (bad / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(store.StoreError, match=rf"manifest.json: {message}"):
+        store.Dataset(bad)
+    assert any(re.search(message, p) for p in store.verify(bad))
+    (bad / "manifest.json").write_text('{"format": ')
+    with pytest.raises(store.StoreError, match=r"manifest.json: not valid JSON \(line 1 column 12"):
+        store.Dataset(bad)
+
+
+@pytest.mark.parametrize(
+    "column,value,message",
+    [
+        ("q", np.nan, "record 3 has a quaternion that is not unit and finite"),
+        ("q", 0.0, "record 3 has a quaternion that is not unit and finite"),
+        ("t", np.inf, "record 3 has a translation that is not finite"),
+        ("label_6", 6, "record 3 has label 6 at level 6, outside 0..5"),
+        ("label_6", -1, "record 3 has label -1 at level 6"),
+    ],
+)
+def test_pose_tables_with_bad_records_are_named(small, tmp_path, column, value, message):
+    """NaN poses and labels outside their level are refused on opening, naming the record (they used to train as
+    a NaN loss)."""
+    bad = _copy(small, tmp_path / "bad")
+    table = np.load(bad / "poses.npy")
+    table[column][3] = value
+    np.save(bad / "poses.npy", table)
+    with pytest.raises(store.StoreError, match=message):
+        store.Dataset(bad)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpose._files import inside
+from jaxpose._files import inside, read_json
 from jaxpose._progress import progress_bar
 from jaxpose.datasets import store
 
@@ -81,6 +81,35 @@ def export_speed(dataset: str | Path, out: str | Path, splits=("train", "val", "
     return out
 
 
+def _pose_of(record: dict, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """``q`` (unit, wxyz as SPEED's ``q_vbs2tango``) and ``t`` of a SPEED record, or a StoreError naming it: a
+    quaternion must be four finite numbers of norm 1 (to 1e-3; it is then normalised), a translation three finite
+    numbers in front of the camera."""
+    try:
+        q = np.asarray(record["q_vbs2tango"], dtype=np.float64)
+        t = np.asarray(record["r_Vo2To_vbs_true"], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise store.StoreError(f"{where}: q_vbs2tango and r_Vo2To_vbs_true must be lists of numbers") from None
+    if q.shape != (4,) or not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1) > 1e-3:
+        raise store.StoreError(f"{where}: q_vbs2tango {record['q_vbs2tango']} is not a finite unit quaternion")
+    if t.shape != (3,) or not np.all(np.isfinite(t)) or t[2] <= 0:
+        raise store.StoreError(
+            f"{where}: r_Vo2To_vbs_true {record['r_Vo2To_vbs_true']} is not a finite position in front of the camera"
+        )
+    return q / np.linalg.norm(q), t
+
+
+def _open_gray(path: Path) -> np.ndarray:
+    """An image file as 8-bit grayscale, or a StoreError naming it (missing, truncated, not an image)."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            return np.asarray(im.convert("L"))
+    except OSError as e:  # PIL's UnidentifiedImageError and "image file is truncated" are OSErrors
+        raise store.StoreError(f"{path}: not a readable image ({e})") from None
+
+
 def import_speed(
     folder: str | Path, out: str | Path, *, levels=("3000",), seed: int = 0, shard_size: int = 1000
 ) -> Path:
@@ -89,7 +118,6 @@ def import_speed(
     Splits come from the file names (train / val / validation / test); labels at ``levels`` by Algorithm 1.
     """
     import jax
-    from PIL import Image
 
     from jaxpose.pose.posegrid import PoseGrid, assign_labels
 
@@ -99,21 +127,26 @@ def import_speed(
         for name in names:
             f = folder / f"{name}.json"
             if f.exists():
-                for r in json.loads(f.read_text()):
+                records = read_json(f, error=store.StoreError)
+                if not isinstance(records, list):
+                    raise store.StoreError(f"{f}: not a list of records")
+                for k, r in enumerate(records):
+                    if not isinstance(r, dict):
+                        raise store.StoreError(f"{f}: record {k} is not an object: {r!r:.80}")
                     for key in ("filename", "q_vbs2tango", "r_Vo2To_vbs_true"):
                         if key not in r:
-                            raise store.StoreError(f"{f}: a record lacks {key!r}: {r}")
+                            raise store.StoreError(f"{f}: record {k} lacks {key!r}: {r}")
+                    q_k, t_k = _pose_of(r, f"{f}: record {k} ({r['filename']!r})")
                     what = f"{f}: image filename"
                     path = inside(folder / "images", f"{name}/{r['filename']}", what=what, error=store.StoreError)
                     if not path.exists():
                         path = inside(folder / "images", r["filename"], what=what, error=store.StoreError)
                     if not path.exists():
                         raise store.StoreError(f"{f}: image {r['filename']!r} not found under {folder / 'images'}")
-                    rows.append((split, path, r["q_vbs2tango"], r["r_Vo2To_vbs_true"]))
+                    rows.append((split, path, q_k, t_k))
     if not rows:
         raise store.StoreError(f"{folder}: no train.json, val.json or test.json with records")
-    with Image.open(rows[0][1]) as im:
-        w, h = im.size
+    w, h = _open_gray(rows[0][1]).shape[::-1]
     q = np.array([r[2] for r in rows], dtype=np.float64)
     t = np.array([r[3] for r in rows], dtype=np.float64)
     with jax.enable_x64(True):
@@ -128,10 +161,10 @@ def import_speed(
     def render(ids):
         images = np.empty((len(ids), h, w), np.uint8)
         for k, i in enumerate(ids):
-            with Image.open(rows[int(i)][1]) as im:
-                if im.size != (w, h):
-                    raise store.StoreError(f"{rows[int(i)][1]}: {im.size} pixels, the first image has {(w, h)}")
-                images[k] = np.asarray(im.convert("L"))
+            img = _open_gray(rows[int(i)][1])
+            if img.shape != (h, w):
+                raise store.StoreError(f"{rows[int(i)][1]}: {img.shape[::-1]} pixels, the first image has {(w, h)}")
+            images[k] = img
         return images
 
     cam_file = folder / "camera.json"
@@ -139,7 +172,7 @@ def import_speed(
         "recipe": "speed-import",
         "source_sha256": digest.hexdigest(),
         "seed": seed,
-        "camera_json": json.loads(cam_file.read_text()) if cam_file.exists() else None,
+        "camera_json": read_json(cam_file, error=store.StoreError) if cam_file.exists() else None,
     }
     levels_info = {lv: {"num_labels": PoseGrid.preset(lv).num_labels} for lv in levels}
     return store.write(out, params, table, (h, w), render, shard_size=shard_size, levels=levels_info, progress=False)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpose._files import atomic_save_npy, atomic_write_bytes, inside, json_bytes
+from jaxpose._files import atomic_save_npy, atomic_write_bytes, inside, json_bytes, read_json
 from jaxpose._progress import progress_bar
 
 __all__ = ["FORMAT", "StoreError", "Dataset", "write", "verify", "pose_table", "SPLITS"]
@@ -58,6 +58,83 @@ def pose_table(q, t, split, labels: dict[str, np.ndarray]) -> np.ndarray:
     for k, v in labels.items():
         table[f"label_{k}"] = v
     return table
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def check_manifest(m, where: Path) -> dict:
+    """``m`` if it is a manifest of this format with every field of the right type, else :class:`StoreError`
+    naming ``where`` and the field."""
+    if not isinstance(m, dict):
+        raise StoreError(f"{where}: not a manifest (a JSON object), got {type(m).__name__}")
+    if m.get("format") != FORMAT:
+        raise StoreError(f"{where}: format {m.get('format')!r}, expected {FORMAT!r}")
+
+    def shape(v):
+        return isinstance(v, list) and len(v) == 2 and all(_is_int(x) and x > 0 for x in v)
+
+    def poses(v):
+        return isinstance(v, dict) and isinstance(v.get("file"), str) and isinstance(v.get("sha256"), str)
+
+    def levels(v):
+        return isinstance(v, dict) and all(
+            isinstance(x, dict) and _is_int(x.get("num_labels")) and x["num_labels"] > 0 for x in v.values()
+        )
+
+    for key, ok, want in (
+        ("count", lambda v: _is_int(v) and v >= 0, "a count >= 0"),
+        ("image_shape", shape, "[H, W]"),
+        ("shard_size", lambda v: _is_int(v) and v > 0, "a count > 0"),
+        ("shards", lambda v: isinstance(v, list), "a list"),
+        ("poses", poses, '{"file", "sha256"}'),
+        ("splits", lambda v: isinstance(v, dict) and all(_is_int(v.get(k)) for k in SPLITS), "train/val/test counts"),
+        ("levels", levels, "{level: {num_labels}}"),
+    ):
+        if key not in m:
+            raise StoreError(f"{where}: no {key!r} field")
+        if not ok(m[key]):
+            raise StoreError(f"{where}: {key!r} must be {want}, got {m[key]!r:.80}")
+    for i, sh in enumerate(m["shards"]):
+        if not (
+            isinstance(sh, dict)
+            and isinstance(sh.get("file"), str)
+            and isinstance(sh.get("sha256"), str)
+            and _is_int(sh.get("start"))
+            and _is_int(sh.get("count"))
+            and sh["count"] >= 0
+        ):
+            raise StoreError(f"{where}: shard {i} must be {{file, start, count, sha256}}, got {sh!r:.80}")
+    return m
+
+
+def check_poses(table: np.ndarray, levels: dict, where: Path) -> None:
+    """Refuse a pose table with a non-finite or non-unit quaternion, a non-finite translation or a label outside
+    its level's range, naming the first bad record."""
+    need = {"id", "q", "t", "split"}
+    if table.dtype.names is None or not need <= set(table.dtype.names):
+        raise StoreError(f"{where}: not a jaxpose pose table (needs the fields {sorted(need)})")
+    q, t = table["q"], table["t"]
+    norm = np.linalg.norm(q, axis=-1)
+    for bad, what in (
+        (~np.all(np.isfinite(q), axis=-1) | (np.abs(norm - 1) > 1e-6), "a quaternion that is not unit and finite"),
+        (~np.all(np.isfinite(t), axis=-1), "a translation that is not finite"),
+    ):
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise StoreError(f"{where}: record {int(table['id'][i])} has {what}: q {q[i]}, t {t[i]}")
+    for level, info in levels.items():
+        col = f"label_{level}"
+        if col in table.dtype.names:
+            y = table[col]
+            bad = (y < 0) | (y >= info["num_labels"])
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise StoreError(
+                    f"{where}: record {int(table['id'][i])} has label {int(y[i])} at level {level}, outside "
+                    f"0..{info['num_labels'] - 1}"
+                )
 
 
 def _npy_header(path: Path) -> tuple[tuple, np.dtype, int]:
@@ -203,7 +280,7 @@ def merge(out: str | Path) -> Path:
     parts = sorted((out / "parts").glob("part-*.json"))
     if not parts:
         raise StoreError(f"{out}: no parts/part-*.json to merge")
-    header = {k: v for k, v in json.loads(parts[0].read_text()).items() if k not in ("shard", "done")}
+    header = {k: v for k, v in read_json(parts[0], error=StoreError).items() if k not in ("shard", "done")}
     if not _try_merge(out, header, _sha256(out / "poses.npy")):
         raise StoreError(f"{out}: some shards are not finished yet; run the missing --shard writers first")
     return out
@@ -218,12 +295,10 @@ def verify(path: str | Path) -> list[str]:
         why = "unfinished: writers left parts/ but no manifest" if parts else "not a dataset folder"
         return [f"{manifest_path}: missing ({why})"]
     try:
-        m = json.loads(manifest_path.read_text())
-    except json.JSONDecodeError as e:
-        return [f"{manifest_path}: not valid JSON ({e})"]
+        m = check_manifest(read_json(manifest_path, error=StoreError), manifest_path)
+    except StoreError as e:
+        return [str(e)]
     problems = []
-    if m.get("format") != FORMAT:
-        problems.append(f"{manifest_path}: format {m.get('format')!r}, expected {FORMAT!r}")
     h, w = m["image_shape"]
     total = 0
     for s in m["shards"]:
@@ -280,10 +355,17 @@ class Dataset:
         mp = self.path / "manifest.json"
         if not mp.exists():
             raise StoreError(f"{mp}: missing; {self.path} is not a finished dataset (run jaxpose synth again)")
-        self.manifest = json.loads(mp.read_text())
+        self.manifest = check_manifest(read_json(mp, error=StoreError), mp)
         self.image_shape = tuple(self.manifest["image_shape"])
         self.shard_size = int(self.manifest["shard_size"])
-        self.poses = np.load(self._file(self.manifest["poses"]["file"], "poses file"), allow_pickle=False)
+        poses = self._file(self.manifest["poses"]["file"], "poses file")
+        try:
+            self.poses = np.load(poses, allow_pickle=False)
+        except (OSError, ValueError, EOFError) as e:
+            raise StoreError(f"{poses}: unreadable pose table ({e})") from None
+        check_poses(self.poses, self.manifest["levels"], poses)
+        if len(self.poses) != self.manifest["count"]:
+            raise StoreError(f"{poses}: {len(self.poses)} records, the manifest says {self.manifest['count']}")
         h, w = self.image_shape
         for s in self.manifest["shards"]:
             f = self._file(s["file"], "shard file")
