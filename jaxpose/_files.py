@@ -19,6 +19,7 @@ __all__ = [
     "atomic_save_npy",
     "atomic_write_bytes",
     "cache_dir",
+    "check_disk",
     "check_memory",
     "inside",
     "json_bytes",
@@ -80,6 +81,21 @@ def check_memory(nbytes: float, what: str) -> None:
     have = available_memory()
     if nbytes > have:
         raise ValueError(f"{what} needs about {nbytes / 2**30:.1f} GiB of memory, {have / 2**30:.1f} GiB are available")
+
+
+def check_disk(nbytes: float, folder: str | Path | None, what: str) -> None:
+    """Refuse to write ``nbytes`` into ``folder`` (default: the cache) where its disk has less free space."""
+    import shutil
+
+    where = Path(folder) if folder is not None else Path(os.environ.get("JAXPOSE_CACHE", Path.home() / ".cache"))
+    where = where.absolute()
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    free = shutil.disk_usage(where).free
+    if nbytes > free:
+        raise ValueError(
+            f"{what} need about {nbytes / 2**30:.1f} GiB on disk, {free / 2**30:.1f} GiB are free at {where}"
+        )
 
 
 def _atomic(path: Path, write) -> None:

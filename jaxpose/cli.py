@@ -5,16 +5,22 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
+import os
 import sys
 import time
 from pathlib import Path
 
 
 def _grids(args: argparse.Namespace) -> int:
+    from jaxpose._files import check_memory
     from jaxpose._progress import progress_bar
     from jaxpose.pose.posegrid import PRESETS, PoseGrid, quantisation_error
 
     names = args.levels or list(PRESETS)
+    for name in names:
+        PoseGrid.preset(name)  # an unknown level stops before any work
+    check_memory(args.samples * 160, f"--samples {args.samples}")  # attitudes, their search and the angles
     rows = []
     for name in progress_bar(iterable=names, desc="pose-label grids", unit="level", file=sys.stderr):
         t0 = time.perf_counter()
@@ -65,8 +71,6 @@ def _montage(args: argparse.Namespace) -> int:
     from jaxpose.pose.sphere import sphere_points
     from jaxpose.render import Renderer
 
-    if args.locations < 1:
-        raise ValueError(f"--locations must be >= 1, got {args.locations}")
     if any(r <= 0 for r in args.ranges):
         raise ValueError(f"--ranges must be positive metres, got {args.ranges}")
     model = _load_model(args.model, args.scale)
@@ -87,12 +91,22 @@ def _montage(args: argparse.Namespace) -> int:
 
 def _synth(args: argparse.Namespace) -> int:
     from jaxpose import datasets
+    from jaxpose._files import check_disk, check_memory
     from jaxpose.pose.camera import Camera
 
     # Everything that can be wrong is checked here, before any sphere is solved or image rendered.
     recipe = datasets.get_recipe(args.recipe, n=args.n, m=args.m, radii=args.radii)
     camera = Camera.from_fov(args.size, args.size, args.fov)
-    datasets.scaled_n(recipe.n or 2, args.scale)
+    n = datasets.scaled_n(recipe.n or 2, args.scale)
+    if not recipe.trajectory and n > datasets.MAX_SPHERE_POINTS:
+        raise ValueError(
+            f"--scale {args.scale:g} asks for {n} camera locations per sphere; at most "
+            f"{datasets.MAX_SPHERE_POINTS} (each step of the Thomson descent costs n^2)"
+        )
+    count = recipe.image_count(args.scale)
+    check_memory(count * 400, f"{count} images' poses and labels")
+    out = Path(args.out) if args.out else None
+    check_disk(count * args.size * args.size, out, f"{count} images of {args.size} x {args.size}")
     if args.num_shards < 1 or not (0 <= args.shard < args.num_shards):
         raise ValueError(f"need 0 <= --shard < --num-shards, got --shard {args.shard} --num-shards {args.num_shards}")
     from jaxpose.render import Lighting
@@ -240,6 +254,79 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``jaxpose <command>: error: <what is wrong>``, exit code 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _int_at_least(least: int):
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {least}, got {text!r}") from None
+        if n < least:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {least}, got {n}")
+        return n
+
+    parse.__name__ = f"integer >= {least}"
+    return parse
+
+
+def _number(low: float = -math.inf, high: float = math.inf, *, low_open: bool = True, high_open: bool = False):
+    """A finite number in (low, high] (or [low, ...) with ``low_open=False``, [..., high) with ``high_open``)."""
+    lb, hb = ("(" if low_open else "["), (")" if high_open else "]")
+    where = f"in {lb}{low:g}, {high:g}{hb}"
+
+    def parse(text: str) -> float:
+        try:
+            x = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number {where}, got {text!r}") from None
+        too_low = x <= low if low_open else x < low
+        too_high = x >= high if high_open else x > high
+        if not math.isfinite(x) or too_low or too_high:
+            raise argparse.ArgumentTypeError(f"expected a finite number {where}, got {text}")
+        return x
+
+    parse.__name__ = "number"
+    return parse
+
+
+_POSITIVE = _number(0.0)
+_MSAA = _int_at_least(0)
+_SEED = _int_at_least(0)
+
+
+def _output_file(text: str) -> str:
+    """A file to write: not a folder, in a folder that exists and is writable (checked before any work)."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: is a folder, expected a file to write")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: its folder {parent} does not exist")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise argparse.ArgumentTypeError(f"{text}: not writable")
+    return text
+
+
+def _output_folder(text: str) -> str:
+    """A folder to write into: not an existing file (checked before any work)."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: is a file, expected a folder")
+    return text
+
+
+def _input_folder(text: str) -> str:
+    if not Path(text).is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: no such folder")
+    return text
+
+
 def _count(text: str) -> int | None:
     """A --max-train value: a non-negative count, or ``all`` (None: the whole train split)."""
     if text == "all":
@@ -262,9 +349,9 @@ def _camera_options(parser: argparse.ArgumentParser) -> None:
     from jaxpose.pose.camera import PAPER_CAMERA
 
     parser.add_argument(
-        "--size", type=int, default=PAPER_CAMERA.width, help="image side in pixels (default %(default)s)"
+        "--size", type=_int_at_least(8), default=PAPER_CAMERA.width, help="image side in pixels (default %(default)s)"
     )
-    parser.add_argument(
+    parser.add_argument(  # checked by Camera.from_fov, which names the field of view
         "--fov",
         type=float,
         default=round(PAPER_CAMERA.fov_deg[0], 6),
@@ -275,73 +362,93 @@ def _camera_options(parser: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     from jaxpose.learn.config import TRUNKS, TrainConfig
     from jaxpose.paper.nets import NETS, SCALES
+    from jaxpose.pose.posegrid import PRESETS
     from jaxpose.render.gl import Lighting
 
     train_defaults, light = _defaults(TrainConfig), _defaults(Lighting)
-    parser = argparse.ArgumentParser(prog="jaxpose", description=__doc__)
+    parser = _Parser(prog="jaxpose", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
     grids = sub.add_parser("grids", help="the paper's pose-label grids and their quantisation error (the E_R floor)")
     grids.add_argument("levels", nargs="*", help="presets to show (default: all of 6 18 648 3000 15000)")
-    grids.add_argument("--samples", type=int, default=100_000, help="random attitudes per level (default %(default)s)")
-    grids.add_argument("--seed", type=int, default=0)
+    grids.add_argument(
+        "--samples", type=_int_at_least(1), default=100_000, help="random attitudes per level (default %(default)s)"
+    )
+    grids.add_argument("--seed", type=_SEED, default=0)
     grids.add_argument("--json", action="store_true", help="print JSON instead of a Markdown table")
     grids.set_defaults(func=_grids)
 
     montage = sub.add_parser("montage", help="render a model at several poses and ranges into one captioned PNG")
     montage.add_argument("--model", help="mesh file (OBJ/glTF/PLY/STL...); default: the procedural Tango")
-    montage.add_argument("--scale", type=float, default=1.0, help="file units to metres (default 1)")
-    montage.add_argument("--out", default="montage.png", help="PNG to write (default %(default)s)")
+    montage.add_argument("--scale", type=_POSITIVE, default=1.0, help="file units to metres (default 1)")
+    montage.add_argument("--out", type=_output_file, default="montage.png", help="PNG to write (default %(default)s)")
     montage.add_argument("--ranges", type=float, nargs="+", default=[3.0, 6.0, 9.0], help="ranges in metres")
-    montage.add_argument("--locations", type=int, default=6, help="camera locations per range (Thomson points)")
-    montage.add_argument("--roll-deg", type=float, default=0.0, help="boresight roll of every image")
+    montage.add_argument(
+        "--locations", type=_int_at_least(1), default=6, help="camera locations per range (Thomson points)"
+    )
+    montage.add_argument("--roll-deg", type=_number(), default=0.0, help="boresight roll of every image")
     _camera_options(montage)
-    montage.add_argument("--msaa", type=int, default=4, help="MSAA samples (0: none)")
-    montage.add_argument("--cols", type=int, default=0, help="columns (default: one per location)")
-    montage.add_argument("--seed", type=int, default=0)
+    montage.add_argument("--msaa", type=_MSAA, default=4, help="MSAA samples (0: none)")
+    montage.add_argument("--cols", type=_int_at_least(0), default=0, help="columns (default: one per location)")
+    montage.add_argument("--seed", type=_SEED, default=0)
     montage.set_defaults(func=_montage)
 
     synth = sub.add_parser("synth", help="build one of the paper's datasets (resumable; shards for many processes)")
     synth.add_argument("recipe", help="clean, clean-18, clean-648, clean-3k, gaussian-1/5/10, uncentered-1/2/3, ...")
-    synth.add_argument("--out", help="dataset folder (default: $JAXPOSE_CACHE/datasets/<recipe>-s<scale>-seed<seed>)")
+    synth.add_argument(
+        "--out",
+        type=_output_folder,
+        help="dataset folder (default: $JAXPOSE_CACHE/datasets/<recipe>-s<scale>-seed<seed>)",
+    )
     synth.add_argument("--scale", type=float, default=1.0, help="fraction of the camera locations (default 1: paper)")
     synth.add_argument("--model", help="mesh file; default: the procedural Tango")
-    synth.add_argument("--model-scale", type=float, default=1.0, help="mesh file units to metres")
+    synth.add_argument("--model-scale", type=_POSITIVE, default=1.0, help="mesh file units to metres")
     synth.add_argument("--n", type=int, help="override the recipe's camera locations per sphere")
     synth.add_argument("--m", type=int, help="override the recipe's rolls per location")
     synth.add_argument("--radii", type=float, nargs="+", help="override the recipe's ranges (m)")
     _camera_options(synth)
-    synth.add_argument("--msaa", type=int, default=4, help="MSAA samples (default %(default)s; 0: none)")
-    synth.add_argument("--sun", type=float, nargs=3, default=list(light["sun"]), help="direction toward the sun")
+    synth.add_argument("--msaa", type=_MSAA, default=4, help="MSAA samples (default %(default)s; 0: none)")
+    synth.add_argument("--sun", type=_number(), nargs=3, default=list(light["sun"]), help="direction toward the sun")
     synth.add_argument(
         "--sun-frame", choices=["body", "camera"], default=light["frame"], help="frame of --sun (default %(default)s)"
     )
-    synth.add_argument("--ambient", type=float, default=light["ambient"], help="ambient light (default %(default)s)")
-    synth.add_argument("--seed", type=int, default=0)
-    synth.add_argument("--shard", type=int, default=0, help="this writer's index (with --num-shards)")
-    synth.add_argument("--num-shards", type=int, default=1, help="number of writers sharing the work")
-    synth.add_argument("--shard-size", type=int, default=1000, help="images per shard file (default %(default)s)")
-    synth.add_argument("--processes", type=int, help="render processes (default: one per core)")
+    synth.add_argument(
+        "--ambient",
+        type=_number(0.0, low_open=False),
+        default=light["ambient"],
+        help="ambient light (default %(default)s)",
+    )
+    synth.add_argument("--seed", type=_SEED, default=0)
+    synth.add_argument("--shard", type=_int_at_least(0), default=0, help="this writer's index (with --num-shards)")
+    synth.add_argument("--num-shards", type=_int_at_least(1), default=1, help="number of writers sharing the work")
+    synth.add_argument(
+        "--shard-size", type=_int_at_least(1), default=1000, help="images per shard file (default %(default)s)"
+    )
+    synth.add_argument("--processes", type=_int_at_least(1), help="render processes (default: one per core)")
     synth.set_defaults(func=_synth)
 
     merge = sub.add_parser("merge", help="merge the parts of writers whose shards were gathered into one folder")
-    merge.add_argument("dir")
+    merge.add_argument("dir", type=_input_folder)
     merge.set_defaults(func=_merge)
 
     train = sub.add_parser("train", help="train a pose classifier on cached frozen-trunk features (resumable)")
     train.add_argument("datasets", nargs="+", help="dataset folders to train on (their train splits)")
     train.add_argument("--net", choices=list(NETS), help="the paper's network: sets --level, --flip and --max-train")
-    train.add_argument("--out", required=True, help="run folder (checkpoints, metrics.jsonl, summary.json)")
+    train.add_argument(
+        "--out", type=_output_folder, required=True, help="run folder (checkpoints, metrics.jsonl, summary.json)"
+    )
     train.add_argument("--level", default=train_defaults["level"], help="label level (6, 18, 648, 3000, 15000)")
     train.add_argument("--trunk", default=train_defaults["trunk"], choices=list(TRUNKS))
     train.add_argument("--trunk-weights", help="AlexNet weights (.pth torchvision or bvlc .npy); default random")
     train.add_argument("--train-trunk", action="store_true", help="train AlexNet end to end instead of frozen")
-    train.add_argument("--hidden", type=int, nargs="*", default=list(train_defaults["hidden"]))
-    train.add_argument("--dropout", type=float, default=train_defaults["dropout"])
-    train.add_argument("--epochs", type=int, default=train_defaults["epochs"])
-    train.add_argument("--batch-size", type=int, default=train_defaults["batch_size"])
-    train.add_argument("--lr", type=float, default=train_defaults["learning_rate"])
-    train.add_argument("--weight-decay", type=float, default=train_defaults["weight_decay"])
+    train.add_argument("--hidden", type=_int_at_least(1), nargs="*", default=list(train_defaults["hidden"]))
+    train.add_argument(
+        "--dropout", type=_number(0.0, 1.0, low_open=False, high_open=True), default=train_defaults["dropout"]
+    )
+    train.add_argument("--epochs", type=_int_at_least(1), default=train_defaults["epochs"])
+    train.add_argument("--batch-size", type=_int_at_least(1), default=train_defaults["batch_size"])
+    train.add_argument("--lr", type=_POSITIVE, default=train_defaults["learning_rate"])
+    train.add_argument("--weight-decay", type=_number(0.0, low_open=False), default=train_defaults["weight_decay"])
     train.add_argument("--flip", action="store_true", help="horizontal-flip augmentation")
     train.add_argument(
         "--max-train", type=_count, nargs="*", help="at most this many training images per dataset ('all': no limit)"
@@ -351,21 +458,23 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         help="datasets whose val splits select the model (default: the training ones; the first with --net)",
     )
-    train.add_argument("--seed", type=int, default=train_defaults["seed"])
+    train.add_argument("--seed", type=_SEED, default=train_defaults["seed"])
     train.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() first (multi-host)")
     train.set_defaults(func=_train)
 
     evaluate = sub.add_parser("eval", help="the paper's metrics of a trained run on a dataset split")
-    evaluate.add_argument("run")
+    evaluate.add_argument("run", type=_input_folder)
     evaluate.add_argument("dataset")
     evaluate.add_argument("--split", default="test")
-    evaluate.add_argument("--topk", type=int, default=5)
-    evaluate.add_argument("--json", help="also write every number to this JSON file")
+    evaluate.add_argument("--topk", type=_int_at_least(1), default=5)
+    evaluate.add_argument("--json", type=_output_file, help="also write every number to this JSON file")
     evaluate.set_defaults(func=_eval)
 
     reproduce = sub.add_parser("reproduce", help="the paper's experiments end to end, with a report")
     reproduce.add_argument("--scale", default="small", choices=list(SCALES))
-    reproduce.add_argument("--out", default="results/small", help="report folder (default %(default)s)")
+    reproduce.add_argument(
+        "--out", type=_output_folder, default="results/small", help="report folder (default %(default)s)"
+    )
     reproduce.add_argument("--trunk", choices=list(TRUNKS), help="default: the scale's (pixels at tiny scale)")
     reproduce.add_argument("--trunk-weights", help="AlexNet weights file, with --trunk alexnet")
     reproduce.add_argument(
@@ -374,20 +483,24 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.set_defaults(func=_reproduce)
 
     verify = sub.add_parser("verify", help="check every checksum and count of a dataset folder")
-    verify.add_argument("dir")
+    verify.add_argument("dir", type=_input_folder)
     verify.set_defaults(func=_verify)
 
     export = sub.add_parser("export-speed", help="write a dataset as PNGs + SPEED-style JSON labels")
-    export.add_argument("dir")
-    export.add_argument("out")
-    export.add_argument("--splits", nargs="+", default=["train", "val", "test"])
+    export.add_argument("dir", type=_input_folder)
+    export.add_argument("out", type=_output_folder)
+    export.add_argument(
+        "--splits", nargs="+", default=["train", "val", "test"], choices=["train", "val", "test", "all"]
+    )
     export.set_defaults(func=_export_speed)
 
     imp = sub.add_parser("import-speed", help="read a SPEED-layout folder (images + JSON) as a jaxpose dataset")
-    imp.add_argument("dir")
-    imp.add_argument("out")
-    imp.add_argument("--levels", nargs="*", default=["3000"], help="label levels to assign (default 3000)")
-    imp.add_argument("--seed", type=int, default=0)
+    imp.add_argument("dir", type=_input_folder)
+    imp.add_argument("out", type=_output_folder)
+    imp.add_argument(
+        "--levels", nargs="*", default=["3000"], choices=list(PRESETS), help="label levels to assign (default 3000)"
+    )
+    imp.add_argument("--seed", type=_SEED, default=0)
     imp.set_defaults(func=_import_speed)
     return parser
 
@@ -403,12 +516,27 @@ _EXTRAS = {
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if getattr(args, "samples", 1) < 1:
-        parser.error(f"--samples must be >= 1, got {args.samples}")
     try:
         return args.func(args)
     except (ValueError, RuntimeError) as err:
         print(f"jaxpose {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # a file that cannot be read or written: its name and the system's reason
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"jaxpose {args.command}: error: {where}{err.strerror or err}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"jaxpose {args.command}: error: not enough memory for this request", file=sys.stderr)
+        return 2
+    except (KeyError, TypeError, EOFError, AttributeError, IndexError) as err:
+        # input that no check caught: one line, and the traceback on request
+        if os.environ.get("JAXPOSE_DEBUG"):
+            raise
+        print(
+            f"jaxpose {args.command}: error: unexpected input ({type(err).__name__}: {err}); "
+            "JAXPOSE_DEBUG=1 shows where",
+            file=sys.stderr,
+        )
         return 2
     except ModuleNotFoundError as err:
         extra = _EXTRAS.get((err.name or "").split(".")[0])

@@ -7,6 +7,7 @@ Reading a dataset needs numpy only; making one needs the renderer (``pip install
 from jaxpose.datasets import recipes, speed, store, trajectory
 from jaxpose.datasets.recipes import (
     ALIASES,
+    MAX_SPHERE_POINTS,
     RECIPES,
     Recipe,
     default_out,
@@ -20,6 +21,7 @@ from jaxpose.datasets.store import Dataset, StoreError
 
 __all__ = [
     "ALIASES",
+    "MAX_SPHERE_POINTS",
     "RECIPES",
     "Dataset",
     "Recipe",

@@ -65,6 +65,10 @@ class Recipe:
         return self.trajectory or len(self.radii) * scaled_n(self.n, scale) * self.m
 
 
+#: Camera locations per sphere that a recipe may ask for (clean-648 uses 10242; the descent is O(n^2) a step).
+MAX_SPHERE_POINTS = 200_000
+
+
 def scaled_n(n: int, scale: float) -> int:
     """Camera locations at a scale: ``round(n * scale)``, at least 2."""
     if not (isinstance(scale, int | float) and math.isfinite(scale) and scale > 0):

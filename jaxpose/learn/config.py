@@ -43,6 +43,16 @@ class TrainConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"TrainConfig {name} must be a positive integer, got {v!r}")
+        if not (isinstance(self.hidden, tuple) and all(isinstance(h, int) and h >= 1 for h in self.hidden)):
+            raise ValueError(f"TrainConfig hidden must be a tuple of layer widths >= 1, got {self.hidden!r}")
+        if not (isinstance(self.warmup_epochs, int) and self.warmup_epochs >= 0):
+            raise ValueError(f"TrainConfig warmup_epochs must be an integer >= 0, got {self.warmup_epochs!r}")
+        if not (
+            isinstance(self.weight_decay, int | float) and math.isfinite(self.weight_decay) and self.weight_decay >= 0
+        ):
+            raise ValueError(f"TrainConfig weight_decay must be finite and >= 0, got {self.weight_decay!r}")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ValueError(f"TrainConfig seed must be an integer >= 0, got {self.seed!r}")
         if not (0 <= self.dropout < 1):
             raise ValueError(f"TrainConfig dropout must be in [0, 1), got {self.dropout!r}")
         if not (self.learning_rate > 0 and math.isfinite(self.learning_rate)):

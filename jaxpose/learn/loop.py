@@ -29,6 +29,7 @@ from flax import nnx
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from jaxpose._files import check_memory
 from jaxpose._progress import progress_bar
 from jaxpose.datasets import store
 from jaxpose.learn import checkpoints
@@ -189,6 +190,8 @@ def train(
 
     graphdef, params, other_state = nnx.split(model, nnx.Param, ...)
     bs = config.batch_size
+    # a padded batch, its device copy, activations and gradients: refused before any step when it cannot fit
+    check_memory(6.0 * bs * (np.prod(data[0].shape[1:]) * 4 + 4 * max(config.hidden, default=0)), f"batch_size {bs}")
     n_dev = len(jax.devices())
     if bs % n_dev:
         raise TrainingError(f"batch_size {bs} is not a multiple of the {n_dev} devices")

@@ -18,7 +18,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 from flax import nnx
 
-from jaxpose._files import atomic_write_bytes
+from jaxpose._files import atomic_write_bytes, read_json
 from jaxpose.datasets import store
 from jaxpose.learn import checkpoints
 from jaxpose.learn._compile import conv_jit
@@ -56,7 +56,7 @@ class RunFolder:
         """Make this folder the run ``identity``: write ``run.json``, or check that it already holds this run."""
         self.path.mkdir(parents=True, exist_ok=True)
         if self.run_json.exists():
-            if json.loads(self.run_json.read_text()) != identity:
+            if read_json(self.run_json, error=TrainingError) != identity:
                 raise TrainingError(
                     f"{self.path} holds a run of another config or data; use another --out or delete it"
                 )
@@ -66,18 +66,30 @@ class RunFolder:
     def identity(self) -> dict:
         if not self.run_json.exists():
             raise TrainingError(f"{self.path}: no run.json, so not a training run folder (train one with --out)")
-        return json.loads(self.run_json.read_text())
+        identity = read_json(self.run_json, error=TrainingError)
+        if not isinstance(identity, dict) or not isinstance(identity.get("config"), dict):
+            raise TrainingError(f"{self.run_json}: not a run description (no 'config' object)")
+        return identity
 
     def config(self) -> TrainConfig:
         """The :class:`TrainConfig` the run was trained with."""
         cfg = self.identity()["config"]
-        return TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
+        try:
+            return TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
+        except (TypeError, ValueError) as e:
+            raise TrainingError(f"{self.run_json}: its config is not a TrainConfig ({e})") from None
 
     def metrics(self) -> list[dict]:
         """The rows of ``metrics.jsonl``, one per finished epoch."""
         if not self.metrics_jsonl.exists():
             return []
-        return [json.loads(ln) for ln in self.metrics_jsonl.read_text().splitlines()]
+        rows = []
+        for k, line in enumerate(self.metrics_jsonl.read_text().splitlines(), 1):
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError as e:
+                raise TrainingError(f"{self.metrics_jsonl}: line {k} is not valid JSON ({e.msg})") from None
+        return rows
 
     def keep_metrics_through(self, epoch: int) -> list[dict]:
         """Drop the rows after ``epoch`` (the checkpoint a run resumes from) and return those kept."""
