@@ -37,7 +37,7 @@ def test_the_command_line_parser_and_grids_need_only_the_pose_layer():
     assert not [m for m in HEAVY if m in loaded]
 
 
-def test_a_command_without_its_extra_names_the_extra(monkeypatch, capsys):
+def test_a_command_without_its_extra_names_the_extra(monkeypatch, capsys, tmp_path):
     import builtins
 
     from jaxpose.cli import main
@@ -50,7 +50,7 @@ def test_a_command_without_its_extra_names_the_extra(monkeypatch, capsys):
         return real(name, *args, **kwargs)
 
     monkeypatch.setattr(builtins, "__import__", no_trimesh)
-    assert main(["montage", "--out", "/nonexistent/x.png", "--locations", "2", "--ranges", "3"]) == 2
+    assert main(["montage", "--out", str(tmp_path / "x.png"), "--locations", "2", "--ranges", "3"]) == 2
     err = capsys.readouterr().err
     assert "needs the [render] extra (pip install 'jaxpose[render]')" in err and "trimesh" in err
 
