@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import socket
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ __all__ = [
     "inside",
     "json_bytes",
     "read_json",
+    "remove_dead_temporaries",
 ]
 
 
@@ -98,9 +100,39 @@ def check_disk(nbytes: float, folder: str | Path | None, what: str) -> None:
         )
 
 
+def _temporary_name(path: Path) -> Path:
+    """``.<name>.tmp-<host>-<pid>``: private to this process, and telling which process it belongs to."""
+    host = socket.gethostname().replace("-", "_") or "host"
+    return path.with_name(f".{path.name}.tmp-{host}-{os.getpid()}")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_dead_temporaries(folder: Path) -> list[Path]:
+    """Remove the temporary files of writers that are provably gone (this host, process no longer running);
+    files of live writers and of other hosts (a shared disk) are left alone. Returns what was removed."""
+    host = socket.gethostname().replace("-", "_") or "host"
+    removed = []
+    for tmp in Path(folder).glob(".*.tmp-*"):
+        owner = tmp.name.rsplit(".tmp-", 1)[1]
+        tmp_host, _, pid = owner.rpartition("-")
+        if tmp_host == host and pid.isdigit() and not _alive(int(pid)) and int(pid) != os.getpid():
+            tmp.unlink(missing_ok=True)
+            removed.append(tmp)
+    return removed
+
+
 def _atomic(path: Path, write) -> None:
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp = _temporary_name(path)
     try:
         with open(tmp, "wb") as f:
             write(f)

@@ -229,3 +229,66 @@ def test_pose_tables_with_bad_records_are_named(small, tmp_path, column, value, 
     np.save(bad / "poses.npy", table)
     with pytest.raises(store.StoreError, match=message):
         store.Dataset(bad)
+
+
+def test_resume_renders_again_what_it_cannot_trust(small, tmp_path):
+    """A rerun re-checks what it adopts: a recorded shard whose bytes changed, and a shard file that no record
+    vouches for (even of the right size and header), are rendered again; the folder ends as the genuine one."""
+    bad = _copy(small, tmp_path / "bad")
+    (bad / "manifest.json").unlink()
+    shard = bad / "images" / "shard-00001.npy"
+    data = bytearray(shard.read_bytes())
+    data[-3] ^= 0xFF
+    shard.write_bytes(bytes(data))  # altered, same size: passed verify and resume before
+    part = bad / "parts" / "part-0-of-1.json"
+    record = json.loads(part.read_text())
+    del record["done"]["2"]  # shard 2's file stays, without a record
+    other = bad / "images" / "shard-00002.npy"
+    data = bytearray(other.read_bytes())
+    data[-7] ^= 0x0F
+    other.write_bytes(bytes(data))
+    part.write_text(json.dumps(record))
+    assert main(["synth", "clean", "--scale", "0.02", "--shard-size", "10", "--processes", "1", "--out", str(bad)]) == 0
+    assert store.verify(bad) == []
+    for name in ("shard-00001.npy", "shard-00002.npy"):
+        assert (bad / "images" / name).read_bytes() == (small / "images" / name).read_bytes()
+
+
+def test_merge_refuses_a_missing_shard_file(small, tmp_path, capsys):
+    bad = _copy(small, tmp_path / "bad")
+    (bad / "manifest.json").unlink()
+    (bad / "images" / "shard-00003.npy").unlink()
+    assert main(["merge", str(bad)]) == 2
+    assert "1 shard file(s) are missing: images/shard-00003.npy" in capsys.readouterr().err
+    assert not (bad / "manifest.json").exists()
+
+
+def test_an_altered_shard_is_refused_before_training(small, tmp_path):
+    """Training keys features by the manifest's checksums: the bytes are checked against them first."""
+    from jaxpose import learn
+
+    bad = _copy(small, tmp_path / "bad")
+    shard = bad / "images" / "shard-00002.npy"
+    data = bytearray(shard.read_bytes())
+    data[-11] ^= 0x01
+    shard.write_bytes(bytes(data))
+    ds = store.Dataset(bad)  # opening checks sizes only, cheaply
+    with pytest.raises(store.StoreError, match="shard-00002.npy: checksum differs from the manifest"):
+        learn.cached_features(ds, learn.make_trunk("pixels"), progress=False)
+    assert main(["export-speed", str(bad), str(tmp_path / "speed")]) == 2
+
+
+def test_a_later_writer_leaves_a_live_writers_temporary_alone(small, tmp_path):
+    import socket
+
+    from jaxpose._files import remove_dead_temporaries
+
+    host = socket.gethostname().replace("-", "_")
+    live = tmp_path / f".shard-00000.npy.tmp-{host}-{os.getpid()}"
+    dead_pid = 2**22 + 12345  # above the default pid_max: no such process
+    dead = tmp_path / f".shard-00001.npy.tmp-{host}-{dead_pid}"
+    foreign = tmp_path / f".shard-00002.npy.tmp-otherhost-{dead_pid}"
+    for f in (live, dead, foreign):
+        f.write_bytes(b"partial")
+    assert remove_dead_temporaries(tmp_path) == [dead]
+    assert live.exists() and foreign.exists() and not dead.exists()

@@ -250,3 +250,60 @@ def test_val_names_the_sets_that_select_the_model(tiny, tmp_path):
     both, one = (json.loads((tmp_path / n / "run.json").read_text()) for n in ("both", "one"))
     assert len(both["val"]) == 2 and len(one["val"]) == 1  # by default every training set's val split
     assert both["train"][0][1] is None and both["train"][1][1] == 8  # 'all' is the whole train split
+
+
+def test_a_row_without_its_checkpoint_is_dropped_and_recomputed(tiny, tmp_path, monkeypatch):
+    """The row of an epoch is written before its checkpoint: a run killed in between resumes from the previous
+    checkpoint, drops the row and computes the epoch again, ending as the uninterrupted run."""
+    config = learn.TrainConfig(level="18", trunk="pixels", epochs=4, batch_size=16, hidden=(32,))
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    learn.train([(tiny, None)], [(tiny, None)], config, whole, progress=False)
+    real = loop.make_steps
+
+    def stop_in_epoch_4(graphdef, tx, other_state, **kw):  # 4 steps per epoch: a NaN in epoch 4 ends the run there
+        step, logits = real(graphdef, tx, other_state, **kw)
+        calls = {"n": 0}
+
+        def wrapped(*a):
+            calls["n"] += 1
+            p, o, loss, correct = step(*a)
+            return p, o, (loss * np.nan if calls["n"] > 12 else loss), correct
+
+        return wrapped, logits
+
+    monkeypatch.setattr(loop, "make_steps", stop_in_epoch_4)
+    with pytest.raises(learn.TrainingError):
+        learn.train([(tiny, None)], [(tiny, None)], config, cut, progress=False)
+    monkeypatch.setattr(loop, "make_steps", real)
+    rows = (cut / "metrics.jsonl").read_text().splitlines()
+    assert len(rows) == 3
+    fake = json.loads(rows[-1]) | {"epoch": 4, "train_loss": 123.0}  # a row whose checkpoint never finished
+    (cut / "metrics.jsonl").write_text("\n".join([*rows, json.dumps(fake)]) + "\n")
+    learn.train([(tiny, None)], [(tiny, None)], config, cut, progress=False)
+    assert _losses(cut) == _losses(whole)
+
+
+def test_each_row_is_on_disk_before_its_checkpoint_is_saved(tiny, tmp_path, monkeypatch):
+    """So no kill -9 can leave a checkpoint whose row is lost: the row is appended first."""
+    from jaxpose.learn import checkpoints
+
+    real = checkpoints.managers
+    run = tmp_path / "run"
+    seen = []
+
+    def watched(out):
+        last, best = real(out)
+        save = last.save
+
+        def save_after_row(step, *a, **kw):
+            rows = [json.loads(ln) for ln in (run / "metrics.jsonl").read_text().splitlines()]
+            seen.append((step, rows[-1]["epoch"]))
+            return save(step, *a, **kw)
+
+        last.save = save_after_row
+        return last, best
+
+    monkeypatch.setattr(loop.checkpoints, "managers", watched)
+    config = learn.TrainConfig(level="18", trunk="pixels", epochs=3, batch_size=16, hidden=(32,))
+    learn.train([(tiny, None)], [(tiny, None)], config, run, progress=False)
+    assert seen == [(1, 1), (2, 2), (3, 3)]

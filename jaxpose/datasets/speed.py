@@ -50,7 +50,7 @@ def export_speed(dataset: str | Path, out: str | Path, splits=("train", "val", "
     """Write a jaxpose dataset as PNG images and SPEED-style JSON label files; returns ``out``."""
     from PIL import Image
 
-    ds = store.Dataset(dataset)
+    ds = store.Dataset(dataset).check()
     out = Path(out)
     cam = ds.manifest["params"].get("camera", {})
     h, w = ds.image_shape

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpose._files import atomic_save_npy, atomic_write_bytes, inside, json_bytes, read_json
+from jaxpose._files import atomic_save_npy, atomic_write_bytes, inside, json_bytes, read_json, remove_dead_temporaries
 from jaxpose._progress import progress_bar
 
 __all__ = ["FORMAT", "StoreError", "Dataset", "write", "verify", "pose_table", "SPLITS"]
@@ -180,8 +180,8 @@ def write(
         raise StoreError(f"shard_size must be a positive integer, got {shard_size!r}")
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "parts").mkdir(exist_ok=True)
-    for stale in [*out.glob(".*.tmp-*"), *(out / "images").glob(".*.tmp-*"), *(out / "parts").glob(".*.tmp-*")]:
-        stale.unlink(missing_ok=True)  # a killed writer's unfinished file: never taken as complete
+    for folder in (out, out / "images", out / "parts"):
+        remove_dead_temporaries(folder)  # a killed writer's unfinished files; live writers' files stay
     count = len(table)
     header = {
         "format": FORMAT,
@@ -225,16 +225,12 @@ def write(
     )
     for i, start, n in plan:
         path = out / _shard_name(i)
-        if str(i) in done and path.exists():
+        # A shard is adopted only when its record says so and its bytes still have the recorded checksum; a file
+        # without a record (killed between its rename and the record) or altered since is rendered again.
+        if str(i) in done and path.exists() and _sha256(path) == done[str(i)]:
             bar.update(n)
             continue
-        if path.exists():  # renamed into place, killed before the part file said so: the file is whole
-            shape, dtype, _ = _npy_header(path)
-            if shape == (n, h, w) and dtype == np.uint8:
-                done[str(i)] = _sha256(path)
-                atomic_write_bytes(part_path, json_bytes(part))
-                bar.update(n)
-                continue
+        done.pop(str(i), None)
         images = np.asarray(render(np.arange(start, start + n)))
         if images.shape != (n, h, w) or images.dtype != np.uint8:
             raise StoreError(f"render returned {images.dtype} {images.shape} for shard {i}, expected uint8 {(n, h, w)}")
@@ -265,6 +261,11 @@ def _try_merge(out: Path, header: dict, poses_sha: str) -> bool:
             done.update(json.loads(p.read_text())["done"])
     if any(str(i) not in done for i, _, _ in plan):
         return False
+    missing = [_shard_name(i) for i, _, _ in plan if not (out / _shard_name(i)).exists()]
+    if missing:
+        raise StoreError(
+            f"{out}: the parts say done, but {len(missing)} shard file(s) are missing: {', '.join(missing[:3])}"
+        )
     manifest = {
         **header,
         "poses": {"file": "poses.npy", "sha256": poses_sha},
@@ -344,6 +345,10 @@ def verify(path: str | Path) -> list[str]:
     return problems
 
 
+#: Datasets whose files were checked against their manifest in this process (path and file sizes and times).
+_CHECKED: set[tuple] = set()
+
+
 class Dataset:
     """A finished dataset folder: its manifest, pose table, memory-mapped images and batches for training.
 
@@ -378,6 +383,22 @@ class Dataset:
 
     def __len__(self) -> int:
         return int(self.manifest["count"])
+
+    def check(self) -> Dataset:
+        """Check every shard's and the pose table's bytes against the manifest's checksums (once per process for
+        the same files: a later call with unchanged files is free); a :class:`StoreError` names the first file
+        that differs. Training, evaluation and export call it before they trust the data."""
+        files = [self._file(self.manifest["poses"]["file"], "poses file")]
+        files += [self._file(sh["file"], "shard file") for sh in self.manifest["shards"]]
+        key = (str(self.path.resolve()), tuple((str(f), f.stat().st_size, f.stat().st_mtime_ns) for f in files))
+        if key in _CHECKED:
+            return self
+        sums = [self.manifest["poses"]["sha256"], *(sh["sha256"] for sh in self.manifest["shards"])]
+        for f, want in zip(files, sums, strict=True):
+            if _sha256(f) != want:
+                raise StoreError(f"{f}: checksum differs from the manifest (altered); jaxpose verify {self.path}")
+        _CHECKED.add(key)
+        return self
 
     @property
     def levels(self) -> list[str]:

@@ -24,7 +24,12 @@ __all__ = ["cached_features", "dataset_digest"]
 
 
 def dataset_digest(ds: store.Dataset) -> str:
-    """16 hex digits of the dataset's pose table and shard checksums: its part of every cache key and run id."""
+    """16 hex digits of the dataset's pose table and shard checksums: its part of every cache key and run id.
+
+    The checksums are the manifest's, and :meth:`~jaxpose.datasets.store.Dataset.check` makes them the bytes'
+    (once per process): a copy with one altered byte is refused instead of keying its features as the genuine
+    dataset's."""
+    ds.check()
     h = hashlib.sha256(ds.manifest["poses"]["sha256"].encode())
     for s in ds.manifest["shards"]:
         h.update(s["sha256"].encode())

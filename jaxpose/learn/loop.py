@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -212,7 +213,14 @@ def train(
             state = (restored["params"], restored["opt_state"])
             start_epoch = int(last.latest_step())
         # keep the metrics of the epochs the checkpoint holds, drop any written after it
-        best_score = max((_score(r) for r in folder.keep_metrics_through(start_epoch)), default=-math.inf)
+        kept = folder.keep_metrics_through(start_epoch)
+        if [r["epoch"] for r in kept] != list(range(1, start_epoch + 1)):
+            warnings.warn(
+                f"{folder.metrics_jsonl}: rows for epochs {[r['epoch'] for r in kept]}, but the checkpoint holds "
+                f"epoch {start_epoch} (a run of an older jaxpose killed between its checkpoint and its row)",
+                stacklevel=2,
+            )
+        best_score = max((_score(r) for r in kept), default=-math.inf)
         key = jax.random.key(config.seed)
         bar = progress_bar(progress, total=config.epochs, initial=start_epoch, unit="epoch", desc="train")
         for epoch in range(start_epoch + 1, config.epochs + 1):
@@ -239,11 +247,13 @@ def train(
                 "seconds": dt,
                 "examples_per_s": seen / dt,
             }
+            # The row first, then the checkpoint: a run killed in between resumes from the previous checkpoint and
+            # drops this row (keep_metrics_through), so a row and its checkpoint are kept together or not at all.
+            folder.append_metrics(row)
             last.save(epoch, args=ocp.args.PyTreeSave({"params": state[0], "opt_state": state[1]}))
             if _score(row) > best_score:  # model selection on the validation split
                 best_score = _score(row)
                 best.save(epoch, args=ocp.args.PyTreeSave({"params": state[0]}), metrics={"score": best_score})
-            folder.append_metrics(row)
             bar.set_postfix(
                 loss=f"{train_loss:.3f}", acc=f"{train_acc:.3f}", val=f"{val_acc:.3f}", ex_s=f"{seen / dt:.0f}"
             )
