@@ -307,3 +307,22 @@ def test_each_row_is_on_disk_before_its_checkpoint_is_saved(tiny, tmp_path, monk
     config = learn.TrainConfig(level="18", trunk="pixels", epochs=3, batch_size=16, hidden=(32,))
     learn.train([(tiny, None)], [(tiny, None)], config, run, progress=False)
     assert seen == [(1, 1), (2, 2), (3, 3)]
+
+
+def test_a_bit_flipped_checkpoint_is_refused(tiny, tmp_path):
+    """Every finished checkpoint's bytes are recorded; a flipped bit is refused on resume and on loading."""
+    config = learn.TrainConfig(level="18", trunk="pixels", epochs=2, batch_size=16, hidden=(32,))
+    run = tmp_path / "run"
+    learn.train([(tiny, None)], [(tiny, None)], config, run, progress=False)
+    assert json.loads((run / "ckpt" / "last" / "checksums.json").read_text()).keys() == {"2"}
+    learn.load_run(run, tiny)  # intact: loads
+    for kind in ("best", "last"):
+        (step,) = [p for p in (run / "ckpt" / kind).iterdir() if p.is_dir()]
+        biggest = max((p for p in step.rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)
+        data = bytearray(biggest.read_bytes())
+        data[len(data) // 2] ^= 0x04
+        biggest.write_bytes(bytes(data))
+    with pytest.raises(learn.TrainingError, match="the checkpoint's bytes differ"):
+        learn.load_run(run, tiny)
+    with pytest.raises(learn.TrainingError, match="the checkpoint's bytes differ"):
+        learn.train([(tiny, None)], [(tiny, None)], config, run, progress=False)  # resuming restores it

@@ -1,12 +1,61 @@
-"""Orbax checkpoints of a run: ``ckpt/last`` (every epoch, for resuming) and ``ckpt/best`` (model selection)."""
+"""Orbax checkpoints of a run: ``ckpt/last`` (every epoch, for resuming) and ``ckpt/best`` (model selection).
+
+Each finished checkpoint's bytes are recorded in ``<manager>/checksums.json`` (one sha256 over its files) and
+checked before it is restored, so a damaged or altered checkpoint is refused instead of used.
+"""
 
 from __future__ import annotations
 
+import hashlib
+import json
 from pathlib import Path
 
 import orbax.checkpoint as ocp
 
-__all__ = ["managers", "restore_args"]
+from jaxpose._files import atomic_write_bytes, read_json
+from jaxpose.learn.config import TrainingError
+
+__all__ = ["managers", "record_checksum", "restore_args", "verify_checksum"]
+
+
+def _digest(step_dir: Path) -> str:
+    h = hashlib.sha256()
+    for f in sorted(p for p in step_dir.rglob("*") if p.is_file()):
+        h.update(str(f.relative_to(step_dir)).encode() + b"\0")
+        with open(f, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
+
+
+def _sums_path(manager) -> Path:
+    return Path(str(manager.directory)) / "checksums.json"
+
+
+def record_checksum(manager) -> None:
+    """Wait for ``manager``'s saves, then record the checksum of its latest checkpoint (old steps' entries go)."""
+    manager.wait_until_finished()
+    step = manager.latest_step()
+    if step is None:
+        return
+    path = _sums_path(manager)
+    sums = read_json(path, error=TrainingError) if path.exists() else {}
+    kept = {str(s) for s in manager.all_steps()}
+    sums = {k: v for k, v in sums.items() if k in kept}
+    sums[str(step)] = _digest(Path(str(manager.directory)) / str(step))
+    atomic_write_bytes(path, (json.dumps(sums, indent=1, sort_keys=True) + "\n").encode())
+
+
+def verify_checksum(manager, step: int) -> None:
+    """Refuse checkpoint ``step`` of ``manager`` if its bytes differ from the recorded checksum (checkpoints
+    written before checksums were recorded are restored unchecked)."""
+    path = _sums_path(manager)
+    want = (read_json(path, error=TrainingError) if path.exists() else {}).get(str(step))
+    if want is not None and _digest(Path(str(manager.directory)) / str(step)) != want:
+        raise TrainingError(
+            f"{Path(str(manager.directory)) / str(step)}: the checkpoint's bytes differ from {path} (damaged or "
+            "altered); delete it to train again from the previous state"
+        )
 
 
 def managers(out: Path):

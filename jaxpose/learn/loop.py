@@ -209,6 +209,7 @@ def train(
         start_epoch = 0
         if last.latest_step() is not None:
             abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, {"params": state[0], "opt_state": state[1]})
+            checkpoints.verify_checksum(last, last.latest_step())
             restored = last.restore(last.latest_step(), args=checkpoints.restore_args(abstract))
             state = (restored["params"], restored["opt_state"])
             start_epoch = int(last.latest_step())
@@ -230,7 +231,7 @@ def train(
                     epoch, state, data, config, train_step, key, steps_per_epoch, data_sharding
                 )
             except _NonFinite as bad:  # this epoch is not saved: the last checkpoint is the previous epoch's
-                last.wait_until_finished()
+                checkpoints.record_checksum(last)
                 raise TrainingError(
                     f"loss became {bad.value} at epoch {bad.epoch}, step {bad.step}; stopped. The last good "
                     f"checkpoint (epoch {last.latest_step()}) is intact in {folder.path / 'ckpt' / 'last'}; lower "
@@ -250,17 +251,19 @@ def train(
             # The row first, then the checkpoint: a run killed in between resumes from the previous checkpoint and
             # drops this row (keep_metrics_through), so a row and its checkpoint are kept together or not at all.
             folder.append_metrics(row)
+            checkpoints.record_checksum(last)  # the previous epoch's save, finished by now (a new save waits anyway)
             last.save(epoch, args=ocp.args.PyTreeSave({"params": state[0], "opt_state": state[1]}))
             if _score(row) > best_score:  # model selection on the validation split
                 best_score = _score(row)
+                checkpoints.record_checksum(best)
                 best.save(epoch, args=ocp.args.PyTreeSave({"params": state[0]}), metrics={"score": best_score})
             bar.set_postfix(
                 loss=f"{train_loss:.3f}", acc=f"{train_acc:.3f}", val=f"{val_acc:.3f}", ex_s=f"{seen / dt:.0f}"
             )
             bar.update(1)
         bar.close()
-        last.wait_until_finished()
-        best.wait_until_finished()
+        checkpoints.record_checksum(last)
+        checkpoints.record_checksum(best)
         history = folder.metrics()
         summary = {
             "config": config.to_json(),

@@ -146,6 +146,7 @@ def load_run(out: str | Path, first: store.Dataset) -> Run:
     try:
         if best.best_step() is None:
             raise TrainingError(f"{folder.path}: no checkpoint yet (train it first)")
+        checkpoints.verify_checksum(best, best.best_step())
         params = best.restore(best.best_step(), args=checkpoints.restore_args(abstract))["params"]
     except (ValueError, KeyError) as e:
         raise TrainingError(
