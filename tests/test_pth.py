@@ -152,3 +152,20 @@ def test_legacy_files_with_a_huge_or_truncated_count_are_refused(tmp_path):
     (tmp_path / "cut.pth").write_bytes(raw[: where + 8 + 10])
     with pytest.raises(PthError, match="more than the file holds|truncated"):
         load_pth(tmp_path / "cut.pth")
+
+
+def test_a_file_whose_name_carries_its_checksum_is_checked(tmp_path):
+    """torch.hub's convention (``alexnet-owt-7be5be79.pth``): the bytes must start the sha256 the name gives."""
+    import hashlib
+
+    flat = np.arange(8, dtype=np.float32)
+    plain = _pth(tmp_path / "w.pth", {"w": (0, (8,), (1,))}, flat.tobytes())
+    digest = hashlib.sha256(plain.read_bytes()).hexdigest()
+    named = tmp_path / f"weights-{digest[:8]}.pth"
+    named.write_bytes(plain.read_bytes())
+    np.testing.assert_array_equal(load_pth(named)["w"], flat)
+    data = bytearray(named.read_bytes())
+    data[-40] ^= 0x01
+    named.write_bytes(bytes(data))
+    with pytest.raises(PthError, match=rf"does not start with {digest[:8]}"):
+        load_pth(named)

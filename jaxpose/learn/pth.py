@@ -13,8 +13,10 @@ naming the file (and the tensor).
 from __future__ import annotations
 
 import collections
+import hashlib
 import math
 import pickle
+import re
 import zipfile
 from pathlib import Path
 
@@ -195,11 +197,30 @@ def _read(path: Path):
             return _Unpickler(f, archive, prefix, path).load()
 
 
+#: torch.hub's naming convention: ``<name>-<first hex digits of the file's sha256>.<ext>``.
+_HASH_IN_NAME = re.compile(r"-([0-9a-f]{8,64})\.[^.]+$")
+
+
+def _check_name_hash(path: Path) -> None:
+    """Where the file name carries its checksum (torchvision's ``alexnet-owt-7be5be79.pth``, the packaged
+    EfficientNet), the bytes must have it: a damaged or altered download is refused."""
+    match = _HASH_IN_NAME.search(path.name)
+    if match is None:
+        return
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    if not h.hexdigest().startswith(match.group(1)):
+        raise PthError(f"{path}: its sha256 {h.hexdigest()[:16]}... does not start with {match.group(1)} (its name's)")
+
+
 def load_pth(path: str | Path) -> dict[str, np.ndarray]:
     """The tensors of a ``.pth`` state dict as numpy arrays (``num_batches_tracked`` counters included)."""
     path = Path(path)
     if not path.is_file():
         raise PthError(f"{path}: no such file")
+    _check_name_hash(path)
     try:
         obj = _read(path)
     except PthError:
