@@ -8,6 +8,7 @@ file and ``kill -9`` at any moment leaves either the old file or the new one.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import socket
@@ -22,10 +23,13 @@ __all__ = [
     "cache_dir",
     "check_disk",
     "check_memory",
+    "checksum_holds",
     "inside",
     "json_bytes",
     "read_json",
+    "record_checksum",
     "remove_dead_temporaries",
+    "sha256_file",
 ]
 
 
@@ -128,6 +132,43 @@ def remove_dead_temporaries(folder: Path) -> list[Path]:
             tmp.unlink(missing_ok=True)
             removed.append(tmp)
     return removed
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _sidecar(path: Path) -> Path:
+    return path.with_name(path.name + ".sha256")
+
+
+def record_checksum(path: Path) -> None:
+    """Write ``<path>.sha256`` next to a finished cache file."""
+    atomic_write_bytes(_sidecar(Path(path)), (sha256_file(Path(path)) + "\n").encode())
+
+
+_VERIFIED: set[tuple] = set()
+
+
+def checksum_holds(path: Path) -> bool:
+    """Whether a cache file still has the bytes recorded in ``<path>.sha256`` (checked once per process for the
+    same size and time). A file written before checksums were recorded gets its sidecar now and counts as whole."""
+    path = Path(path)
+    st = path.stat()
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    if key in _VERIFIED:
+        return True
+    sidecar = _sidecar(path)
+    if not sidecar.exists():
+        record_checksum(path)
+    elif sidecar.read_text().strip() != sha256_file(path):
+        return False
+    _VERIFIED.add(key)
+    return True
 
 
 def _atomic(path: Path, write) -> None:

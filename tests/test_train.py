@@ -81,9 +81,10 @@ def test_interrupted_feature_extraction_resumes_where_it_stopped(tiny, tmp_path)
     want = np.concatenate([np.asarray(real.apply(tiny.images(np.arange(s, min(s + 4, len(tiny)))))) for s in
                            range(0, len(tiny), 4)])  # fmt: skip
     np.testing.assert_allclose(got, want, rtol=1e-6)
-    # the partial file and its record are gone; the cache entry (and its lock file) remain
+    # the partial file and its record are gone; the cache entry, its checksum and its lock file remain
     name = Path(got.filename).name
-    assert sorted(p.name for p in cache_dir("features").glob(f"*{ident}*")) == [name[:-4] + ".lock", name]
+    left = sorted(p.name for p in cache_dir("features").glob(f"*{ident}*"))
+    assert left == [name[:-4] + ".lock", name, name + ".sha256"]
     assert isinstance(learn.cached_features(tiny, trunk, batch_size=4, progress=False), np.memmap)
     assert len(calls) == n_batches - 6  # read back, not computed
 
@@ -326,3 +327,17 @@ def test_a_bit_flipped_checkpoint_is_refused(tiny, tmp_path):
         learn.load_run(run, tiny)
     with pytest.raises(learn.TrainingError, match="the checkpoint's bytes differ"):
         learn.train([(tiny, None)], [(tiny, None)], config, run, progress=False)  # resuming restores it
+
+
+def test_a_damaged_feature_cache_entry_is_recomputed(tiny, tmp_path):
+    """A cache entry's bytes are recorded when it is written; a flipped bit makes it recomputed, not used."""
+    trunk, calls, real = _counting_trunk(f"pixels32-damaged-{tmp_path.name}")
+    good = np.array(learn.cached_features(tiny, trunk, batch_size=8, progress=False))
+    entry = next(cache_dir("features").glob(f"*{trunk.identity}-noflip.npy"))
+    data = bytearray(entry.read_bytes())
+    data[-5] ^= 0x40
+    entry.write_bytes(bytes(data))
+    calls.clear()
+    again = learn.cached_features(tiny, trunk, batch_size=8, progress=False)
+    assert calls  # computed again
+    np.testing.assert_array_equal(again, good)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpose._files import atomic_write_bytes, cache_dir
+from jaxpose._files import atomic_write_bytes, cache_dir, checksum_holds, record_checksum
 from jaxpose._progress import progress_bar
 from jaxpose.datasets import store
 from jaxpose.learn.batching import pad
@@ -70,13 +70,15 @@ def cached_features(
 
 
 def _load_features(path: Path, shape) -> np.ndarray | None:
+    """The cache entry, or None where it is missing, of another shape, unreadable or not the bytes recorded when
+    it was written (a damaged entry is recomputed, never used)."""
     if path.exists():
         try:
             arr = np.load(path, mmap_mode="r")
-            if arr.shape == shape:
+            if arr.shape == shape and checksum_holds(path):
                 return arr
         except (ValueError, OSError):
-            pass  # a damaged cache entry is recomputed
+            pass
     return None
 
 
@@ -127,4 +129,5 @@ def _extract(ds, trunk, path: Path, shape, flip, batch_size, progress, save_ever
     out.flush()
     out = None  # unmap before the rename
     os.replace(part, path)
+    record_checksum(path)
     mark.unlink(missing_ok=True)

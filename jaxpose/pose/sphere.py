@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from jaxpose._files import atomic_save_npy, cache_dir
+from jaxpose._files import atomic_save_npy, cache_dir, checksum_holds, record_checksum
 
 __all__ = [
     "DescentState",
@@ -344,7 +344,7 @@ def _sphere_points_cached(n: int, seed: int, cache: bool) -> np.ndarray:
         if path.exists():
             try:
                 pts = np.load(path)
-                if pts.shape == (n, 3) and np.all(np.isfinite(pts)):
+                if pts.shape == (n, 3) and np.all(np.isfinite(pts)) and checksum_holds(path):
                     return pts
             except (OSError, ValueError):
                 pass  # unreadable cache entry: recompute and overwrite it
@@ -352,6 +352,7 @@ def _sphere_points_cached(n: int, seed: int, cache: bool) -> np.ndarray:
         pts = _compute_sphere_points(n, seed)
     if path is not None:
         atomic_save_npy(path, pts)
+        record_checksum(path)
     return pts
 
 
