@@ -4,8 +4,9 @@
 
 Compares jaxpose.assign_labels with (a) the paper's Algorithm 1 as a Python
 loop, timed on a subsample and extrapolated, and (b) scipy's cKDTree on
-sign-folded quaternions (nearest of +q/-q in R^4 is the smallest angle).
-All three must agree on the labels they produce.
+sign-folded quaternions (nearest of +q/-q in R^4 is the smallest angle), each
+side the best of three calls after a warm-up. All three must agree on the
+labels they produce.
 """
 
 from __future__ import annotations
@@ -72,9 +73,12 @@ def main() -> None:
         times.append(time.perf_counter() - t0)
     t_ours = min(times)
 
-    t0 = time.perf_counter()
-    kd = kdtree_assign(q, r, grid)
-    t_kd = time.perf_counter() - t0
+    kd_times = []
+    for _ in range(3):  # the same best-of-3 as jaxpose's
+        t0 = time.perf_counter()
+        kd = kdtree_assign(q, r, grid)
+        kd_times.append(time.perf_counter() - t0)
+    t_kd = min(kd_times)
 
     lab = grid.labels()
     k = args.loop_images

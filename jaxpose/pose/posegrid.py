@@ -63,7 +63,7 @@ class PoseGrid:
     (:func:`jaxpose.pose.sphere.sphere_points`). A pytree whose leaves are the radii (``n``, ``m`` and ``seed``
     set shapes, so they are static): a grid passes through ``jax.jit``, and ``jax.vmap`` runs over radii, e.g.
     ``jax.vmap(lambda r: assign_labels(q, ranges, PoseGrid(r, 60, 10)))(radii_batch)``. Radii that are traced
-    are taken as they are (checked only when concrete).
+    are taken as they are (checked only when concrete; they must still be increasing).
     """
 
     radii: tuple[float, ...]
@@ -242,6 +242,9 @@ def _best_of(dots: Array, index: Array) -> tuple[Array, Array]:
     return jnp.min(jnp.where(dots == top, index, big), axis=-1), top[:, 0]
 
 
+#: Candidate attitudes per image up to which the search is an unrolled running best (beyond: one reduction).
+_UNROLLED = 1024
+
 #: Bins per cube face of the boresight lookup table (6 * 24**2 = 3456 cells, each about 3 degrees across).
 _CUBE_BINS = 24
 
@@ -275,16 +278,19 @@ def _cube_cells(bins: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _cube_cell(b: Array, bins: int) -> Array:
-    """Cell index of directions ``b`` (..., 3): face (axis, sign), then the bins of the other two coordinates."""
-    axis = jnp.argmax(jnp.abs(b), axis=-1)
-    major = jnp.take_along_axis(b, axis[..., None], axis=-1)[..., 0]
-    first = jnp.where(axis == 0, 1, 0)
-    second = jnp.where(axis == 2, 1, 2)
+    """Cell index of directions ``b`` (..., 3): face (axis, sign), then the bins of the other two coordinates
+    (selects, not gathers: this runs once per image)."""
+    a = jnp.abs(b)
+    on0 = (a[..., 0] >= a[..., 1]) & (a[..., 0] >= a[..., 2])
+    on1 = ~on0 & (a[..., 1] >= a[..., 2])
+    on2 = ~on0 & ~on1
+    axis = jnp.where(on0, 0, jnp.where(on1, 1, 2))
+    major = jnp.where(on0, b[..., 0], jnp.where(on1, b[..., 1], b[..., 2]))
+    first = jnp.where(on0, b[..., 1], b[..., 0])  # the lower of the two other axes
+    second = jnp.where(on2, b[..., 1], b[..., 2])  # the higher
     scale = 1.0 / jnp.abs(major)
-    u = jnp.take_along_axis(b, first[..., None], axis=-1)[..., 0] * scale
-    v = jnp.take_along_axis(b, second[..., None], axis=-1)[..., 0] * scale
-    iu = jnp.clip(jnp.floor((u + 1) * (bins / 2)).astype(jnp.int32), 0, bins - 1)
-    iv = jnp.clip(jnp.floor((v + 1) * (bins / 2)).astype(jnp.int32), 0, bins - 1)
+    iu = jnp.clip(jnp.floor((first * scale + 1) * (bins / 2)).astype(jnp.int32), 0, bins - 1)
+    iv = jnp.clip(jnp.floor((second * scale + 1) * (bins / 2)).astype(jnp.int32), 0, bins - 1)
     return ((axis * 2 + (major < 0)) * bins + iu) * bins + iv
 
 
@@ -324,7 +330,7 @@ def _candidate_table(n: int, m: int, seed: int) -> np.ndarray | None:
     return table
 
 
-def _grid_kernel(q: Array, base: Array, table: Array | None, m: int) -> tuple[Array, Array]:
+def _grid_kernel(q: Array, base: Array, table: Array | None, packed: Array | None, m: int) -> tuple[Array, Array]:
     """Nearest of the ``n * m`` attitudes ``look_at(p_j, 2 pi k / m)`` for a batch ``q`` (B, 4).
 
     A roll turns a label about the camera boresight: ``q_jk = qz(-phi_k) * q_j`` with ``q_j = base[j]`` (roll 0).
@@ -338,52 +344,85 @@ def _grid_kernel(q: Array, base: Array, table: Array | None, m: int) -> tuple[Ar
     """
     qn = so3.normalize(q)
     if table is None:
-        dw = qn @ base.T  # (B, n)
-        j = jnp.broadcast_to(jnp.arange(base.shape[0], dtype=jnp.int32), dw.shape)
-        if m == 1:
-            idx, dot = _best_of(jnp.abs(dw), j)
-            return idx.astype(jnp.int32), _angle_from_dot(dot)
         pz = jnp.stack([-base[:, 3], -base[:, 2], base[:, 1], base[:, 0]], axis=-1)
-        dz = qn @ pz.T
+        j = jnp.broadcast_to(jnp.arange(base.shape[0], dtype=jnp.int32), (qn.shape[0], base.shape[0]))
+        if base.shape[0] * m > _UNROLLED:  # a large grid without a table: one reduction over every attitude
+            dw, dz = qn @ base.T, qn @ pz.T  # (B, n)
+            half = jnp.pi * jnp.arange(m, dtype=qn.dtype) / m  # phi_k / 2
+            dots = jnp.abs(dw[..., None] * jnp.cos(half) - dz[..., None] * jnp.sin(half)).reshape(qn.shape[0], -1)
+            idx, dot = _best_of(dots, (j[..., None] * m + jnp.arange(m, dtype=jnp.int32)).reshape(dots.shape))
+            return idx.astype(jnp.int32), _angle_from_dot(dot)
+        cand = jnp.broadcast_to(jnp.concatenate([base, pz], axis=-1), (qn.shape[0], base.shape[0], 8))
     else:
         w, x, y, z = jnp.moveaxis(qn, -1, 0)
         boresight = jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1)  # R^T e_z
-        j = table[_cube_cell(boresight, _CUBE_BINS)]  # (B, K)
-        cand = base[j]  # (B, K, 4)
-        dw = jnp.einsum("bi,bki->bk", qn, cand)
-        # d_z = <q, (-p_z, -p_y, p_x, p_w)>
-        dz = qn[:, None, 0] * -cand[..., 3] - qn[:, None, 1] * cand[..., 2] + qn[:, None, 2] * cand[..., 1]
-        dz = dz + qn[:, None, 3] * cand[..., 0]
-    half = jnp.pi * jnp.arange(m, dtype=qn.dtype) / m  # phi_k / 2
-    dots = jnp.abs(dw[..., None] * jnp.cos(half) - dz[..., None] * jnp.sin(half)).reshape(qn.shape[0], -1)
-    label = (j[..., None] * m + jnp.arange(m, dtype=jnp.int32)).reshape(dots.shape)
-    idx, dot = _best_of(dots, label)
-    return idx.astype(jnp.int32), _angle_from_dot(dot)
+        cell = _cube_cell(boresight, _CUBE_BINS)
+        j, cand = table[cell], packed[cell]  # (B, K) point indices; (B, K, 8) their q_j and (-p_z, -p_y, p_x, p_w)
+    # A running best over the K candidates and their m rolls, unrolled: XLA fuses it into one loop over the
+    # images (a reduction over a short minor axis runs several times slower on a CPU).
+    best_dot = jnp.full(qn.shape[0], -1.0, qn.dtype)
+    best_label = jnp.zeros(qn.shape[0], jnp.int32)
+    for c in range(j.shape[1]):
+        dw = sum(qn[:, i] * cand[:, c, i] for i in range(4))
+        dz = sum(qn[:, i] * cand[:, c, 4 + i] for i in range(4))
+        for k in range(m):
+            dot = jnp.abs(dw * math.cos(math.pi * k / m) - dz * math.sin(math.pi * k / m)) if m > 1 else jnp.abs(dw)
+            label = j[:, c] * m + k
+            better = (dot > best_dot) | ((dot == best_dot) & (label < best_label))  # ties: the lowest label
+            best_dot, best_label = jnp.where(better, dot, best_dot), jnp.where(better, label, best_label)
+    return best_label, _angle_from_dot(best_dot)
+
+
+def _pack(base: Array, table: Array | None) -> Array | None:
+    """Each cell's candidate attitudes and their boresight-turned partners, ``(cells, K, 8)``: one gather a image."""
+    if table is None:
+        return None
+    pz = jnp.stack([-base[:, 3], -base[:, 2], base[:, 1], base[:, 0]], axis=-1)
+    return jnp.concatenate([base[table], pz[table]], axis=-1)
+
+
+def _nearest_grid_arrays(q: Array, base: Array, table: Array | None, m: int, chunk: int) -> tuple[Array, Array]:
+    packed = _pack(base, table)
+    return _flat_map(lambda qc, b, t, pk: _grid_kernel(qc, b, t, pk, m), q, chunk, base, table, packed)
+
+
+_nearest_grid = jax.jit(_nearest_grid_arrays, static_argnames=("m", "chunk"))
 
 
 @functools.partial(jax.jit, static_argnames=("m", "chunk"))
-def _nearest_grid(q: Array, base: Array, table: Array | None, m: int, chunk: int) -> tuple[Array, Array]:
-    return _flat_map(lambda qc, b, t: _grid_kernel(qc, b, t, m), q, chunk, base, table)
+def _assign(q, ranges, radii, base, table, m: int, chunk: int) -> Array:
+    att_idx, _ = _nearest_grid_arrays(q, base, table, m, chunk)
+    r_idx = _nearest_range_index(ranges, radii)
+    norm2 = jnp.sum(q * q, axis=-1)  # NaN or inf for a non-finite quaternion, 0 for a zero one
+    valid = jnp.isfinite(ranges) & (ranges > 0) & jnp.isfinite(norm2) & (norm2 > 0)
+    return jnp.where(valid, r_idx * (base.shape[0] * m) + att_idx, -1)
+
+
+def _grid_arrays(grid: PoseGrid, dtype) -> tuple[Array, Array | None]:
+    base = jnp.asarray(grid.attitudes()[:: grid.m], dtype)  # roll 0 of every sphere point
+    table = _candidate_table(grid.n, grid.m, grid.seed)
+    return base, None if table is None else jnp.asarray(table)
 
 
 def nearest_grid_attitude(
-    q: Float[ArrayLike, "*batch 4"], grid: PoseGrid, chunk: int = 4096
+    q: Float[ArrayLike, "*batch 4"], grid: PoseGrid, chunk: int = 131072
 ) -> tuple[Int[Array, " *batch"], Float[Array, " *batch"]]:
     """Index within one sphere (``point * m + roll``) and angle (rad) of each attitude's nearest label attitude
     on ``grid``, without visiting all ``n * m`` of them (see :func:`_grid_kernel`). Ties go to the lowest index."""
     q = jnp.asarray(q)
     _check_quaternions(q)
-    base = jnp.asarray(grid.attitudes()[:: grid.m], q.dtype)  # roll 0 of every sphere point
-    table = _candidate_table(grid.n, grid.m, grid.seed)
-    return _nearest_grid(q, base, None if table is None else jnp.asarray(table), grid.m, chunk)
+    base, table = _grid_arrays(grid, q.dtype)
+    return _nearest_grid(q, base, table, grid.m, chunk)
 
 
 def _nearest_range_index(ranges: Array, radii: Array) -> Array:
-    return jnp.argmin(jnp.abs(ranges[..., None] - radii), axis=-1).astype(jnp.int32)
+    """Index of the nearest of increasing ``radii`` (ties to the smaller): how many midpoints lie below."""
+    mids = (radii[1:] + radii[:-1]) / 2
+    return jnp.sum(ranges[..., None] > mids, axis=-1, dtype=jnp.int32)
 
 
 def assign_labels(
-    q: Float[ArrayLike, "*batch 4"], ranges: Float[ArrayLike, " *batch"], grid: PoseGrid, chunk: int = 4096
+    q: Float[ArrayLike, "*batch 4"], ranges: Float[ArrayLike, " *batch"], grid: PoseGrid, chunk: int = 131072
 ) -> Int[Array, " *batch"]:
     """Algorithm 1, vectorised: the label of each image ``(q, range)`` on ``grid``.
 
@@ -398,10 +437,8 @@ def assign_labels(
     ranges = jnp.broadcast_to(jnp.asarray(ranges, q.dtype), q.shape[:-1])
     if not isinstance(ranges, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(ranges) & (ranges > 0))):
         raise ValueError("ranges must be finite and > 0 m")
-    att_idx, _ = nearest_grid_attitude(q, grid, chunk)
-    r_idx = _nearest_range_index(ranges, jnp.asarray(grid.radii, q.dtype))
-    valid = jnp.isfinite(ranges) & (ranges > 0) & jnp.all(jnp.isfinite(q), axis=-1) & jnp.any(q != 0, axis=-1)
-    return jnp.where(valid, r_idx * grid.attitudes_per_range + att_idx, -1)
+    base, table = _grid_arrays(grid, q.dtype)
+    return _assign(q, ranges, jnp.asarray(grid.radii, q.dtype), base, table, grid.m, chunk)
 
 
 def quantisation_error(
