@@ -98,7 +98,7 @@ def _inputs(sources, trunk, config, split, progress):
             ids = ids[: int(count)]
         y = ds.labels(config.level)[ids]
         if config.train_trunk:
-            xs.append(ds.images(ids))
+            xs.append(ds.check().images(ids))
         else:
             xs.append(np.asarray(cached_features(ds, trunk, progress=progress)[ids]))
             if config.flip and split == "train":

@@ -124,7 +124,7 @@ class Run:
     def inputs(self, ds: store.Dataset, ids: np.ndarray, progress: bool = False) -> np.ndarray:
         """What the model reads for images ``ids`` of ``ds``: cached trunk features, or the images (end to end)."""
         if self.config.train_trunk:
-            return ds.images(ids)
+            return ds.check().images(ids)
         return np.asarray(cached_features(ds, self.trunk, progress=progress)[ids])
 
     def predict(self, ds: store.Dataset, split: str = "test", batch_size: int = 64, progress: bool = False):
