@@ -13,28 +13,39 @@ ROOT = Path(__file__).resolve().parents[1]
 HEAVY = ("moderngl", "trimesh", "flax", "orbax", "optax", "sklearn", "matplotlib", "PIL", "skimage", "scipy")
 
 
-def _loaded_after(code: str) -> list[str]:
-    probe = f"{code}\nimport sys, json; print(json.dumps(sorted({{m.split('.')[0] for m in sys.modules}})))"
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True, cwd=ROOT)
-    return json.loads(out.stdout.splitlines()[-1])
+# One fresh interpreter climbs the layers; after each step it reports every top-level module loaded so far.
+_STAGES = {
+    "pose": "import jax, jaxpose, jaxpose.pose\nfrom jaxpose.pose import so3, sphere, posegrid, estimate, camera\n"
+    "g = jaxpose.PoseGrid.preset('6'); jaxpose.assign_labels(so3.identity((2,)), 3.0, g)",
+    "cli": "from jaxpose.cli import build_parser, main\nbuild_parser()\nmain(['grids', '6', '--samples', '100'])",
+    "learn names": "import jaxpose.learn, jaxpose.learn.config, jaxpose.learn.metrics",
+    "render": "import jaxpose.render, jaxpose.datasets",
+    "training": "from jaxpose.learn import train, load_run, make_trunk",
+}
 
 
-def test_the_pose_layer_imports_no_renderer_mesh_or_training_library():
-    code = (
-        "import jax, jaxpose, jaxpose.pose\n"
-        "from jaxpose.pose import so3, sphere, posegrid, estimate, camera\n"
-        "g = jaxpose.PoseGrid.preset('6'); jaxpose.assign_labels(so3.identity((2,)), 3.0, g)"
-    )
-    loaded = _loaded_after(code)
-    assert "jaxpose" in loaded and "jax" in loaded
-    assert not [m for m in HEAVY if m in loaded], f"the pose layer pulled in {[m for m in HEAVY if m in loaded]}"
+@pytest.fixture(scope="module")
+def loaded():
+    probe = ["import sys, json"]
+    for name, code in _STAGES.items():
+        probe += [code, f"print(json.dumps([{name!r}, sorted({{m.split('.')[0] for m in sys.modules}})]))"]
+    out = subprocess.run([sys.executable, "-c", "\n".join(probe)], capture_output=True, text=True, check=True, cwd=ROOT)
+    rows = [json.loads(ln) for ln in out.stdout.splitlines() if ln.startswith('["')]
+    return {name: set(mods) for name, mods in rows}
 
 
-def test_the_command_line_parser_and_grids_need_only_the_pose_layer():
-    loaded = _loaded_after(
-        "from jaxpose.cli import build_parser, main\nbuild_parser()\nmain(['grids', '6', '--samples', '100', '--json'])"
-    )
-    assert not [m for m in HEAVY if m in loaded]
+def test_the_pose_layer_imports_no_renderer_mesh_or_training_library(loaded):
+    assert {"jaxpose", "jax"} <= loaded["pose"]
+    assert not [m for m in HEAVY if m in loaded["pose"]], f"the pose layer pulled in {loaded['pose'] & set(HEAVY)}"
+
+
+def test_the_command_line_parser_and_grids_need_only_the_pose_layer(loaded):
+    assert not set(HEAVY) & loaded["cli"]
+
+
+def test_the_learn_layers_light_modules_load_no_training_stack(loaded):
+    """jaxpose.learn's names resolve lazily: its config and metrics load without flax, optax or orbax."""
+    assert not {"flax", "optax", "orbax", "moderngl"} & loaded["learn names"]
 
 
 def test_a_command_without_its_extra_names_the_extra(monkeypatch, capsys, tmp_path):
@@ -55,11 +66,10 @@ def test_a_command_without_its_extra_names_the_extra(monkeypatch, capsys, tmp_pa
     assert "needs the [render] extra (pip install 'jaxpose[render]')" in err and "trimesh" in err
 
 
-def test_each_layer_imports_only_what_it_declares():
-    render = _loaded_after("import jaxpose.render, jaxpose.datasets")
-    assert not {"flax", "orbax", "optax", "sklearn", "matplotlib"} & set(render)
-    learn = _loaded_after("import jaxpose.learn")
-    assert not {"moderngl", "matplotlib"} & set(learn)
+def test_each_layer_imports_only_what_it_declares(loaded):
+    assert not {"flax", "orbax", "optax", "sklearn", "matplotlib", "moderngl"} & loaded["render"]
+    assert {"flax", "optax", "orbax"} <= loaded["training"]
+    assert not {"moderngl", "matplotlib"} & loaded["training"]
 
 
 @pytest.fixture(scope="module")

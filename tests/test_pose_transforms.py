@@ -93,13 +93,15 @@ def test_jit_vmap_grad(name, shape):
             inner = jax.vmap(inner)
         fn = jax.vmap(inner) if shape else inner
     args = build(shape)
-    plain = fn(*args)
-    _close(jax.jit(fn)(*args), plain)
-    if shape:  # vmap over the leading axis equals the calls one by one
-        mapped = jax.vmap(inner)(*args)
+    jitted = jax.jit(fn)(*args)
+    if not shape:  # the jitted call equals the plain (op-by-op) one
+        _close(jitted, fn(*args))
+    else:  # vmap over the leading axis equals the calls one by one, and the batched call
+        mapped = jax.jit(jax.vmap(inner))(*args)
         one = jax.jit(inner)  # compiled once for every element
         singles = [one(*(a[i] for a in args)) for i in range(shape[0])]
         _close(mapped, jax.tree.map(lambda *xs: jnp.stack(xs), *singles))
+        _close(jitted, mapped)
     if differentiable:
 
         def scalar(*xs):
@@ -156,3 +158,17 @@ def test_labels_under_a_trace_flag_bad_inputs_with_minus_one():
     ranges = jnp.array([9.0, 9.0, 9.0, -1.0])
     got = jax.jit(lambda q, r: posegrid.assign_labels(q, r, GRID))(q, ranges)
     assert got[0] >= 0 and list(np.asarray(got[1:])) == [-1, -1, -1]
+
+
+def test_a_grid_first_used_inside_jit_works(tmp_path, monkeypatch):
+    """A grid whose sphere points and attitudes are computed for the first time inside a trace (its constants
+    are evaluated then, not traced)."""
+    from jaxpose.pose import sphere as sphere_mod
+
+    monkeypatch.setenv("JAXPOSE_CACHE", str(tmp_path))
+    sphere_mod._sphere_points_cached.cache_clear()
+    posegrid._attitudes.cache_clear()
+    grid = PoseGrid((8.0,), n=14, m=3)  # a shape no other test uses
+    q = _quats(50, (5,))
+    got = jax.jit(lambda q: posegrid.assign_labels(q, 8.0, grid))(q)
+    np.testing.assert_array_equal(got, posegrid.assign_labels(q, 8.0, grid))

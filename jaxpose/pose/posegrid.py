@@ -182,7 +182,7 @@ PRESETS: dict[str, PoseGrid] = {
 def _attitudes(n: int, m: int, seed: int) -> np.ndarray:
     pts = sphere_points(n, seed)
     rolls = 2.0 * np.pi * np.arange(m) / m
-    with jax.enable_x64(True):
+    with jax.ensure_compile_time_eval(), jax.enable_x64(True):  # constants, also when first asked inside a trace
         q = so3.look_at(jnp.repeat(pts, m, axis=0), jnp.tile(rolls, n))
         return np.asarray(q, np.float64)
 
@@ -242,8 +242,9 @@ def _best_of(dots: Array, index: Array) -> tuple[Array, Array]:
     return jnp.min(jnp.where(dots == top, index, big), axis=-1), top[:, 0]
 
 
-#: Candidate attitudes per image up to which the search is an unrolled running best (beyond: one reduction).
-_UNROLLED = 1024
+#: Attitudes of a grid without a table up to which the search is an unrolled running best (beyond: one reduction;
+#: the unrolled loop runs faster, the reduction compiles faster).
+_UNROLLED = 64
 
 #: Bins per cube face of the boresight lookup table (6 * 24**2 = 3456 cells, each about 3 degrees across).
 _CUBE_BINS = 24

@@ -348,7 +348,7 @@ def _sphere_points_cached(n: int, seed: int, cache: bool) -> np.ndarray:
                     return pts
             except (OSError, ValueError):
                 pass  # unreadable cache entry: recompute and overwrite it
-    with jax.enable_x64(True):
+    with jax.ensure_compile_time_eval(), jax.enable_x64(True):  # computed now, also when asked inside a trace
         pts = _compute_sphere_points(n, seed)
     if path is not None:
         atomic_save_npy(path, pts)
