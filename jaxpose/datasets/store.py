@@ -23,7 +23,15 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpose._files import atomic_save_npy, atomic_write_bytes, inside, json_bytes, read_json, remove_dead_temporaries
+from jaxpose._files import (
+    atomic_save_npy,
+    atomic_write_bytes,
+    inside,
+    json_bytes,
+    read_json,
+    remove_dead_temporaries,
+    sha256_file,
+)
 from jaxpose._progress import progress_bar
 
 __all__ = ["FORMAT", "StoreError", "Dataset", "write", "verify", "pose_table", "SPLITS"]
@@ -34,14 +42,6 @@ SPLITS = ("train", "val", "test")
 
 class StoreError(ValueError):
     """A dataset folder that is missing, incomplete, corrupted or of other parameters; names the file."""
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def pose_table(q, t, split, labels: dict[str, np.ndarray]) -> np.ndarray:
@@ -210,7 +210,7 @@ def write(
     poses_path = out / "poses.npy"
     buf = _npy_buffer(table)
     if poses_path.exists():
-        if _sha256(poses_path) != hashlib.sha256(buf).hexdigest():
+        if sha256_file(poses_path) != hashlib.sha256(buf).hexdigest():
             raise StoreError(f"{poses_path}: differs from the poses these parameters give (another version?)")
     else:
         atomic_write_bytes(poses_path, buf)
@@ -227,7 +227,7 @@ def write(
         path = out / _shard_name(i)
         # A shard is adopted only when its record says so and its bytes still have the recorded checksum; a file
         # without a record (killed between its rename and the record) or altered since is rendered again.
-        if str(i) in done and path.exists() and _sha256(path) == done[str(i)]:
+        if str(i) in done and path.exists() and sha256_file(path) == done[str(i)]:
             bar.update(n)
             continue
         done.pop(str(i), None)
@@ -235,7 +235,7 @@ def write(
         if images.shape != (n, h, w) or images.dtype != np.uint8:
             raise StoreError(f"render returned {images.dtype} {images.shape} for shard {i}, expected uint8 {(n, h, w)}")
         atomic_save_npy(path, images)
-        done[str(i)] = _sha256(path)
+        done[str(i)] = sha256_file(path)
         atomic_write_bytes(part_path, json_bytes(part))
         bar.update(n)
     bar.close()
@@ -282,7 +282,7 @@ def merge(out: str | Path) -> Path:
     if not parts:
         raise StoreError(f"{out}: no parts/part-*.json to merge")
     header = {k: v for k, v in read_json(parts[0], error=StoreError).items() if k not in ("shard", "done")}
-    if not _try_merge(out, header, _sha256(out / "poses.npy")):
+    if not _try_merge(out, header, sha256_file(out / "poses.npy")):
         raise StoreError(f"{out}: some shards are not finished yet; run the missing --shard writers first")
     return out
 
@@ -322,7 +322,7 @@ def verify(path: str | Path) -> list[str]:
         size = f.stat().st_size
         if size != expected:
             problems.append(f"{f}: truncated or padded: {size} bytes, expected {expected}")
-        elif _sha256(f) != s["sha256"]:
+        elif sha256_file(f) != s["sha256"]:
             problems.append(f"{f}: checksum differs from the manifest (altered)")
         total += s["count"]
     if total != m["count"]:
@@ -333,7 +333,7 @@ def verify(path: str | Path) -> list[str]:
         return [*problems, str(e)]
     if not poses.exists():
         problems.append(f"{poses}: missing")
-    elif _sha256(poses) != m["poses"]["sha256"]:
+    elif sha256_file(poses) != m["poses"]["sha256"]:
         problems.append(f"{poses}: checksum differs from the manifest (altered)")
     else:
         table = np.load(poses)
@@ -395,7 +395,7 @@ class Dataset:
             return self
         sums = [self.manifest["poses"]["sha256"], *(sh["sha256"] for sh in self.manifest["shards"])]
         for f, want in zip(files, sums, strict=True):
-            if _sha256(f) != want:
+            if sha256_file(f) != want:
                 raise StoreError(f"{f}: checksum differs from the manifest (altered); jaxpose verify {self.path}")
         _CHECKED.add(key)
         return self

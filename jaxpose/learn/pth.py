@@ -13,7 +13,6 @@ naming the file (and the tensor).
 from __future__ import annotations
 
 import collections
-import hashlib
 import math
 import pickle
 import re
@@ -21,6 +20,8 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
+
+from jaxpose._files import sha256_file
 
 __all__ = ["MAX_BYTES", "PthError", "load_pth"]
 
@@ -207,12 +208,9 @@ def _check_name_hash(path: Path) -> None:
     match = _HASH_IN_NAME.search(path.name)
     if match is None:
         return
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    if not h.hexdigest().startswith(match.group(1)):
-        raise PthError(f"{path}: its sha256 {h.hexdigest()[:16]}... does not start with {match.group(1)} (its name's)")
+    digest = sha256_file(path)
+    if not digest.startswith(match.group(1)):
+        raise PthError(f"{path}: its sha256 {digest[:16]}... does not start with {match.group(1)} (its name's)")
 
 
 def load_pth(path: str | Path) -> dict[str, np.ndarray]:
