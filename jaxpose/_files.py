@@ -21,22 +21,29 @@ __all__ = [
     "atomic_save_npy",
     "atomic_write_bytes",
     "cache_dir",
+    "cache_root",
     "check_disk",
     "check_memory",
     "checksum_holds",
     "inside",
+    "hash_file",
     "json_bytes",
     "read_json",
     "record_checksum",
     "remove_dead_temporaries",
     "sha256_file",
+    "sha256_matches",
 ]
 
 
+def cache_root() -> Path:
+    """``$JAXPOSE_CACHE``, by default ``~/.cache/jaxpose`` (not created)."""
+    return Path(os.environ.get("JAXPOSE_CACHE", Path.home() / ".cache" / "jaxpose"))
+
+
 def cache_dir(*parts: str) -> Path:
-    """``$JAXPOSE_CACHE`` (default ``~/.cache/jaxpose``) joined with ``parts``, created."""
-    root = Path(os.environ.get("JAXPOSE_CACHE", Path.home() / ".cache" / "jaxpose"))
-    path = root.joinpath(*parts)
+    """:func:`cache_root` joined with ``parts``, created."""
+    path = cache_root().joinpath(*parts)
     path.mkdir(parents=True, exist_ok=True)
     return path
 
@@ -93,8 +100,7 @@ def check_disk(nbytes: float, folder: str | Path | None, what: str) -> None:
     """Refuse to write ``nbytes`` into ``folder`` (default: the cache) where its disk has less free space."""
     import shutil
 
-    where = Path(folder) if folder is not None else Path(os.environ.get("JAXPOSE_CACHE", Path.home() / ".cache"))
-    where = where.absolute()
+    where = (Path(folder) if folder is not None else cache_root()).absolute()
     while not where.exists() and where != where.parent:
         where = where.parent
     free = shutil.disk_usage(where).free
@@ -104,10 +110,14 @@ def check_disk(nbytes: float, folder: str | Path | None, what: str) -> None:
         )
 
 
+def _host() -> str:
+    """This machine's name as it appears in temporary file names (no "-", which separates the pid)."""
+    return socket.gethostname().replace("-", "_") or "host"
+
+
 def _temporary_name(path: Path) -> Path:
     """``.<name>.tmp-<host>-<pid>``: private to this process, and telling which process it belongs to."""
-    host = socket.gethostname().replace("-", "_") or "host"
-    return path.with_name(f".{path.name}.tmp-{host}-{os.getpid()}")
+    return path.with_name(f".{path.name}.tmp-{_host()}-{os.getpid()}")
 
 
 def _alive(pid: int) -> bool:
@@ -123,23 +133,43 @@ def _alive(pid: int) -> bool:
 def remove_dead_temporaries(folder: Path) -> list[Path]:
     """Remove the temporary files of writers that are provably gone (this host, process no longer running);
     files of live writers and of other hosts (a shared disk) are left alone. Returns what was removed."""
-    host = socket.gethostname().replace("-", "_") or "host"
-    removed = []
+    host, removed = _host(), []
     for tmp in Path(folder).glob(".*.tmp-*"):
         owner = tmp.name.rsplit(".tmp-", 1)[1]
         tmp_host, _, pid = owner.rpartition("-")
-        if tmp_host == host and pid.isdigit() and not _alive(int(pid)) and int(pid) != os.getpid():
+        if tmp_host == host and pid.isdigit() and not _alive(int(pid)):  # this process counts as alive
             tmp.unlink(missing_ok=True)
             removed.append(tmp)
     return removed
 
 
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
+def hash_file(h, path: Path):
+    """Feed the bytes of ``path`` into the hash object ``h`` (in 1 MiB blocks); returns ``h``."""
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
-    return h.hexdigest()
+    return h
+
+
+def sha256_file(path: Path) -> str:
+    return hash_file(hashlib.sha256(), path).hexdigest()
+
+
+_VERIFIED: set[tuple] = set()
+
+
+def sha256_matches(path: Path, want: str) -> bool:
+    """Whether ``path`` has the sha256 ``want``; a match is remembered for the process while the file keeps its
+    size and modification time, so checking the same file again costs a ``stat``."""
+    path = Path(path)
+    st = path.stat()
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns, want)
+    if key in _VERIFIED:
+        return True
+    if sha256_file(path) != want:
+        return False
+    _VERIFIED.add(key)
+    return True
 
 
 def _sidecar(path: Path) -> Path:
@@ -151,24 +181,14 @@ def record_checksum(path: Path) -> None:
     atomic_write_bytes(_sidecar(Path(path)), (sha256_file(Path(path)) + "\n").encode())
 
 
-_VERIFIED: set[tuple] = set()
-
-
 def checksum_holds(path: Path) -> bool:
     """Whether a cache file still has the bytes recorded in ``<path>.sha256`` (checked once per process for the
     same size and time). A file written before checksums were recorded gets its sidecar now and counts as whole."""
-    path = Path(path)
-    st = path.stat()
-    key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
-    if key in _VERIFIED:
-        return True
-    sidecar = _sidecar(path)
+    sidecar = _sidecar(Path(path))
     if not sidecar.exists():
         record_checksum(path)
-    elif sidecar.read_text().strip() != sha256_file(path):
-        return False
-    _VERIFIED.add(key)
-    return True
+        return True
+    return sha256_matches(path, sidecar.read_text().strip())
 
 
 def _atomic(path: Path, write) -> None:

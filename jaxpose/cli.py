@@ -91,22 +91,13 @@ def _montage(args: argparse.Namespace) -> int:
 
 def _synth(args: argparse.Namespace) -> int:
     from jaxpose import datasets
-    from jaxpose._files import check_disk, check_memory
     from jaxpose.pose.camera import Camera
 
-    # Everything that can be wrong is checked here, before any sphere is solved or image rendered.
+    # Everything that can be wrong is checked before any sphere is solved or image rendered: the recipe, the camera
+    # and the scale here; the camera locations, memory and disk by synthesize, before it computes a pose.
     recipe = datasets.get_recipe(args.recipe, n=args.n, m=args.m, radii=args.radii)
     camera = Camera.from_fov(args.size, args.size, args.fov)
-    n = datasets.scaled_n(recipe.n or 2, args.scale)
-    if not recipe.trajectory and n > datasets.MAX_SPHERE_POINTS:
-        raise ValueError(
-            f"--scale {args.scale:g} asks for {n} camera locations per sphere; at most "
-            f"{datasets.MAX_SPHERE_POINTS} (each step of the Thomson descent costs n^2)"
-        )
-    count = recipe.image_count(args.scale)
-    check_memory(count * 400, f"{count} images' poses and labels")
-    out = Path(args.out) if args.out else None
-    check_disk(count * args.size * args.size, out, f"{count} images of {args.size} x {args.size}")
+    datasets.check_scale(args.scale)
     if args.num_shards < 1 or not (0 <= args.shard < args.num_shards):
         raise ValueError(f"need 0 <= --shard < --num-shards, got --shard {args.shard} --num-shards {args.num_shards}")
     from jaxpose.render import Lighting

@@ -27,13 +27,25 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpose._files import as_json
+from jaxpose._files import as_json, check_disk, check_memory
 from jaxpose.pose.camera import PAPER_CAMERA, Camera
 from jaxpose.pose.posegrid import PoseGrid, assign_labels
 from jaxpose.render import Lighting
 from jaxpose.render import scene as scene_mod
 
-__all__ = ["Recipe", "RECIPES", "ALIASES", "get_recipe", "recipe_poses", "synthesize", "default_out", "model_digest"]
+__all__ = [
+    "ALIASES",
+    "MAX_SPHERE_POINTS",
+    "RECIPES",
+    "Recipe",
+    "check_scale",
+    "default_out",
+    "get_recipe",
+    "model_digest",
+    "recipe_poses",
+    "scaled_n",
+    "synthesize",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,11 +81,21 @@ class Recipe:
 MAX_SPHERE_POINTS = 200_000
 
 
-def scaled_n(n: int, scale: float) -> int:
-    """Camera locations at a scale: ``round(n * scale)``, at least 2."""
+def check_scale(scale: float) -> None:
     if not (isinstance(scale, int | float) and math.isfinite(scale) and scale > 0):
         raise ValueError(f"scale must be a positive number, got {scale!r}")
-    return max(2, int(round(n * scale)))
+
+
+def scaled_n(n: int, scale: float) -> int:
+    """Camera locations at a scale: ``round(n * scale)``, at least 2 and at most :data:`MAX_SPHERE_POINTS`."""
+    check_scale(scale)
+    count = max(2, int(round(n * scale)))
+    if count > MAX_SPHERE_POINTS:
+        raise ValueError(
+            f"scale {scale:g} asks for {count} camera locations per sphere; at most {MAX_SPHERE_POINTS} "
+            "(each step of the Thomson descent costs n^2)"
+        )
+    return count
 
 
 _CLEAN = Recipe("clean")
@@ -185,11 +207,15 @@ def synthesize(
     from jaxpose.render import RenderPool, sensor
 
     recipe = get_recipe(recipe, **overrides)
+    # what the request needs, refused before any work: camera locations, memory for the poses, disk for images
+    check_scale(scale)
+    count = recipe.image_count(scale)
+    check_memory(count * 400, f"{count} images' poses and labels")
+    check_disk(count * camera.height * camera.width, out, f"{count} images of {camera.width} x {camera.height}")
     if model is None:
         model = scene_mod.tango()
     elif not isinstance(model, scene_mod.Model):
         model = scene_mod.load(model)
-    scaled_n(recipe.n or 2, scale)  # checks scale
     poses = recipe_poses(recipe, scale, seed)
     table = store.pose_table(poses["q"], poses["t"], poses["split"], poses["labels"])
     params = {

@@ -17,7 +17,6 @@ timestamps anywhere). When every part is complete the parts merge into ``manifes
 from __future__ import annotations
 
 import hashlib
-import json
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -31,6 +30,7 @@ from jaxpose._files import (
     read_json,
     remove_dead_temporaries,
     sha256_file,
+    sha256_matches,
 )
 from jaxpose._progress import progress_bar
 
@@ -199,9 +199,9 @@ def write(
     for existing in [out / "manifest.json", *sorted((out / "parts").glob("part-*.json"))]:
         if existing.exists():
             try:
-                old = json.loads(existing.read_text())
-            except json.JSONDecodeError as e:
-                raise StoreError(f"{existing}: not valid JSON ({e}); delete it to rebuild that part") from None
+                old = read_json(existing, error=StoreError)
+            except StoreError as e:
+                raise StoreError(f"{e}; delete it to rebuild that part") from None
             if old.get("params") != params or old.get("count") != count or old.get("shard_size") != shard_size:
                 raise StoreError(
                     f"{out} holds another dataset ({existing.name}: recipe {old.get('params', {}).get('recipe')!r}, "
@@ -216,7 +216,7 @@ def write(
         atomic_write_bytes(poses_path, buf)
     poses_sha = hashlib.sha256(buf).hexdigest()
     part_path = out / "parts" / f"part-{shard}-of-{num_shards}.json"
-    part = json.loads(part_path.read_text()) if part_path.exists() else {**header, "shard": shard, "done": {}}
+    part = read_json(part_path, error=StoreError) if part_path.exists() else {**header, "shard": shard, "done": {}}
     done: dict = part["done"]
     plan = [p for p in _plan(count, shard_size) if p[0] % num_shards == shard]
     h, w = image_shape
@@ -258,7 +258,7 @@ def _try_merge(out: Path, header: dict, poses_sha: str) -> bool:
     for k in range(header["num_shards"]):
         p = out / "parts" / f"part-{k}-of-{header['num_shards']}.json"
         if p.exists():
-            done.update(json.loads(p.read_text())["done"])
+            done.update(read_json(p, error=StoreError)["done"])
     if any(str(i) not in done for i, _, _ in plan):
         return False
     missing = [_shard_name(i) for i, _, _ in plan if not (out / _shard_name(i)).exists()]
@@ -345,10 +345,6 @@ def verify(path: str | Path) -> list[str]:
     return problems
 
 
-#: Datasets whose files were checked against their manifest in this process (path and file sizes and times).
-_CHECKED: set[tuple] = set()
-
-
 class Dataset:
     """A finished dataset folder: its manifest, pose table, memory-mapped images and batches for training.
 
@@ -388,16 +384,11 @@ class Dataset:
         """Check every shard's and the pose table's bytes against the manifest's checksums (once per process for
         the same files: a later call with unchanged files is free); a :class:`StoreError` names the first file
         that differs. Training, evaluation and export call it before they trust the data."""
-        files = [self._file(self.manifest["poses"]["file"], "poses file")]
-        files += [self._file(sh["file"], "shard file") for sh in self.manifest["shards"]]
-        key = (str(self.path.resolve()), tuple((str(f), f.stat().st_size, f.stat().st_mtime_ns) for f in files))
-        if key in _CHECKED:
-            return self
-        sums = [self.manifest["poses"]["sha256"], *(sh["sha256"] for sh in self.manifest["shards"])]
-        for f, want in zip(files, sums, strict=True):
-            if sha256_file(f) != want:
+        entries = [(self.manifest["poses"], "poses file"), *((sh, "shard file") for sh in self.manifest["shards"])]
+        for entry, what in entries:
+            f = self._file(entry["file"], what)
+            if not sha256_matches(f, entry["sha256"]):
                 raise StoreError(f"{f}: checksum differs from the manifest (altered); jaxpose verify {self.path}")
-        _CHECKED.add(key)
         return self
 
     @property

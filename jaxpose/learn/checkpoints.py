@@ -7,29 +7,31 @@ checked before it is restored, so a damaged or altered checkpoint is refused ins
 from __future__ import annotations
 
 import hashlib
-import json
 from pathlib import Path
 
 import orbax.checkpoint as ocp
 
-from jaxpose._files import atomic_write_bytes, read_json
+from jaxpose._files import atomic_write_bytes, hash_file, json_bytes, read_json
 from jaxpose.learn.config import TrainingError
 
 __all__ = ["managers", "record_checksum", "restore_args", "verify_checksum"]
 
 
 def _digest(step_dir: Path) -> str:
+    """One sha256 over a checkpoint folder: each file's relative name, then its bytes, in sorted order."""
     h = hashlib.sha256()
     for f in sorted(p for p in step_dir.rglob("*") if p.is_file()):
         h.update(str(f.relative_to(step_dir)).encode() + b"\0")
-        with open(f, "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 20), b""):
-                h.update(block)
+        hash_file(h, f)
     return h.hexdigest()
 
 
 def _sums_path(manager) -> Path:
     return Path(str(manager.directory)) / "checksums.json"
+
+
+def _step_dir(manager, step) -> Path:
+    return Path(str(manager.directory)) / str(step)
 
 
 def record_checksum(manager) -> None:
@@ -42,8 +44,8 @@ def record_checksum(manager) -> None:
     sums = read_json(path, error=TrainingError) if path.exists() else {}
     kept = {str(s) for s in manager.all_steps()}
     sums = {k: v for k, v in sums.items() if k in kept}
-    sums[str(step)] = _digest(Path(str(manager.directory)) / str(step))
-    atomic_write_bytes(path, (json.dumps(sums, indent=1, sort_keys=True) + "\n").encode())
+    sums[str(step)] = _digest(_step_dir(manager, step))
+    atomic_write_bytes(path, json_bytes(sums))
 
 
 def verify_checksum(manager, step: int) -> None:
@@ -51,9 +53,9 @@ def verify_checksum(manager, step: int) -> None:
     written before checksums were recorded are restored unchecked)."""
     path = _sums_path(manager)
     want = (read_json(path, error=TrainingError) if path.exists() else {}).get(str(step))
-    if want is not None and _digest(Path(str(manager.directory)) / str(step)) != want:
+    if want is not None and _digest(_step_dir(manager, step)) != want:
         raise TrainingError(
-            f"{Path(str(manager.directory)) / str(step)}: the checkpoint's bytes differ from {path} (damaged or "
+            f"{_step_dir(manager, step)}: the checkpoint's bytes differ from {path} (damaged or "
             "altered); delete it to train again from the previous state"
         )
 

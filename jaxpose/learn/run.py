@@ -18,7 +18,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 from flax import nnx
 
-from jaxpose._files import atomic_write_bytes, read_json
+from jaxpose._files import atomic_write_bytes, json_bytes, read_json
 from jaxpose.datasets import store
 from jaxpose.learn import checkpoints
 from jaxpose.learn._compile import conv_jit
@@ -61,7 +61,7 @@ class RunFolder:
                     f"{self.path} holds a run of another config or data; use another --out or delete it"
                 )
         else:
-            atomic_write_bytes(self.run_json, (json.dumps(identity, indent=1, sort_keys=True) + "\n").encode())
+            atomic_write_bytes(self.run_json, json_bytes(identity))
 
     def identity(self) -> dict:
         if not self.run_json.exists():

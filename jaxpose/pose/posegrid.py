@@ -331,6 +331,11 @@ def _candidate_table(n: int, m: int, seed: int) -> np.ndarray | None:
     return table
 
 
+def _boresight_partners(base: Array) -> Array:
+    """``(-p_z, -p_y, p_x, p_w)`` of each base attitude ``p``: ``<q, that> = d_z`` of ``d = q * conj(p)``."""
+    return jnp.stack([-base[:, 3], -base[:, 2], base[:, 1], base[:, 0]], axis=-1)
+
+
 def _grid_kernel(q: Array, base: Array, table: Array | None, packed: Array | None, m: int) -> tuple[Array, Array]:
     """Nearest of the ``n * m`` attitudes ``look_at(p_j, 2 pi k / m)`` for a batch ``q`` (B, 4).
 
@@ -345,7 +350,7 @@ def _grid_kernel(q: Array, base: Array, table: Array | None, packed: Array | Non
     """
     qn = so3.normalize(q)
     if table is None:
-        pz = jnp.stack([-base[:, 3], -base[:, 2], base[:, 1], base[:, 0]], axis=-1)
+        pz = _boresight_partners(base)
         j = jnp.broadcast_to(jnp.arange(base.shape[0], dtype=jnp.int32), (qn.shape[0], base.shape[0]))
         if base.shape[0] * m > _UNROLLED:  # a large grid without a table: one reduction over every attitude
             dw, dz = qn @ base.T, qn @ pz.T  # (B, n)
@@ -378,7 +383,7 @@ def _pack(base: Array, table: Array | None) -> Array | None:
     """Each cell's candidate attitudes and their boresight-turned partners, ``(cells, K, 8)``: one gather a image."""
     if table is None:
         return None
-    pz = jnp.stack([-base[:, 3], -base[:, 2], base[:, 1], base[:, 0]], axis=-1)
+    pz = _boresight_partners(base)
     return jnp.concatenate([base[table], pz[table]], axis=-1)
 
 
