@@ -89,6 +89,15 @@ def main() -> None:
     agree_kd = float(np.mean(kd == ours))
     assert np.array_equal(loop, ours[:k]), "loop and jaxpose disagree"
     print(f"grid {args.grid}: {grid.num_labels} labels, {args.images} images, backend {jax.default_backend()}")
+    from jaxpose.pose.posegrid import _candidate_table
+
+    table = _candidate_table(grid.n, grid.m, grid.seed)
+    if table is not None:
+        per_cell = np.array([len(set(row)) for row in table])
+        print(
+            f"boresight table: {len(table)} cells, {per_cell.min()} to {per_cell.max()} candidate points "
+            f"(mean {per_cell.mean():.1f}) of {grid.n}"
+        )
     print(f"jaxpose assign_labels : {t_ours:8.3f} s   (first call incl. compile {first:.3f} s)")
     print(f"scipy cKDTree         : {t_kd:8.3f} s   ratio {t_kd / t_ours:7.1f}x  (labels agree on {agree_kd:.2%})")
     print(f"Algorithm 1 loop      : {t_loop:8.1f} s   ratio {t_loop / t_ours:7.0f}x  (timed on {k}, extrapolated)")

@@ -10,7 +10,7 @@ from jaxpose.render.gl import gl_projection, gl_view
 def test_paper_camera_intrinsics():
     c = PAPER_CAMERA
     assert (c.width, c.height) == (227, 227)
-    assert c.fx == pytest.approx(402.4, abs=0.05)  # PAPER_NOTES: f = (227/2) / tan(15.75 deg)
+    assert c.fx == pytest.approx(402.4, abs=0.05)  # f = (227/2) / tan(15.75 deg), docs/paper_readings.md
     assert (c.cx, c.cy) == (113.0, 113.0)
     assert c.fov_deg[0] == pytest.approx(31.5)
 

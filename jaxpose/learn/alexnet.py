@@ -1,6 +1,6 @@
 """AlexNet in Flax NNX, in the paper's form and torchvision's, with safe weight import.
 
-Variants (``PAPER_NOTES.md``, "Networks"):
+Variants (``docs/paper_readings.md``, "Networks"):
 
 - ``"original"``: Krizhevsky et al. / Caffe ``bvlc_alexnet``: 96-256-384-384-256
   channels, local response normalisation after conv1 and conv2, grouped

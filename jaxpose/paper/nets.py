@@ -44,7 +44,7 @@ NETS: dict[str, Net] = {
     "net6": Net("net6", "18", (("clean-18", 2619),), False, ("clean-18",)),
     "net7": Net("net7", "648", (("clean-648", None),), False, ("clean-648", "imitation-25")),
     "net8": Net("net8", "3000", (("clean-3k", None),), False, ("clean-3k", "imitation-25")),
-    # The paper's 3000-label row read literally (n = 300, m = 10: 15000 labels); see PAPER_NOTES.md.
+    # The paper's 3000-label row read literally (n = 300, m = 10: 15000 labels); see docs/paper_readings.md.
     "net8-15000": Net("net8-15000", "15000", (("clean-3k", None),), False, ("clean-3k", "imitation-25")),
 }
 
@@ -100,7 +100,7 @@ SCALES: dict[str, Scale] = {
     ),
 }
 
-#: The paper's numbers (PAPER_NOTES.md, "Results to reproduce").
+#: The paper's numbers (its result tables; docs/paper_readings.md).
 PAPER = {
     "net6_accuracy": 0.994,
     "net7_clean648": {"E_R_deg": 22.91, "E_T_m": 0.53, "accuracy": 0.833},

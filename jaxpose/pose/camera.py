@@ -1,6 +1,6 @@
 """Pinhole camera: intrinsics and the projection of body points (jax and numpy only).
 
-Convention (see ``PAPER_NOTES.md``, "Camera"): computer-vision camera frame (x right, y down, z along the
+Convention (see ``docs/paper_readings.md``, "Frames"): computer-vision camera frame (x right, y down, z along the
 boresight); pixel ``(u, v)`` has its centre at integer coordinates, ``u`` along columns and ``v`` along rows
 counted from the top, as OpenCV has it. The renderer's OpenGL matrices that agree with it are in
 :mod:`jaxpose.render.gl`.

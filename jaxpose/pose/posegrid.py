@@ -6,7 +6,7 @@ label is a camera on a sphere looking at the target centre: attitude
 ``q(R_BC) = so3.look_at(p, roll)`` and translation ``t_BC = (0, 0, r)``.
 
 Rolls are ``360 k / m`` degrees, ``k = 0..m-1`` (the paper's "m - 1
-intervals" would count 0 and 360 twice; see ``PAPER_NOTES.md``). Label
+intervals" would count 0 and 360 twice; see ``docs/paper_readings.md``). Label
 index order is range-major, then sphere point, then roll::
 
     label = (range_index * n + point_index) * m + roll_index

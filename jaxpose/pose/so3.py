@@ -6,7 +6,7 @@ over leading axes (``(*batch, 4)``) and safe under ``jit``, ``vmap`` and
 ``arccos`` of 1, a 180 degree matrix) the double-``where`` trick keeps
 gradients finite.
 
-Pose convention (``PAPER_NOTES.md``, "Frames and pose"): ``q(R_BC)`` maps body
+Pose convention (``docs/paper_readings.md``, "Frames"): ``q(R_BC)`` maps body
 coordinates into camera coordinates, ``x_C = R_BC x_B + t_BC``, and the camera
 frame is the computer-vision one: x right, y down, z along the boresight.
 
