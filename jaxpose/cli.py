@@ -201,10 +201,48 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _eval_refined(args: argparse.Namespace) -> int:
+    from jaxpose.datasets import store
+    from jaxpose.learn.refined import refine_split
+
+    ds = store.Dataset(args.dataset)
+    out = Path(args.out) if args.out else Path(args.run) / f"refine-{ds.path.name}-{args.split}"
+    s = refine_split(
+        args.run,
+        ds,
+        out,
+        args.split,
+        k=args.topk,
+        limit=args.limit,
+        seed=args.seed,
+        model=args.model,
+        processes=args.processes,
+    )
+    e, esa = s["E_R_deg"], s["esa"]
+    print(f"{args.dataset} [{args.split}, {s['images']} images, top-{s['top_k']} starts refined]:")
+    print(
+        f"  E_R mean {e['mean']:.2f} deg, median {e['median']:.2f}, p90 {e['p90']:.2f}; below 1 / 2 / 5 deg: "
+        f"{100 * e['below_1']:.1f} / {100 * e['below_2']:.1f} / {100 * e['below_5']:.1f} %"
+    )
+    print(
+        f"  E_T mean {s['E_T_m']['mean']:.3f} m ({100 * s['E_T_relative']['mean']:.2f} % of the range); ESA score "
+        + ", ".join(f"{v} {esa[v]['score']:.4f}" for v in esa)
+    )
+    c = s["converged_only"]["E_R_deg"]
+    print(
+        f"  converged {100 * s['converged']:.1f} % of images (E_R mean {c['mean']:.2f} deg on them); "
+        f"{s['seconds_per_image']:.2f} s per image per process"
+    )
+    print(f"  per image: {out / 'records.jsonl'}; summary: {out / 'summary.json'}")
+    return 0
+
+
 def _eval(args: argparse.Namespace) -> int:
     from jaxpose import learn
     from jaxpose.datasets import store
 
+    if args.refine:
+        return _eval_refined(args)
     r = learn.evaluate(args.run, store.Dataset(args.dataset), args.split, k=args.topk)
     top = f"top{args.topk}"
     print(
@@ -457,8 +495,20 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("run", type=_input_folder)
     evaluate.add_argument("dataset")
     evaluate.add_argument("--split", default="test")
-    evaluate.add_argument("--topk", type=_int_at_least(1), default=5)
+    evaluate.add_argument(
+        "--topk", "--top-k", dest="topk", type=_int_at_least(1), default=5, help="k of the top-k estimate and starts"
+    )
     evaluate.add_argument("--json", type=_output_file, help="also write every number to this JSON file")
+    evaluate.add_argument(
+        "--refine", action="store_true", help="refine the top-k labels into a continuous pose (jaxpose.refine)"
+    )
+    evaluate.add_argument("--limit", type=_int_at_least(1), help="with --refine: a fixed random subset of this size")
+    evaluate.add_argument("--seed", type=_SEED, default=0, help="with --limit: the subset's seed")
+    evaluate.add_argument("--model", help="with --refine: the model file the dataset was rendered from (default Tango)")
+    evaluate.add_argument("--processes", type=_int_at_least(1), help="with --refine: worker processes (default: cores)")
+    evaluate.add_argument(
+        "--out", type=_output_folder, help="with --refine: folder of records.jsonl + summary.json (resumable)"
+    )
     evaluate.set_defaults(func=_eval)
 
     reproduce = sub.add_parser("reproduce", help="the paper's experiments end to end, with a report")

@@ -10,7 +10,12 @@ clean-3k       r in {8, ..., 12}, n = 500, m = 50               3000      125000
 gaussian-1/5/10  clean + white noise of variance 0.01/0.05/0.1  6         1601
 uncentered-1/2/3 clean attitudes, t = [0.2,0,3]/[0,0.2,3]/...   6         1601
 imitation-25   flight-like trajectory (stand-in, see trajectory) 3000     25
+flight-1k      50 simulated rendezvous, 6-14 m, off-centre      3000     1000
 =============  ===============================================  ========  ========
+
+``flight-1k`` is jaxpose's own test set, not the paper's: no pose on a label grid (continuous ranges, free roll,
+pointing errors up to a fifth of the image), so its E_T measures a translation estimate and not only the range
+class.
 
 ``scale`` shrinks the number of camera locations ``n`` (never the ranges, rolls or label grids). Every image
 carries its pose and its label at every level of the recipe (Algorithm 1, ``posegrid.assign_labels``), and
@@ -60,6 +65,7 @@ class Recipe:
     noise_variance: float = 0.0
     offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     trajectory: int = 0  # > 0: this many flight-like poses instead of a grid
+    trajectories: int = 1  # > 1: spread them over this many simulated rendezvous (trajectory.flight_set_poses)
 
     def __post_init__(self):
         if not (math.isfinite(self.noise_variance) and self.noise_variance >= 0):
@@ -72,6 +78,19 @@ class Recipe:
             PoseGrid(self.radii, self.n, self.m)  # raises on n < 2, m < 1, bad radii
         elif not (isinstance(self.trajectory, int) and self.trajectory > 0):
             raise ValueError(f"recipe {self.name}: trajectory must be a positive count, got {self.trajectory!r}")
+        if not (isinstance(self.trajectories, int) and 1 <= self.trajectories <= max(1, self.trajectory)):
+            raise ValueError(
+                f"recipe {self.name}: trajectories must be an integer from 1 to the image count, "
+                f"got {self.trajectories!r}"
+            )
+
+    def fields(self) -> dict:
+        """The recipe as JSON for a manifest; ``trajectories`` only when it is not 1 (manifests written before
+        the field existed stay valid)."""
+        out = as_json(self)
+        if self.trajectories == 1:
+            out.pop("trajectories")
+        return out
 
     def image_count(self, scale: float = 1.0) -> int:
         return self.trajectory or len(self.radii) * scaled_n(self.n, scale) * self.m
@@ -111,6 +130,7 @@ RECIPES: dict[str, Recipe] = {
     "uncentered-2": dataclasses.replace(_CLEAN, name="uncentered-2", offset=(0.0, 0.2, 0.0)),
     "uncentered-3": dataclasses.replace(_CLEAN, name="uncentered-3", offset=(0.2, 0.2, 0.0)),
     "imitation-25": Recipe("imitation-25", radii=(), n=0, levels=("648", "3000", "15000"), trajectory=25),
+    "flight-1k": Recipe("flight-1k", radii=(), n=0, levels=("648", "3000", "15000"), trajectory=1000, trajectories=50),
 }
 #: The paper's table calls the off-centre sets "Centered-1..3" and its text "Uncentered-1..3": same sets.
 ALIASES = {f"centered-{k}": f"uncentered-{k}" for k in (1, 2, 3)}
@@ -145,9 +165,12 @@ def _splits(count: int, seed: int) -> np.ndarray:
 def recipe_poses(recipe: Recipe, scale: float = 1.0, seed: int = 0) -> dict[str, np.ndarray]:
     """Poses ``q`` (N, 4), ``t`` (N, 3), labels per level (N,) and the split (N,) of a recipe."""
     if recipe.trajectory:
-        from jaxpose.datasets.trajectory import flight_like_poses
+        from jaxpose.datasets.trajectory import flight_like_poses, flight_set_poses
 
-        poses = flight_like_poses(recipe.trajectory, seed=seed)
+        if recipe.trajectories > 1:
+            poses = flight_set_poses(recipe.trajectory, seed=seed, trajectories=recipe.trajectories)
+        else:
+            poses = flight_like_poses(recipe.trajectory, seed=seed)
         q, t = poses["q"], poses["t"]
     else:
         grid = PoseGrid(recipe.radii, scaled_n(recipe.n, scale), recipe.m, seed=seed + 1)
@@ -220,7 +243,7 @@ def synthesize(
     table = store.pose_table(poses["q"], poses["t"], poses["split"], poses["labels"])
     params = {
         "recipe": recipe.name,
-        "recipe_fields": as_json(recipe),
+        "recipe_fields": recipe.fields(),
         "scale": scale,
         "seed": seed,
         "model": {"name": model.name, "sha256": model_digest(model), "triangles": model.num_triangles},

@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-__all__ = ["HCWOrbit", "hcw_positions", "flight_like_poses"]
+__all__ = ["HCWOrbit", "hcw_positions", "flight_like_poses", "flight_set_poses", "FLIGHT_SET"]
 
 MU_EARTH = 3.986004418e14  # m^3 / s^2
 
@@ -53,11 +53,16 @@ class HCWOrbit:
         return math.sqrt(MU_EARTH / a**3)
 
 
-def hcw_positions(orbit: HCWOrbit, times: np.ndarray, phase: float = 0.0) -> np.ndarray:
-    """Servicer positions (T, 3) in the target's LVLH frame at ``times`` (s), closed-form HCW."""
+def hcw_positions(
+    orbit: HCWOrbit, times: np.ndarray, phase: float = 0.0, along_offset: float = 0.0, cross_phase: float = 0.0
+) -> np.ndarray:
+    """Servicer positions (T, 3) in the target's LVLH frame at ``times`` (s), closed-form HCW.
+
+    ``along_offset`` (m) shifts the ellipse along-track (still a bounded, drift-free solution) and
+    ``cross_phase`` (rad) puts the cross-track oscillation out of phase with the in-plane one."""
     u = orbit.mean_motion * np.asarray(times, dtype=np.float64) + phase
     a, b = orbit.radial_amplitude_m, orbit.cross_track_amplitude_m
-    return np.stack([a * np.sin(u), 2 * a * np.cos(u), b * np.sin(u)], axis=-1)
+    return np.stack([a * np.sin(u), along_offset + 2 * a * np.cos(u), b * np.sin(u + cross_phase)], axis=-1)
 
 
 def flight_like_poses(count: int = 25, seed: int = 0, orbit: HCWOrbit = HCWOrbit()) -> dict[str, np.ndarray]:
@@ -81,11 +86,16 @@ def flight_like_poses(count: int = 25, seed: int = 0, orbit: HCWOrbit = HCWOrbit
     axis /= np.linalg.norm(axis)
     spin = Rotation.from_rotvec(np.outer(np.deg2rad(orbit.tumble_rate_deg_s) * times, axis))
     r_lb = start * spin  # body -> LVLH at each time (spin in body axes)
-    # Camera: boresight at the target plus a small pointing error, roll free (the servicer's attitude).
-    boresight = -p_servicer / np.linalg.norm(p_servicer, axis=1, keepdims=True)
     err = Rotation.from_rotvec(rng.normal(scale=np.deg2rad(orbit.pointing_error_deg), size=(count, 3)))
-    boresight = err.apply(boresight)
-    roll = rng.uniform(0, 2 * math.pi, size=count)
+    q, t_bc = _camera_poses(p_servicer, r_lb, err, rng.uniform(0, 2 * math.pi, size=count))
+    return {"q": q, "t": t_bc, "time_s": times, "servicer_lvlh_m": p_servicer}
+
+
+def _camera_poses(p_servicer, r_lb, pointing_error, roll):
+    """Body-to-camera poses of a camera at ``p_servicer`` (T, 3) LVLH looking at the target (body to LVLH
+    ``r_lb``), its boresight turned by ``pointing_error`` (Rotation, T) and rolled by ``roll`` (T,) radians."""
+    boresight = -p_servicer / np.linalg.norm(p_servicer, axis=1, keepdims=True)
+    boresight = pointing_error.apply(boresight)
     helper = np.where(np.abs(boresight[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
     x0 = np.cross(helper, boresight)
     x0 /= np.linalg.norm(x0, axis=1, keepdims=True)
@@ -97,4 +107,77 @@ def flight_like_poses(count: int = 25, seed: int = 0, orbit: HCWOrbit = HCWOrbit
     t_bc = np.einsum("tij,tj->ti", r_cl, -p_servicer)
     q = Rotation.from_matrix(r_bc).as_quat()[:, [3, 0, 1, 2]]
     q *= np.where(q[:, :1] < 0, -1.0, 1.0)
-    return {"q": q, "t": t_bc, "time_s": times, "servicer_lvlh_m": p_servicer}
+    return q, t_bc
+
+
+#: The ``flight-1k`` set: how many relative orbits, images per orbit, the range band (m), the largest pointing
+#: error (deg; 6.4 deg puts the target a fifth of a 227-pixel, 31.5 deg image off centre) and tumble rates (deg/s).
+FLIGHT_SET = {
+    "trajectories": 50,
+    "range_m": (6.0, 14.0),
+    "max_pointing_deg": 6.4,
+    "tumble_deg_s": (0.5, 3.0),
+}
+
+
+def flight_set_poses(count: int = 1000, seed: int = 0, trajectories: int = FLIGHT_SET["trajectories"]) -> dict:
+    """``count`` poses from ``trajectories`` simulated rendezvous, none on a label grid (the ``flight-1k`` set).
+
+    Each relative orbit draws its own HCW ellipse (radial amplitude 2-6 m, cross-track 0-7 m, along-track offset
+    within 7 m, its own phases), its own tumbling target (a random attitude spinning at 0.5-3 deg/s about a random
+    body axis) and its images at random times over one orbit whose range falls in 6-14 m. The camera's roll is
+    free and its pointing error is uniform in direction and in angle up to 6.4 deg. Deterministic in ``seed``.
+    Returns ``q`` (N, 4), ``t`` (N, 3), ``time_s`` and ``trajectory`` (N,) the orbit each image comes from."""
+    if not isinstance(count, int) or count < 1:
+        raise ValueError(f"count must be a positive integer, got {count!r}")
+    if not isinstance(trajectories, int) or not (1 <= trajectories <= count):
+        raise ValueError(f"trajectories must be an integer in 1..count, got {trajectories!r}")
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1000]))
+    lo, hi = FLIGHT_SET["range_m"]
+    per = np.full(trajectories, count // trajectories)
+    per[: count % trajectories] += 1
+    qs, ts, times, which = [], [], [], []
+    for k, n_k in enumerate(per):
+        while True:  # draw an orbit until it spends enough time inside the range band
+            orbit = HCWOrbit(
+                radial_amplitude_m=rng.uniform(2.0, 6.0),
+                cross_track_amplitude_m=rng.uniform(0.0, 7.0),
+                tumble_rate_deg_s=rng.uniform(*FLIGHT_SET["tumble_deg_s"]),
+            )
+            period = 2 * math.pi / orbit.mean_motion
+            offset, phase, cross = rng.uniform(-7.0, 7.0), rng.uniform(0, 2 * math.pi), rng.uniform(0, 2 * math.pi)
+            grid = np.linspace(0.0, period, 720, endpoint=False)
+            rng_m = np.linalg.norm(hcw_positions(orbit, grid, phase, offset, cross), axis=1)
+            if np.mean((rng_m >= lo) & (rng_m <= hi)) >= 0.2:
+                break
+        t_k = np.empty(0)
+        while len(t_k) < n_k:
+            cand = np.sort(rng.uniform(0.0, period, size=4 * n_k))
+            r_c = np.linalg.norm(hcw_positions(orbit, cand, phase, offset, cross), axis=1)
+            t_k = np.sort(np.concatenate([t_k, cand[(r_c >= lo) & (r_c <= hi)]]))
+        t_k = t_k[np.linspace(0, len(t_k) - 1, n_k).round().astype(int)]
+        p = hcw_positions(orbit, t_k, phase, offset, cross)
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        spin = Rotation.from_rotvec(np.outer(np.deg2rad(orbit.tumble_rate_deg_s) * t_k, axis))
+        r_lb = Rotation.random(random_state=rng) * spin
+        direction = rng.normal(size=(n_k, 3))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        # a pointing error perpendicular to the line of sight, uniform in angle up to the largest
+        los = -p / np.linalg.norm(p, axis=1, keepdims=True)
+        direction -= np.einsum("ti,ti->t", direction, los)[:, None] * los
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        angle = np.deg2rad(FLIGHT_SET["max_pointing_deg"]) * rng.uniform(0.0, 1.0, size=n_k)
+        q, t = _camera_poses(
+            p, r_lb, Rotation.from_rotvec(direction * angle[:, None]), rng.uniform(0, 2 * math.pi, n_k)
+        )
+        qs.append(q)
+        ts.append(t)
+        times.append(t_k)
+        which.append(np.full(n_k, k))
+    return {
+        "q": np.concatenate(qs),
+        "t": np.concatenate(ts),
+        "time_s": np.concatenate(times),
+        "trajectory": np.concatenate(which),
+    }

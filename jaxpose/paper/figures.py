@@ -44,8 +44,13 @@ def montage(
     cols: int = 6,
     title: str | None = None,
     tile_inches: float = 1.9,
+    outlines: np.ndarray | None = None,
+    crop: int | None = None,
 ) -> Path:
-    """Save a grid of grayscale images (N, H, W) with one caption under each to ``path`` (PNG)."""
+    """Save a grid of grayscale images (N, H, W) with one caption under each to ``path`` (PNG).
+
+    ``outlines`` (N, H, W) bool draws each mask's outline in green over its image; ``crop`` shows only the
+    ``2 crop + 1`` pixels around the image's bright pixels (small targets), the same window for both."""
     plt = _pyplot()
 
     images = np.asarray(images)
@@ -53,6 +58,8 @@ def montage(
         raise ValueError(f"montage needs images (N, H, W) with N >= 1, got shape {images.shape}")
     if len(captions) != len(images):
         raise ValueError(f"montage needs one caption per image: {len(captions)} captions for {len(images)} images")
+    if outlines is not None and np.shape(outlines) != images.shape:
+        raise ValueError(f"montage outlines must match the images' shape {images.shape}, got {np.shape(outlines)}")
     cols = max(1, min(cols, len(images)))
     rows = -(-len(images) // cols)
     fig, axes = plt.subplots(
@@ -60,8 +67,15 @@ def montage(
     )
     for ax in axes.ravel():
         ax.axis("off")
-    for ax, img, cap in zip(axes.ravel(), images, captions, strict=False):
+    for i, (ax, img, cap) in enumerate(zip(axes.ravel(), images, captions, strict=False)):
         ax.imshow(img, cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+        if outlines is not None and outlines[i].any():
+            ax.contour(outlines[i].astype(float), levels=[0.5], colors="lime", linewidths=0.7)
+        if crop is not None:
+            bright = np.argwhere(img > 8)
+            cv, cu = bright.mean(axis=0) if len(bright) else (img.shape[0] / 2, img.shape[1] / 2)
+            ax.set_xlim(cu - crop, cu + crop)
+            ax.set_ylim(cv + crop, cv - crop)
         ax.set_title(cap, fontsize=6.5, y=-0.22, family="monospace")
     if title:
         fig.suptitle(title, fontsize=10)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 
-__all__ = ["Net", "NETS", "PAPER", "PAPER_TRAIN", "Scale", "SCALES", "TYPE1_TESTS"]
+__all__ = ["Net", "NETS", "PAPER", "PAPER_TRAIN", "REFINED", "Scale", "SCALES", "TYPE1_TESTS", "WHOLE_SETS"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,11 +42,16 @@ NETS: dict[str, Net] = {
     "net4": Net("net4", "6", (("clean", 436),), True, TYPE1_TESTS),
     "net5": Net("net5", "6", (("clean", 873), ("gaussian-1", 436)), True, TYPE1_TESTS),
     "net6": Net("net6", "18", (("clean-18", 2619),), False, ("clean-18",)),
-    "net7": Net("net7", "648", (("clean-648", None),), False, ("clean-648", "imitation-25")),
-    "net8": Net("net8", "3000", (("clean-3k", None),), False, ("clean-3k", "imitation-25")),
+    "net7": Net("net7", "648", (("clean-648", None),), False, ("clean-648", "imitation-25", "flight-1k")),
+    "net8": Net("net8", "3000", (("clean-3k", None),), False, ("clean-3k", "imitation-25", "flight-1k")),
     # The paper's 3000-label row read literally (n = 300, m = 10: 15000 labels); see docs/paper_readings.md.
-    "net8-15000": Net("net8-15000", "15000", (("clean-3k", None),), False, ("clean-3k", "imitation-25")),
+    "net8-15000": Net("net8-15000", "15000", (("clean-3k", None),), False, ("clean-3k", "imitation-25", "flight-1k")),
 }
+
+#: Sets whose every image is a test image (the flight-like sets: nothing trains on them).
+WHOLE_SETS = ("imitation-25", "flight-1k")
+#: The nets whose top-k labels ``reproduce`` refines (jaxpose.refine), and on which sets.
+REFINED = {"net7": ("clean-648", "imitation-25", "flight-1k"), "net8": ("clean-3k", "imitation-25", "flight-1k")}
 
 #: Paper-scale train-split sizes (60 %) of the recipes the nets train on: counts scale with them.
 PAPER_TRAIN = {"clean": 961, "gaussian-1": 961, "clean-18": 2882, "clean-648": 24581, "clean-3k": 75000}
@@ -64,6 +69,8 @@ class Scale:
     batch_size: int = 64
     hidden: tuple[int, ...] = (2048,)
     skip: tuple[str, ...] = ()  # nets not run at this scale (the report says so)
+    refine_limit: int | None = None  # refined images per set: a fixed random subset of this size (None: all)
+    refine_k: int = 10  # distinct top-k attitudes refined per image
 
     def scale_of(self, recipe: str) -> float:
         return float(self.dataset_scale.get(recipe, self.dataset_scale["default"]))
@@ -80,6 +87,8 @@ SCALES: dict[str, Scale] = {
         compare_trunks=(),
         batch_size=16,
         hidden=(64,),
+        refine_limit=3,
+        refine_k=3,
     ),
     # The README's main job: under 15 minutes on a 2-core CPU, EfficientNet-Lite0 ImageNet features.
     "small": Scale(
@@ -90,6 +99,7 @@ SCALES: dict[str, Scale] = {
         compare_trunks=("alexnet-torchvision", "pixels"),
         # 15000 labels on 3000 training images (0.2 per label) teach nothing and cost most of the time budget.
         skip=("net8-15000",),
+        refine_limit=100,
     ),
     "paper": Scale(
         "paper",
@@ -97,6 +107,7 @@ SCALES: dict[str, Scale] = {
         epochs=40,
         trunk="efficientnet",
         compare_trunks=("alexnet", "pixels"),
+        refine_limit=1000,
     ),
 }
 
@@ -109,4 +120,10 @@ PAPER = {
     "net8_imitation_high": {"E_R_deg": 14.35, "E_T_m": 0.83, "availability": 0.68},
     "svd_high": {"E_R_deg": 2.76, "E_T_m": 0.53, "availability": 0.20},
     "epnp_ransac": {"E_R_deg": 140.71, "E_T_m": 1.45},
+}
+
+#: Other systems' published numbers, for context only: each on its own test set, never this report's.
+PEERS = {
+    "spec2019_winner_score": 0.0094,  # SPEC2019 (SPEED synthetic test set), the winning ESA score
+    "spnv2_prisma25": {"E_R_deg": 5.20, "E_T_m": 1.57},  # SPNv2 on the 25 real PRISMA flight images
 }

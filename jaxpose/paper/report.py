@@ -7,7 +7,7 @@ import re
 
 import numpy as np
 
-from jaxpose.paper.nets import PAPER, TYPE1_TESTS
+from jaxpose.paper.nets import PAPER, PEERS, TYPE1_TESTS
 
 __all__ = ["render_report", "table"]
 
@@ -179,6 +179,81 @@ def _imitation(res: dict) -> list[str]:
     return out
 
 
+def _refined(res: dict) -> list[str]:
+    """Refined poses next to the arg-max labels they start from, with the ESA score; what E_T means on each set."""
+    ref, t2, rows = res.get("refined") or {}, res["type2"], []
+    for name, sets in ref.items():
+        for recipe, s in sets.items():
+            e, c = s["E_R_deg"], s["converged_only"]["E_R_deg"]
+            arg = t2.get(name, {}).get(recipe, {}).get("argmax", {})
+            rows.append(
+                [
+                    f"{name} on {recipe}",
+                    s["images"],
+                    _f(arg.get("E_R_deg", {}).get("mean", float("nan"))),
+                    _f(e["mean"]),
+                    _f(e["median"]),
+                    _f(e["p90"]),
+                    f"{_pct(e['below_1'])} / {_pct(e['below_2'])} / {_pct(e['below_5'])}",
+                    _f(arg.get("E_T_m", {}).get("mean", float("nan")), 3),
+                    _f(s["E_T_m"]["mean"], 3),
+                    _f(100 * s["E_T_relative"]["mean"]),
+                    _f(s["esa"]["spec2019"]["score"], 4),
+                    f"{_pct(s['converged'])} ({_f(c['mean'])})",
+                    _f(s["seconds_per_image"]),
+                ]
+            )
+    if not rows:
+        return []
+    header = [
+        "net, top-k refined, on set",
+        "images",
+        "E_R arg-max mean [deg]",
+        "E_R refined mean",
+        "median",
+        "p90",
+        "< 1 / 2 / 5 deg [%]",
+        "E_T arg-max mean [m]",
+        "E_T refined mean [m]",
+        "E_T / range [%]",
+        "ESA score (spec2019)",
+        "converged [%] (its E_R mean)",
+        "s / image",
+    ]
+    k = next(iter(next(iter(ref.values())).values()))["top_k"]
+    limit = next(iter(next(iter(ref.values())).values()))["limit"]
+    peers = PEERS
+    return [
+        "## Refined poses: the top-k labels into a continuous pose (`jaxpose.refine`)\n",
+        table(header, rows),
+        f"\nEach image's {k} most probable attitudes (probabilities summed over ranges) are refined by fitting the "
+        "edges of the model, rendered at each hypothesis, to the image's sub-pixel edges (Levenberg-Marquardt over "
+        "SE(3) in JAX); the best render-and-compare score wins and is the confidence. 'Converged' is a score of "
+        "at least 0.8 with most edges matched (the share, and the mean E_R on those images). "
+        + (
+            f"At most {limit} images per set: where 'images' is smaller than the set's test split (imitation-25 "
+            "and flight-1k: the whole set), a fixed random subset (seed 0). "
+            if limit
+            else "Every test image. "
+        )
+        + "The arg-max columns are the same net's arg-max label on the whole split.\n",
+        "**What E_T measures here.** On clean-648 and clean-3k the test poses lie on the label grid (boresight, "
+        "grid ranges), so the arg-max E_T only counts range-class errors. The refined E_T is a continuous "
+        "estimate on every set; on imitation-25 and flight-1k (off-grid: continuous ranges, free roll, the "
+        "target off the boresight) it is a real translation error for both columns.\n",
+        "**Not like-for-like, for context only:** the SPEC2019 winner's ESA score "
+        f"{peers['spec2019_winner_score']} is on SPEED's synthetic test set (another target, 1920 x 1200 "
+        f"images); SPNv2's {_f(peers['spnv2_prisma25']['E_R_deg'])} deg / {_f(peers['spnv2_prisma25']['E_T_m'])} m "
+        "and the paper's SVD and EPnP rows are on real flight images, which imitation-25 and flight-1k only "
+        "simulate (renders of the same model with the same renderer, so the refinement's model is exact).\n",
+        *(
+            ["![net8 + refinement on imitation-25](imitation_refined.png)\n"]
+            if "imitation_refined.png" in res["figures"]
+            else []
+        ),
+    ]
+
+
 def _trunks(res: dict) -> list[str]:
     if not res.get("trunks"):
         return []
@@ -230,7 +305,7 @@ def _times(res: dict) -> list[str]:
 
 def render_report(res: dict) -> str:
     """The Markdown report of a results dictionary (every number comes from it)."""
-    sections = [_header, _type1, _net6, _type2, _imitation]
+    sections = [_header, _type1, _net6, _type2, _imitation, _refined]
     lines = [ln for section in sections for ln in section(res)]
     if res.get("skipped"):
         lines.append(f"**Not run in this report:** {', '.join(res['skipped'])}.\n")

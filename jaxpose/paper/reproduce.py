@@ -21,7 +21,7 @@ from jaxpose._files import atomic_write_bytes
 from jaxpose.datasets import store
 from jaxpose.learn import metrics
 from jaxpose.paper import figures
-from jaxpose.paper.nets import NETS, PAPER, PAPER_TRAIN, SCALES, TYPE1_TESTS, Scale
+from jaxpose.paper.nets import NETS, PAPER, PAPER_TRAIN, REFINED, SCALES, TYPE1_TESTS, WHOLE_SETS, Scale
 from jaxpose.paper.report import render_report
 from jaxpose.render import scene
 
@@ -107,7 +107,7 @@ def _evaluate_nets(nets, ds, out: Path, results: dict) -> None:
     for name in nets:
         net = NETS[name]
         for recipe in net.tests:
-            split = "all" if recipe == "imitation-25" else "test"
+            split = "all" if recipe in WHOLE_SETS else "test"
             probs, ids, feats = loaded[name].predict(ds[recipe], split)
             r = learn.score_probs(probs, ids, ds[recipe], net.level, split)
             if net.level == "6":
@@ -205,6 +205,10 @@ def reproduce(
     steps["evaluation"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    _refine_nets(nets, ds, out, results, commands, scale_cfg, progress)
+    steps["refinement"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
     if "net6" in nets:
         _compare_trunks(trunk, scale_cfg, ds, out, results, commands, progress)
     steps["trunk comparison"] = time.perf_counter() - t0
@@ -238,6 +242,59 @@ def _strip(results: dict) -> dict:
         return obj
 
     return clean(results)
+
+
+def _refine_nets(nets, ds, out: Path, results: dict, commands: list[str], scale_cfg: Scale, progress: bool) -> None:
+    """Stage 4: the top-k labels of net7 and net8 refined into continuous poses (jaxpose.refine) on their own test
+    split (a fixed random subset at most ``refine_limit`` large) and on the flight-like sets; the outline montage."""
+    from jaxpose.learn.refined import refine_split
+
+    results["refined"] = {}
+    for name in (n for n in REFINED if n in nets):
+        for recipe in REFINED[name]:
+            split = "all" if recipe in WHOLE_SETS else "test"
+            folder = out / "refine" / f"{name}-{recipe}"
+            limit = scale_cfg.refine_limit
+            s = refine_split(
+                out / "runs" / name, ds[recipe], folder, split, k=scale_cfg.refine_k, limit=limit, progress=progress
+            )
+            results["refined"].setdefault(name, {})[recipe] = s
+            commands.append(
+                f"jaxpose eval {out / 'runs' / name} $JAXPOSE_CACHE/datasets/{ds[recipe].path.name} --split {split} "
+                f"--refine --top-k {scale_cfg.refine_k}" + (f" --limit {limit}" if limit else "") + f" --out {folder}"
+            )
+            if name == "net8" and recipe == "imitation-25":
+                results["figures"].append(_refined_montage(s, ds[recipe], out))
+
+
+def _refined_montage(summary: dict, ds: store.Dataset, out: Path) -> str:
+    """imitation-25 images with the refined pose's silhouette outlined, and each image's errors."""
+    from jaxpose.learn.refined import RECORDS, _read_records, dataset_camera, dataset_lighting, dataset_model
+    from jaxpose.render import Renderer
+
+    folder = Path(summary["records"]).parent
+    recs = _read_records(folder / RECORDS)
+    ids = np.array(summary["per_image"]["id"][:12])
+    q = np.array([recs[int(i)]["q"] for i in ids], np.float64)
+    t = np.array([recs[int(i)]["t"] for i in ids], np.float64)
+    ok = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(t), axis=1)
+    with Renderer(dataset_model(ds), dataset_camera(ds), lighting=dataset_lighting(ds), samples=0) as r:
+        depth = r.depth(np.where(ok[:, None], q, [1.0, 0, 0, 0]), np.where(ok[:, None], t, [0, 0, 1e3]))
+    masks = np.isfinite(depth) & ok[:, None, None]
+    e_r = dict(zip(summary["per_image"]["id"], summary["per_image"]["E_R_deg"], strict=True))
+    e_t = dict(zip(summary["per_image"]["id"], summary["per_image"]["E_T_m"], strict=True))
+    caps = [f"#{i} score {recs[int(i)]['score']:.2f}\nE_R {e_r[int(i)]:.2f} deg E_T {e_t[int(i)]:.3f} m" for i in ids]
+    fig = "imitation_refined.png"
+    figures.montage(
+        ds.images(ids),
+        caps,
+        out / fig,
+        cols=6,
+        outlines=masks,
+        crop=48,
+        title="net8 + refinement on imitation-25 (stand-in): refined silhouette in green",
+    )
+    return fig
 
 
 def _imitation_montages(r: dict, ds: store.Dataset, out: Path) -> list[str]:

@@ -17,7 +17,7 @@ from jaxtyping import Array, ArrayLike, Float
 from jaxpose.pose import so3
 from jaxpose.pose.posegrid import PoseGrid
 
-__all__ = ["argmax_pose", "topk_mean_pose"]
+__all__ = ["argmax_pose", "topk_attitudes", "topk_mean_pose"]
 
 
 def _check(probs: Array, grid: PoseGrid) -> None:
@@ -55,3 +55,24 @@ def topk_mean_pose(
     r = jnp.sum(w * label_r[idx], axis=-1)
     t = jnp.stack([jnp.zeros_like(r), jnp.zeros_like(r), r], axis=-1)
     return q, t
+
+
+def topk_attitudes(
+    probs: Float[ArrayLike, "*batch L"], grid: PoseGrid, k: int = 5
+) -> tuple[Float[Array, "*batch k 4"], Float[Array, "*batch k"], Float[Array, "*batch k"]]:
+    """The ``k`` most probable *attitudes* (probabilities summed over the grid's ranges, so one attitude at two
+    ranges is one start, not two), each with its expected range given that attitude, and its probability:
+    ``q`` (*batch, k, 4), ``r`` (*batch, k) metres, ``p`` (*batch, k). The starts of a pose refinement."""
+    probs = jnp.asarray(probs)
+    _check(probs, grid)
+    if not (isinstance(k, int) and 1 <= k):
+        raise ValueError(f"k must be a positive integer, got {k!r}")
+    a = grid.attitudes_per_range
+    k = min(k, a)
+    per = probs.reshape(*probs.shape[:-1], len(grid.radii), a)  # label = range_index * a + attitude
+    p_att = jnp.sum(per, axis=-2)
+    radii = jnp.asarray(grid.radii, probs.dtype)
+    r_att = jnp.sum(per * radii[:, None], axis=-2) / jnp.maximum(p_att, jnp.finfo(probs.dtype).tiny)
+    p, idx = jax.lax.top_k(p_att, k)
+    q = jnp.asarray(grid.attitudes(), probs.dtype)[idx]
+    return q, jnp.take_along_axis(r_att, idx, axis=-1), p

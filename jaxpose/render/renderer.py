@@ -196,6 +196,7 @@ class Renderer:
                 depth_attachment=ctx.depth_renderbuffer((w, h)),
             )
         self._scratch = np.empty((h, w), np.uint8) if s > 1 else None
+        self._depth_fbo = None  # made on the first call of depth()
         p = self.program
         p["albedo_map"].value = 0
         p["shadow_map"].value = 1
@@ -307,6 +308,45 @@ class Renderer:
                 out[i] = np.rint(block).astype(np.uint8)
             bar.update(1)
         bar.close()
+        return out
+
+    def depth(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Camera-frame depth ``z`` (N, H, W) float32 in metres of poses ``q`` (N, 4), ``t`` (N, 3); ``inf`` where
+        no surface is seen. One sample per pixel centre at the camera's resolution (no MSAA, no supersampling):
+        what visibility tests and silhouette masks need."""
+        import moderngl
+
+        if self.ctx is None:
+            raise RenderError("this Renderer is closed")
+        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        t = np.atleast_2d(np.asarray(t, dtype=np.float64))
+        if q.shape[-1] != 4 or t.shape[-1] != 3 or q.ndim != 2 or t.ndim != 2 or len(q) != len(t):
+            raise ValueError(f"depth needs q (N, 4) and t (N, 3) with the same N, got {q.shape} and {t.shape}")
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(t))):
+            raise ValueError("depth: poses contain NaN or infinite values")
+        cam = self.camera
+        if self._depth_fbo is None:
+            self._depth_tex = self.ctx.depth_texture((cam.width, cam.height))
+            self._depth_fbo = self.ctx.framebuffer(depth_attachment=self._depth_tex)
+        u = frame_uniforms(cam, q, t, self._radius, self.lighting)
+        dist = np.linalg.norm(t, axis=1)
+        near = np.maximum(dist - 1.05 * self._radius, 1e-3 * np.maximum(dist, 1.0))
+        far = dist + 1.05 * self._radius
+        out = np.empty((len(q), cam.height, cam.width), np.float32)
+        self._depth_fbo.use()
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        for i in range(len(q)):
+            self._depth_fbo.clear(depth=1.0)
+            self.depth_program["mvp"].write(u.mvp[i].tobytes())
+            for _, dvao, _, _ in self._draws:
+                dvao.render(moderngl.TRIANGLES)
+            d = np.frombuffer(self._depth_tex.read(), np.float32).reshape(cam.height, cam.width)
+            ndc = 2.0 * d.astype(np.float64) - 1.0
+            a, b = (far[i] + near[i]) / (far[i] - near[i]), -2.0 * far[i] * near[i] / (far[i] - near[i])
+            with np.errstate(divide="ignore"):
+                z = b / (ndc - a)
+            out[i] = np.where(d < 1.0, z, np.inf)
+        self._shadow_sun = None  # the depth program's mvp was overwritten: redraw the shadow map next time
         return out
 
 

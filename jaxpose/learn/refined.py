@@ -1,0 +1,240 @@
+"""A trained run's top-k labels refined into continuous poses, image by image, measured with the ESA score.
+
+:func:`refine_split` is what ``jaxpose eval RUN DATA --refine`` runs. Each image's top-``k`` labels (the run's
+class probabilities) become ``k`` starts (:func:`jaxpose.refine.starts_from_labels`: the label's attitude and
+range, put on the ray of the target's image centroid), which :class:`jaxpose.refine.Refiner` refines; its best
+fit is the answer. One JSON line per image goes to ``records.jsonl`` in the output folder as soon as it is done,
+so an interrupted run resumes where it stopped; the images are spread over worker processes, each with its own
+renderer. ``summary.json`` holds the errors' statistics and the ESA scores.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from jaxpose._files import atomic_write_bytes, json_bytes
+from jaxpose._progress import progress_bar
+from jaxpose.datasets import store
+from jaxpose.learn import metrics
+from jaxpose.pose import estimate
+
+__all__ = ["refine_split", "summarise", "dataset_camera", "dataset_lighting", "dataset_model"]
+
+RECORDS = "records.jsonl"
+SUMMARY = "summary.json"
+
+
+def dataset_camera(ds: store.Dataset):
+    from jaxpose.pose.camera import Camera
+
+    return Camera(**ds.manifest["params"]["camera"])
+
+
+def dataset_lighting(ds: store.Dataset):
+    from jaxpose.render import Lighting
+
+    fields = dict(ds.manifest["params"]["lighting"])
+    for key in ("sun", "fill_direction"):
+        fields[key] = tuple(fields[key])
+    return Lighting(**fields)
+
+
+def dataset_model(ds: store.Dataset, model=None):
+    """The model a dataset was rendered from: ``model`` (a path or Model), or the Tango when the manifest says
+    so; refused when its digest is not the manifest's (refining against another model is meaningless)."""
+    from jaxpose.datasets.recipes import model_digest
+    from jaxpose.render import scene
+
+    info = ds.manifest["params"]["model"]
+    if model is None:
+        if info["name"] != "tango":
+            raise ValueError(f"{ds.path} was rendered from model {info['name']!r}: pass it with --model PATH")
+        model = scene.tango()
+    elif not isinstance(model, scene.Model):
+        model = scene.load(model)
+    if model_digest(model) != info["sha256"]:
+        raise ValueError(
+            f"the model {model.name!r} is not the one {ds.path} was rendered from (sha256 {info['sha256'][:12]}...)"
+        )
+    return model
+
+
+# ---------------------------------------------------------------------------------------------------------------
+_WORKER: dict = {}
+
+
+def _worker_init(ds_path: str, model_path: str | None, k: int) -> None:
+    import jax
+
+    jax.config.update("jax_platforms", "cpu")
+    from jaxpose.refine import Refiner
+
+    ds = store.Dataset(ds_path)
+    model = dataset_model(ds, model_path)
+    _WORKER.update(ds=ds, refiner=Refiner(model, dataset_camera(ds), lighting=dataset_lighting(ds)), k=k)
+
+
+def _refine_one(job) -> dict:
+    from jaxpose.refine import image_edges, starts_from_labels
+
+    image_id, q_label, r_label = job
+    ds, refiner = _WORKER["ds"], _WORKER["refiner"]
+    t0 = time.perf_counter()
+    image = ds.images(np.array([image_id]))[0]
+    feats = image_edges(image)
+    if feats.found:
+        q0, t0_ = starts_from_labels(q_label, r_label, feats.centroid, refiner.camera, refiner.centre)
+        out = refiner.refine(image, q0, t0_, recentre=False, features=feats)
+    else:
+        out = refiner.refine(image, q_label, np.stack([np.zeros_like(r_label)] * 2 + [r_label], 1), features=feats)
+    rec = {"id": int(image_id), **out.as_record(), "seconds": time.perf_counter() - t0}
+    return rec
+
+
+def _read_records(path: Path) -> dict[int, dict]:
+    """Records already written (a torn last line, from an interruption, is dropped and redone)."""
+    done = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+                done[int(rec["id"])] = rec
+            except (ValueError, KeyError, TypeError):
+                continue
+    return done
+
+
+def summarise(records: list[dict], ds: store.Dataset) -> dict:
+    """Errors of refined poses against the dataset's truth: E_R statistics (mean, median, p90, shares below 1, 2,
+    5 deg), E_T (m and relative), the ESA score in every variant, the converged share and the errors on it."""
+    records = sorted(records, key=lambda r: r["id"])
+    ids = np.array([r["id"] for r in records], int)
+    q = np.array([r["q"] for r in records], np.float64).reshape(-1, 4)
+    t = np.array([r["t"] for r in records], np.float64).reshape(-1, 3)
+    conv = np.array([r["converged"] for r in records], bool)
+    q_true, t_true = ds.poses["q"][ids], ds.poses["t"][ids]
+    found = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(t), axis=1)
+    # an image without an answer counts as the worst answer: 180 deg, and the whole range off
+    q_eval = np.where(found[:, None], q, [1.0, 0.0, 0.0, 0.0])
+    t_eval = np.where(found[:, None], t, 0.0)
+    e_r = metrics.rotation_error_deg(q_true, q_eval)
+    e_r = np.where(found, e_r, 180.0)
+    e_t = metrics.translation_error_m(t_true, t_eval)
+    rel = e_t / np.linalg.norm(t_true, axis=1)
+    out = {
+        "images": int(len(ids)),
+        "answered": float(found.mean()) if len(ids) else 0.0,
+        "converged": float(conv.mean()) if len(ids) else 0.0,
+        "E_R_deg": metrics.angle_summary(e_r),
+        "E_T_m": metrics.summary(e_t),
+        "E_T_relative": metrics.summary(rel),
+        "esa": {
+            v: {k: x for k, x in metrics.esa_score(q_eval, t_eval, q_true, t_true, v).items() if k != "per_image"}
+            for v in metrics.ESA_VARIANTS
+        },
+        "converged_only": {"E_R_deg": metrics.angle_summary(e_r[conv]), "E_T_m": metrics.summary(e_t[conv])},
+        "seconds_per_image": float(np.mean([r["seconds"] for r in records])) if records else float("nan"),
+        "per_image": {
+            "id": ids.tolist(),
+            "E_R_deg": e_r.tolist(),
+            "E_T_m": e_t.tolist(),
+            "score": [r["score"] for r in records],
+        },
+    }
+    return out
+
+
+def refine_split(
+    run: str | Path,
+    ds: store.Dataset,
+    out: str | Path,
+    split: str = "test",
+    *,
+    k: int = 5,
+    limit: int | None = None,
+    seed: int = 0,
+    model=None,
+    processes: int | None = None,
+    progress: bool = True,
+) -> dict:
+    """Refine the top-``k`` labels of run ``run`` on ``split`` of ``ds`` (a fixed random ``limit`` of its images
+    when given, drawn with ``seed``) into folder ``out``; returns :func:`summarise` of every image done."""
+    from jaxpose.learn.run import load_run
+    from jaxpose.pose.posegrid import PoseGrid
+
+    if not (isinstance(k, int) and k >= 1):
+        raise ValueError(f"--top-k must be a positive integer, got {k!r}")
+    ds.check()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    dataset_model(ds, model)  # a wrong model stops here, before any prediction
+    r = load_run(run, ds)
+    probs, ids, _ = r.predict(ds, split)
+    if limit is not None and limit < len(ids):
+        pick = np.sort(np.random.default_rng(seed).choice(len(ids), size=limit, replace=False))
+        probs, ids = probs[pick], ids[pick]
+    grid = PoseGrid.preset(r.config.level)
+    k = min(k, grid.attitudes_per_range)
+    q_top, r_top, _ = (np.asarray(x, np.float64) for x in estimate.topk_attitudes(probs, grid, k))
+    path = out / RECORDS
+    done = _read_records(path)
+    if path.exists():  # rewrite without a torn line before appending
+        atomic_write_bytes(path, "".join(json.dumps(done[i]) + "\n" for i in sorted(done)).encode())
+    jobs = [(int(i), q_top[j], r_top[j]) for j, i in enumerate(ids) if int(i) not in done]
+    model_path = str(model) if isinstance(model, str | Path) else None
+    workers = max(1, min(processes or len(os.sched_getaffinity(0)), len(jobs)))
+    if model is not None and model_path is None:
+        workers = 1  # a Model object does not travel to worker processes; a path does
+    bar = progress_bar(progress, total=len(ids), initial=len(ids) - len(jobs), unit="img", desc="refine")
+    with open(path, "a") as f:
+        if workers == 1 or len(jobs) < 8:
+            _local_init(ds, dataset_model(ds, model), k)
+            results = map(_refine_one, jobs)
+            pool = None
+        else:
+            import multiprocessing as mp
+
+            pool = mp.get_context("spawn").Pool(workers, _worker_init, (str(ds.path), model_path, k))
+            results = pool.imap_unordered(_refine_one, jobs, chunksize=4)
+        try:
+            for rec in results:
+                f.write(json.dumps(rec) + "\n")
+                f.flush()
+                done[rec["id"]] = rec
+                bar.update(1)
+            if pool is not None:
+                pool.close()
+                pool.join()
+                pool = None
+        finally:
+            bar.close()
+            if pool is not None:
+                pool.terminate()
+            if "refiner" in _WORKER:
+                _WORKER.pop("refiner").close()
+    wanted = [done[int(i)] for i in ids if int(i) in done]
+    summary = summarise(wanted, ds)
+    summary.update(
+        {
+            "run": str(run),
+            "dataset": str(ds.path),
+            "split": split,
+            "top_k": k,
+            "limit": limit,
+            "seed": seed,
+            "records": str(path),
+        }
+    )
+    atomic_write_bytes(out / SUMMARY, json_bytes(summary))
+    return summary
+
+
+def _local_init(ds: store.Dataset, model, k: int) -> None:
+    from jaxpose.refine import Refiner
+
+    _WORKER.update(ds=ds, refiner=Refiner(model, dataset_camera(ds), lighting=dataset_lighting(ds)), k=k)

@@ -1,0 +1,21 @@
+"""Pose refinement: from a classifier's top-k labels to a continuous 6-DoF pose, with a render-and-compare score.
+
+Edges of the model (from its mesh) are fitted to sub-pixel edges of the image by Levenberg-Marquardt over SE(3)
+in JAX (jit, vmap over hypotheses); a depth render of each estimate (the moderngl renderer) says which edges are
+hidden. Needs ``pip install 'jaxpose[render]'``. See ``docs/refinement.md``.
+"""
+
+from jaxpose.refine.features import ImageEdges, Ridges, image_edges, ridges
+from jaxpose.refine.refiner import DEFAULT_STAGES, Refinement, Refiner, refine, starts_from_labels
+
+__all__ = [
+    "DEFAULT_STAGES",
+    "ImageEdges",
+    "Ridges",
+    "Refinement",
+    "Refiner",
+    "image_edges",
+    "refine",
+    "ridges",
+    "starts_from_labels",
+]

@@ -1,0 +1,269 @@
+"""From a few pose hypotheses (a classifier's top-k labels) to one continuous 6-DoF pose, with a confidence.
+
+:class:`Refiner` holds what does not change from image to image: the model's edge samples, a renderer for depth
+(visibility and silhouettes) and the compiled solver. :meth:`Refiner.refine` runs, for one image:
+
+1. its edges (:func:`~jaxpose.refine.features.image_edges`); no target seen -> a flagged, non-converged answer;
+2. each start put on the ray through the target's image centroid, keeping its range (off-centre targets get
+   their x and y), and turned by the same small rotation (a label's attitude is the one seen on the boresight);
+3. stages of Levenberg-Marquardt (:mod:`~jaxpose.refine.solver`) at falling Cauchy scales, every hypothesis at
+   once, with a depth render of each current estimate between stages telling which edges are hidden;
+4. a render-and-compare score for each result, silhouette IoU times (1 - capped chamfer), 0..1: the best is
+   the answer and its score the confidence.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxpose.pose import so3
+from jaxpose.pose.camera import PAPER_CAMERA, Camera
+from jaxpose.refine.features import ImageEdges, foreground, image_edges, ridges
+from jaxpose.refine.solver import solve_many
+
+__all__ = ["DEFAULT_STAGES", "Refinement", "Refiner", "refine", "starts_from_labels"]
+
+#: (Cauchy scale in pixels, iterations) of each stage; visibility is refreshed before each.
+DEFAULT_STAGES = ((3.0, 6), (2.0, 5), (1.0, 5), (0.7, 5), (0.5, 5))
+#: Edge points lifted from each render at most (evenly thinned beyond).
+MAX_POINTS = 768
+#: A result counts as converged when its score, its inlier share and its last step pass these.
+CONVERGED = {"score": 0.8, "inliers": 0.5, "step": 2e-3}
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """The refined pose of one image: ``q`` (4,) wxyz, ``t`` (3,) m, ``score`` 0..1, ``converged``, and why not.
+
+    ``hypotheses`` holds every start's result: ``q`` (K, 4), ``t`` (K, 3), ``score``, ``iou``, ``chamfer``,
+    ``inliers`` (K,); ``best`` is the index of the answer among them (-1 when there is none)."""
+
+    q: np.ndarray
+    t: np.ndarray
+    score: float
+    converged: bool
+    reason: str = ""
+    best: int = -1
+    hypotheses: dict = field(default_factory=dict, repr=False)
+
+    def as_record(self) -> dict:
+        """A JSON-ready summary: the pose, score, flag and reason."""
+        return {
+            "q": [float(x) for x in self.q],
+            "t": [float(x) for x in self.t],
+            "score": float(self.score),
+            "converged": bool(self.converged),
+            "reason": self.reason,
+            "best": int(self.best),
+        }
+
+
+def _failed(reason: str, k: int = 0) -> Refinement:
+    nan4, nan3 = np.full(4, np.nan), np.full(3, np.nan)
+    return Refinement(nan4, nan3, 0.0, False, reason, -1, {"q": np.full((k, 4), np.nan), "t": np.full((k, 3), np.nan)})
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Quaternions (K, 4) of the smallest rotations taking directions ``a`` (K, 3) onto ``b`` (K, 3)."""
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis, axis=-1)
+    angle = np.arctan2(s, np.einsum("ki,ki->k", a, b))
+    axis = np.where(s[:, None] > 1e-12, axis / np.maximum(s, 1e-12)[:, None], [[1.0, 0.0, 0.0]])
+    half = angle / 2
+    return np.concatenate([np.cos(half)[:, None], axis * np.sin(half)[:, None]], axis=1)
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Intersection over union of masks ``a`` (K, H, W) with ``b`` (H, W)."""
+    return np.sum(a & b, axis=(1, 2)) / np.maximum(np.sum(a | b, axis=(1, 2)), 1)
+
+
+def _quat_matrix(q: np.ndarray) -> np.ndarray:
+    from jaxpose.render.gl import quat_to_matrix_np
+
+    return quat_to_matrix_np(q)
+
+
+def _matrix_quat(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(np.asarray(R, np.float64)).as_quat()[..., [3, 0, 1, 2]]
+    return q * np.where(q[..., :1] < 0, -1.0, 1.0)
+
+
+def starts_from_labels(q_label, range_label, centroid, camera: Camera = PAPER_CAMERA, centre=(0.0, 0.0, 0.0)):
+    """Starting poses from label attitudes ``q_label`` (K, 4) and ranges (K,) for a target whose image centroid
+    is ``centroid`` ``(u, v)``: the label's pose (target on the boresight at its range, ``centre`` of the model
+    there) is turned about the camera centre onto the centroid's ray. Returns ``q0`` (K, 4), ``t0`` (K, 3)."""
+    q_label = np.atleast_2d(np.asarray(q_label, np.float64))
+    r = np.broadcast_to(np.asarray(range_label, np.float64), (len(q_label),))
+    u, v = np.asarray(centroid, np.float64)
+    ray = np.broadcast_to([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0], (len(q_label), 3))
+    turn = jnp.asarray(_rotation_between(np.broadcast_to([0.0, 0.0, 1.0], ray.shape), ray))
+    t_label = np.stack([np.zeros_like(r), np.zeros_like(r), r], axis=1)
+    t_label = t_label - np.einsum("kij,j->ki", _quat_matrix(q_label), np.asarray(centre, np.float64))
+    q0 = np.asarray(so3.multiply(turn, jnp.asarray(q_label)), np.float64)
+    t0 = np.asarray(so3.rotate(turn, jnp.asarray(t_label)), np.float64)
+    return q0, t0
+
+
+class Refiner:
+    """Refines poses of one model seen by one camera; reuse it across images (it compiles once per shape).
+
+    ``renderer`` is a :class:`~jaxpose.render.Renderer` of the same model and camera (made here when not given;
+    only its depth pass is used); ``stages`` the solver's schedule (:data:`DEFAULT_STAGES`)."""
+
+    def __init__(
+        self,
+        model,
+        camera: Camera = PAPER_CAMERA,
+        *,
+        lighting=None,
+        renderer=None,
+        stages=DEFAULT_STAGES,
+        max_points: int = MAX_POINTS,
+        keep: int = 3,
+    ):
+        if renderer is None:
+            from jaxpose.render import Lighting, Renderer
+
+            renderer = Renderer(model, camera, lighting=Lighting() if lighting is None else lighting, samples=4)
+        if renderer.camera != camera:
+            raise ValueError(f"the renderer's camera {renderer.camera} is not the refiner's {camera}")
+        stages = tuple((float(s), int(n)) for s, n in stages)
+        if not stages or any(not (s > 0 and n >= 1) for s, n in stages):
+            raise ValueError(f"stages must be (scale > 0 px, iterations >= 1) pairs, got {stages!r}")
+        if not (isinstance(max_points, int) and max_points >= 16):
+            raise ValueError(f"max_points must be an integer >= 16, got {max_points!r}")
+        self.model, self.camera, self.renderer, self.stages = model, camera, renderer, stages
+        self.max_points, self.keep = max_points, max(1, int(keep))
+        lo, hi = np.asarray(model.bounds, np.float64)
+        self.centre = (lo + hi) / 2
+        self._cam = (camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height)
+
+    def close(self) -> None:
+        self.renderer.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ----------------------------------------------------------------------------------------------------------
+    def edge_points(self, q: np.ndarray, t: np.ndarray, smoothing: float = 0.7):
+        """Render each pose (K, 4), (K, 3) and lift the rendered image's edges (found with a Gaussian of
+        ``smoothing`` px, as in the image) onto the model with the depth pass: body-frame points (K, M, 3), their
+        gradient directions (K, M, 2), weights (K, M), and the rendered foregrounds (K, H, W)."""
+        from scipy.ndimage import minimum_filter
+
+        k, m = len(q), self.max_points
+        images = self.renderer.render(q, t)
+        depth = minimum_filter(self.renderer.depth(q, t), size=(1, 3, 3))
+        R = _quat_matrix(q)
+        cam = self.camera
+        P = np.zeros((k, m, 3))
+        n0 = np.zeros((k, m, 2))
+        w0 = np.zeros((k, m))
+        masks = np.zeros(images.shape, bool)
+        for i in range(k):
+            e = ridges(images[i], smoothing, sigma=0.0)
+            masks[i] = foreground(e.smooth, 0.0, smoothing)
+            z = depth[i, e.rows, e.cols]
+            ok = np.flatnonzero(np.isfinite(z))
+            if len(ok) > m:
+                ok = ok[np.linspace(0, len(ok) - 1, m).round().astype(int)]
+            zz = z[ok]
+            X = np.stack([(e.u[ok] - cam.cx) / cam.fx * zz, (e.v[ok] - cam.cy) / cam.fy * zz, zz], axis=1)
+            P[i, : len(ok)] = (X - t[i]) @ R[i]  # R^T (X - t), row-wise
+            n0[i, : len(ok)] = np.stack([np.cos(e.angle[ok]), np.sin(e.angle[ok])], axis=1)
+            w0[i, : len(ok)] = 1.0
+        return P, n0, w0, masks
+
+    def refine(self, image, q0, t0, *, recentre: bool = True, features: ImageEdges | None = None) -> Refinement:
+        """Refine ``K`` starts ``q0`` (K, 4) wxyz, ``t0`` (K, 3) m against one grayscale ``image`` (H, W).
+
+        With ``recentre`` each start is first moved onto the target's image centroid (keeping its range)."""
+        cam = self.camera
+        img = np.asarray(image)
+        if img.shape != (cam.height, cam.width):
+            raise ValueError(f"image must be ({cam.height}, {cam.width}) for this camera, got shape {img.shape}")
+        q0 = np.asarray(q0, np.float64).reshape(-1, 4) if np.size(q0) else np.zeros((0, 4))
+        t0 = np.asarray(t0, np.float64).reshape(-1, 3) if np.size(t0) else np.zeros((0, 3))
+        if len(q0) != len(t0):
+            raise ValueError(f"q0 and t0 must hold the same number of hypotheses, got {len(q0)} and {len(t0)}")
+        if len(q0) == 0:
+            raise ValueError("refine needs at least one hypothesis (q0 (K, 4), t0 (K, 3) with K >= 1), got none")
+        ok = np.all(np.isfinite(q0), axis=1) & np.all(np.isfinite(t0), axis=1)
+        ok &= (np.linalg.norm(q0, axis=1) > 1e-9) & (t0[:, 2] > 0)
+        if not ok.any():
+            return _failed(
+                "no usable hypothesis: every start has NaN, a zero quaternion or the target behind the camera", len(q0)
+            )
+        feats = image_edges(img) if features is None else features
+        if not feats.found:
+            return _failed("no target found in the image (no foreground or too few edges)", len(q0))
+        qs, ts = q0[ok] / np.linalg.norm(q0[ok], axis=1, keepdims=True), t0[ok]
+        if recentre:
+            # turn each start about the camera centre until its model centre lies on the centroid's ray: the
+            # image it predicts shifts across the sensor and stays otherwise the same
+            centre = np.einsum("kij,j->ki", _quat_matrix(qs), self.centre) + ts
+            u, v = feats.centroid
+            ray = np.array([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, 1.0])
+            turn = jnp.asarray(_rotation_between(centre, np.broadcast_to(ray, centre.shape)))
+            qs = np.asarray(so3.multiply(turn, jnp.asarray(qs)), np.float64)
+            ts = np.asarray(so3.rotate(turn, jnp.asarray(ts)), np.float64)
+        maps = (
+            jnp.asarray(feats.point.reshape(-1, 2)),
+            jnp.asarray(feats.normal.reshape(-1, 2)),
+            jnp.asarray(feats.distance.reshape(-1)),
+        )
+        alive = np.arange(len(qs))  # hypotheses still refined: after the first stage, the best `keep` by score
+        q, t, out = qs, ts, None
+        for stage, (scale, iterations) in enumerate(self.stages):
+            P, n0, w0, seen = self.edge_points(q[alive], t[alive], feats.smoothing)
+            if out is not None and stage == 1 and len(alive) > self.keep:
+                chamfer = np.asarray(out[5], np.float64)
+                first = _iou(seen, feats.mask) * (1.0 - np.clip(chamfer, 0, 1))
+                pick = np.sort(np.argsort(-first, kind="stable")[: self.keep])
+                alive, P, n0, w0 = alive[pick], P[pick], n0[pick], w0[pick]
+            pts = (jnp.asarray(P), jnp.asarray(n0), jnp.asarray(w0))
+            R = jnp.asarray(_quat_matrix(q[alive]))
+            out = solve_many(R, jnp.asarray(t[alive]), pts, maps, self._cam, scale, iterations)
+            q[alive] = _matrix_quat(np.asarray(out[0], np.float64))
+            t[alive] = np.asarray(out[1], np.float64)
+        _, _, cost, inliers, total, chamfer, last = (np.asarray(x, np.float64) for x in out)
+        q, t = q[alive], t[alive]
+        fine = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(t), axis=1) & (t[:, 2] > 0)
+        # render and compare: the silhouette of each result, found as the image's was, against the image's
+        _, _, _, seen = self.edge_points(
+            np.where(fine[:, None], q, [1.0, 0, 0, 0]), np.where(fine[:, None], t, [0, 0, 10.0]), feats.smoothing
+        )
+        iou = _iou(seen, feats.mask)
+        score = np.where(fine & (total > 0), iou * (1.0 - np.clip(chamfer, 0, 1)), 0.0)
+        best = int(np.argmax(score))
+        converged = (
+            score[best] >= CONVERGED["score"]
+            and inliers[best] >= CONVERGED["inliers"]
+            and last[best] <= CONVERGED["step"]
+        )
+        reason = "" if converged else "the best fit is weak (low score or inlier share) or still moving"
+        index = np.flatnonzero(ok)[alive]
+        k = len(q0)
+        hyp = {name: np.full(k, np.nan) for name in ("score", "iou", "chamfer", "inliers", "cost")}
+        hyp["q"], hyp["t"] = np.full((k, 4), np.nan), np.full((k, 3), np.nan)
+        for name, val in (("score", score), ("iou", iou), ("chamfer", chamfer), ("inliers", inliers), ("cost", cost)):
+            hyp[name][index] = val
+        hyp["q"][index], hyp["t"][index] = q, t
+        return Refinement(q[best], t[best], float(score[best]), bool(converged), reason, int(index[best]), hyp)
+
+
+def refine(image, model, camera: Camera = PAPER_CAMERA, q0=None, t0=None, **kwargs) -> Refinement:
+    """One-shot :meth:`Refiner.refine` (builds and closes a :class:`Refiner`; keep one for many images)."""
+    with Refiner(model, camera) as r:
+        return r.refine(image, q0, t0, **kwargs)

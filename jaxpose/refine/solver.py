@@ -1,0 +1,130 @@
+"""Levenberg-Marquardt over SE(3) on point-to-line edge residuals, in pure JAX (jit, vmap over hypotheses).
+
+The pose is ``x_C = R x_B + t``. An increment ``xi = (omega, v)`` turns it about the camera-frame origin of the
+body (``R <- Exp(omega) R``, ``t <- t + v``), so rotation and translation stay apart in the normal equations. Each
+visible model edge sample ``p`` projects to ``u``; its 2-d normal picks an orientation bin; the nearest image edge
+of that orientation, ``e`` with unit normal ``m``, gives the residual ``m . (u - e)`` (pixels). Residuals are
+weighted by a Cauchy loss of scale ``s`` (annealed by the caller from coarse to fine), by how well the two
+normals agree, and by visibility: a crease counts where one of its faces is turned to the camera, an outline
+edge where exactly one is, and a depth render (refreshed by the caller between stages) removes what other parts
+hide. The damping is Marquardt's (scaled by the diagonal), so metres and radians need no hand-set scale; a step
+is kept only if it lowers the robust cost, with the correspondences looked up again at the new pose.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from jaxpose.refine.features import BINS
+
+__all__ = ["exp_so3", "residuals", "solve", "solve_many"]
+
+
+def exp_so3(w: Float[Array, 3]) -> Float[Array, "3 3"]:
+    """Rodrigues' formula, exact at ``w = 0`` and smooth near it."""
+    th2 = jnp.sum(w * w)
+    small = th2 < 1e-12
+    th = jnp.sqrt(jnp.where(small, 1.0, th2))
+    a = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)
+    b = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / jnp.where(small, 1.0, th2))
+    k = jnp.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], dtype=w.dtype)
+    return jnp.eye(3, dtype=w.dtype) + a * k + b * (k @ k)
+
+
+def _bin_of(n2d: Array) -> Array:
+    ang = jnp.arctan2(n2d[..., 1], n2d[..., 0]) % (2 * jnp.pi)
+    return jnp.round(ang / (2 * jnp.pi / BINS)).astype(jnp.int32) % BINS
+
+
+def residuals(R, t, points, maps, cam):
+    """Residuals (M,), weights (M,), Jacobians (M, 6) and distances to the matched edge (M,) at pose ``(R, t)``.
+
+    ``points`` = ``(P, n0, w0)``: body-frame edge points (M, 3), their image gradient directions (M, 2) where
+    they were found and their weights (M,) (0 for padding)."""
+    P, n0, w0 = points
+    point, normal, _ = maps
+    fx, fy, cx, cy, width, height = cam
+    X = P @ R.T + t
+    z = jnp.maximum(X[:, 2], 1e-6)
+    u = jnp.stack([fx * X[:, 0] / z + cx, fy * X[:, 1] / z + cy], axis=-1)
+    zero = jnp.zeros_like(z)
+    du = jnp.stack(
+        [
+            jnp.stack([fx / z, zero, -fx * X[:, 0] / z**2], -1),
+            jnp.stack([zero, fy / z, -fy * X[:, 1] / z**2], -1),
+        ],
+        axis=1,
+    )  # d u / d X (M, 2, 3)
+    iu = jnp.clip(jnp.round(u[:, 0]), 0, width - 1).astype(jnp.int32)
+    iv = jnp.clip(jnp.round(u[:, 1]), 0, height - 1).astype(jnp.int32)
+    flat = (_bin_of(n0) * height + iv) * width + iu
+    e = point[flat]
+    m = normal[flat]
+    r = jnp.sum(m * (u - e), axis=-1)
+    dist = jnp.linalg.norm(u - e, axis=-1)
+    inside = (u[:, 0] >= 0) & (u[:, 0] <= width - 1) & (u[:, 1] >= 0) & (u[:, 1] <= height - 1) & (X[:, 2] > 1e-3)
+    w = w0 * inside * jnp.maximum(jnp.sum(m * n0, axis=-1), 0.0)
+    rp = X - t
+    skew = jnp.stack(
+        [
+            jnp.stack([zero, rp[:, 2], -rp[:, 1]], -1),
+            jnp.stack([-rp[:, 2], zero, rp[:, 0]], -1),
+            jnp.stack([rp[:, 1], -rp[:, 0], zero], -1),
+        ],
+        axis=1,
+    )  # -[R p]x: d X / d omega
+    dX = jnp.concatenate([skew, jnp.broadcast_to(jnp.eye(3, dtype=X.dtype), skew.shape)], axis=-1)  # (M, 3, 6)
+    J = jnp.einsum("mi,mij,mjk->mk", m, du, dX)
+    return r, w, J, dist
+
+
+def _cost(r, w, s):
+    return jnp.sum(w * jnp.log1p((r / s) ** 2)) * (0.5 * s * s)
+
+
+def solve(R0, t0, points, maps, cam, scale, iterations: int):
+    """``iterations`` LM steps from ``(R0, t0)`` at Cauchy scale ``scale`` (px): one hypothesis.
+
+    Returns the pose, its robust cost per unit weight, the weighted share of inliers (within 1 px of their edge),
+    the weight sum, the capped chamfer distance (mean of min(distance, 3 px) / 3 px) and the size of the last
+    accepted step (radians plus metres over range)."""
+
+    def body(_, state):
+        R, t, lam, _, _ = state
+        r, w, J, _ = residuals(R, t, points, maps, cam)
+        rw = w / (1.0 + (r / scale) ** 2)
+        H = J.T @ (rw[:, None] * J)
+        g = J.T @ (rw * r)
+        cost = _cost(r, w, scale)
+        diag = jnp.diag(H)
+        A = H + lam * jnp.diag(diag + 1e-9 * (jnp.max(diag) + 1.0))
+        step = -jnp.linalg.solve(A, g)
+        step = jnp.where(jnp.all(jnp.isfinite(step)), step, jnp.zeros_like(step))
+        R1 = exp_so3(step[:3]) @ R
+        t1 = t + step[3:]
+        r1, _, _, _ = residuals(R1, t1, points, maps, cam)
+        better = _cost(r1, w, scale) < cost
+        size = jnp.linalg.norm(step[:3]) + jnp.linalg.norm(step[3:]) / jnp.maximum(jnp.linalg.norm(t), 1e-6)
+        R = jnp.where(better, R1, R)
+        t = jnp.where(better, t1, t)
+        lam = jnp.where(better, jnp.maximum(lam / 3.0, 1e-6), jnp.minimum(lam * 4.0, 1e6))
+        return R, t, lam, jnp.where(better, size, 0.0), better
+
+    dtype = t0.dtype
+    state = (R0, t0, jnp.asarray(1e-2, dtype), jnp.asarray(0.0, dtype), jnp.asarray(False))
+    R, t, _, last, _ = jax.lax.fori_loop(0, iterations, body, state)
+    r, w, _, dist = residuals(R, t, points, maps, cam)
+    total = jnp.sum(w)
+    inlier = jnp.sum(w * ((jnp.abs(r) < 1.0) & (dist < 2.0))) / jnp.maximum(total, 1e-9)
+    chamfer = jnp.sum(w * jnp.minimum(dist, 3.0)) / jnp.maximum(total, 1e-9) / 3.0
+    return R, t, _cost(r, w, scale) / jnp.maximum(total, 1e-9), inlier, total, chamfer, last
+
+
+#: ``solve`` over hypotheses ``R0`` (K, 3, 3), ``t0`` (K, 3), points (K, M, ...), compiled once per shape and stage.
+def _solve_many(R0, t0, points, maps, cam, scale, iterations: int):
+    return jax.vmap(lambda R, t, p: solve(R, t, p, maps, cam, scale, iterations))(R0, t0, points)
+
+
+solve_many = jax.jit(_solve_many, static_argnames=("cam", "iterations"))
