@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from jaxpose import datasets
 from jaxpose.datasets import store
-from jaxpose.datasets.trajectory import flight_like_poses
+from jaxpose.datasets.trajectory import HCWOrbit, flight_like_poses, flight_set_poses, hcw_positions
 from jaxpose.pose.camera import PAPER_CAMERA
 from jaxpose.pose.posegrid import PoseGrid
 from jaxpose.render import sensor
@@ -25,10 +25,12 @@ PAPER_COUNTS = {
     "uncentered-3": 1601,
     "imitation-25": 25,
 }
+#: jaxpose's own sets, beyond the paper's ten and imitation-25.
+OWN_COUNTS = {"flight-1k": 1000}
 
 
 def test_paper_scale_image_counts():
-    assert {k: r.image_count() for k, r in datasets.RECIPES.items()} == PAPER_COUNTS
+    assert {k: r.image_count() for k, r in datasets.RECIPES.items()} == {**PAPER_COUNTS, **OWN_COUNTS}
     assert datasets.get_recipe("Centered-2") == datasets.RECIPES["uncentered-2"]
 
 
@@ -90,6 +92,54 @@ def test_flight_like_poses_are_off_grid_and_in_range():
         assert np.all(dots < 1 - 1e-6)
     assert np.all(np.abs(r - np.round(r)) > 1e-3)
     np.testing.assert_array_equal(flight_like_poses(25, seed=0)["q"], p["q"])  # deterministic
+
+
+def test_hcw_positions_solve_the_clohessy_wiltshire_equations():
+    """x'' - 3 n^2 x - 2 n y' = 0, y'' + 2 n x' = 0, z'' + n^2 z = 0, by central differences, with an along-track
+    offset and an out-of-phase cross-track motion (both still bounded solutions)."""
+    orbit = HCWOrbit(radial_amplitude_m=4.0, cross_track_amplitude_m=3.0)
+    n, h = orbit.mean_motion, 5.0
+    times = np.linspace(0.0, 6000.0, 13)
+    p = [hcw_positions(orbit, times + d * h, 0.7, along_offset=-3.0, cross_phase=1.1) for d in (-1, 0, 1)]
+    vel, acc = (p[2] - p[0]) / (2 * h), (p[2] - 2 * p[1] + p[0]) / h**2
+    x, z = p[1][:, 0], p[1][:, 2]
+    scale = n * n * 4.0
+    np.testing.assert_allclose(acc[:, 0] - 3 * n * n * x - 2 * n * vel[:, 1], 0.0, atol=1e-4 * scale)
+    np.testing.assert_allclose(acc[:, 1] + 2 * n * vel[:, 0], 0.0, atol=1e-4 * scale)
+    np.testing.assert_allclose(acc[:, 2] + n * n * z, 0.0, atol=1e-4 * scale)
+
+
+def test_the_flight_set_is_off_grid_in_its_range_band_and_off_centre():
+    from jaxpose.pose.camera import PAPER_CAMERA as cam
+
+    p = flight_set_poses(1000, seed=0)
+    r = np.linalg.norm(p["t"], axis=1)
+    assert len(r) == 1000 and 6.0 <= r.min() and r.max() <= 14.0
+    assert r.min() < 7.0 and r.max() > 13.0  # the whole band is used
+    assert np.array_equal(np.bincount(p["trajectory"]), np.full(50, 20))
+    # the body origin's image: up to a fifth of the 227-pixel image off centre (45 px), spread over that range
+    off = np.hypot(cam.fx * p["t"][:, 0] / p["t"][:, 2], cam.fy * p["t"][:, 1] / p["t"][:, 2])
+    assert off.max() < 0.2 * 227 + 1 and np.percentile(off, 90) > 30
+    # rolls are free: the camera x axis direction seen in the body frame is spread round the boresight
+    lab = PoseGrid.preset("3000").labels()
+    assert np.all(np.abs(p["q"] @ lab.q.T).max(axis=1) < 1 - 1e-6)
+    np.testing.assert_array_equal(flight_set_poses(1000, seed=0)["t"], p["t"])  # deterministic
+    assert not np.array_equal(flight_set_poses(1000, seed=1)["t"], p["t"])
+    with pytest.raises(ValueError, match="trajectories must be an integer in 1..count"):
+        flight_set_poses(10, trajectories=11)
+
+
+def test_flight_1k_recipe_and_old_manifests():
+    """flight-1k spreads 1000 poses over 50 rendezvous; recipes without the new field write the manifest fields
+    they always did (so datasets built before it still resume)."""
+    r = datasets.get_recipe("flight-1k")
+    assert r.image_count(0.01) == 1000 and r.fields()["trajectories"] == 50
+    assert "trajectories" not in datasets.get_recipe("imitation-25").fields()
+    assert "trajectories" not in datasets.get_recipe("clean").fields()
+    poses = datasets.recipe_poses(r)
+    np.testing.assert_array_equal(poses["t"], flight_set_poses(1000, seed=0)["t"])
+    with pytest.raises(ValueError, match="trajectories must be an integer from 1 to the image count"):
+        datasets.get_recipe("imitation-25", trajectories=26)
 
 
 @pytest.fixture(scope="module")

@@ -81,3 +81,63 @@ def test_expected_range_interpolates():
     q, t = topk_mean_pose(probs, grid, k=2)
     assert t[0, 2] == pytest.approx(8.5)
     np.testing.assert_allclose(np.abs(q @ grid.labels().q[0]), 1.0, atol=1e-9)
+
+
+def _about_x(deg):
+    return np.array([np.cos(np.radians(deg) / 2), np.sin(np.radians(deg) / 2), 0.0, 0.0])
+
+
+def test_esa_score_variants_against_hand_computed_vectors():
+    """Four images with rotation errors 1, 0.1, 0.3, 0.1 deg and relative translation errors 0.001, 0.003, 0.0001,
+    0.0001 (at 10 m): each variant's per-image terms written out by hand."""
+    q_true = np.tile([1.0, 0.0, 0.0, 0.0], (4, 1))
+    t_true = np.tile([0.0, 0.0, 10.0], (4, 1))
+    q = np.stack([_about_x(1.0), _about_x(0.1), -_about_x(0.3), _about_x(0.1)])  # -q: the same rotation
+    t = np.array([[0.01, 0.0, 10.0], [0.0, 0.0, 10.03], [0.0, 0.0, 10.001], [0.0, -0.001, 10.0]])
+    r1, r01, r03 = np.radians(1.0), np.radians(0.1), np.radians(0.3)
+    expected = {
+        "spec2019": [r1 + 0.001, r01 + 0.003, r03 + 0.0001, r01 + 0.0001],
+        "spec2021": [r1 + 0.0, 0.0 + 0.003, r03 + 0.0, 0.0 + 0.0],  # each term to 0 below 0.169 deg / 0.002173
+        "slab": [r1 + 0.0, 0.0 + 0.0, 0.0 + 0.0, 0.0 + 0.0],  # each term to 0 below 0.5 deg / 0.005
+        "joint": [r1 + 0.001, r01 + 0.003, r03 + 0.0001, 0.0],  # 0 only where both are below 0.169 / 0.002173
+    }
+    for variant, per in expected.items():
+        s = metrics.esa_score(q, t, q_true, t_true, variant)
+        np.testing.assert_allclose(s["per_image"], per, rtol=1e-6, atol=1e-9, err_msg=variant)
+        assert s["score"] == pytest.approx(np.mean(per), rel=1e-6)
+        assert s["score"] == pytest.approx(s["rotation"] + s["translation"], rel=1e-9)
+    with pytest.raises(ValueError, match="unknown ESA score variant 'spec2020'"):
+        metrics.esa_score(q, t, q_true, t_true, "spec2020")
+    with pytest.raises(ValueError, match="non-zero"):
+        metrics.esa_score(q, t, q_true, np.zeros((4, 3)))
+
+
+def test_angle_summary_against_numpy():
+    v = np.random.default_rng(3).exponential(2.0, size=501)
+    s = metrics.angle_summary(v)
+    assert s["median"] == pytest.approx(np.median(v)) and s["p90"] == pytest.approx(np.quantile(v, 0.9))
+    for d in (1, 2, 5):
+        assert s[f"below_{d}"] == pytest.approx(np.count_nonzero(v < d) / len(v))
+    assert s["mean"] == pytest.approx(v.mean()) and s["count"] == 501
+    assert np.isnan(metrics.angle_summary([])["median"])
+
+
+def test_topk_attitudes_sum_over_ranges_by_brute_force():
+    from jaxpose.pose.estimate import topk_attitudes
+
+    grid = PoseGrid.preset("3000")
+    probs = np.random.default_rng(1).dirichlet(np.full(grid.num_labels, 0.05), size=3)
+    q, r, p = (np.asarray(x) for x in topk_attitudes(probs, grid, 4))
+    lab = grid.labels()
+    a = grid.attitudes_per_range
+    for b in range(3):
+        mass = np.zeros(a)
+        wr = np.zeros(a)
+        for label in range(grid.num_labels):  # label by label: the attitude is label % a, the range its radius
+            mass[label % a] += probs[b, label]
+            wr[label % a] += probs[b, label] * lab.radius[label]
+        best = np.argsort(-mass, kind="stable")[:4]
+        np.testing.assert_allclose(p[b], mass[best], rtol=1e-9)
+        np.testing.assert_allclose(r[b], wr[best] / mass[best], rtol=1e-9)
+        np.testing.assert_allclose(q[b], lab.q[best], atol=1e-12)
+    assert q.shape == (3, 4, 4) and r.shape == (3, 4)

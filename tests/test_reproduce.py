@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxpose.cli import main
-from jaxpose.paper.nets import NETS, TYPE1_TESTS
+from jaxpose.paper.nets import NETS, REFINED, TYPE1_TESTS
 from jaxpose.paper.reproduce import reproduce
 
 
@@ -93,6 +93,51 @@ def test_each_train_command_of_the_report_finds_its_own_run(tiny, capsys):
         summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
         name = Path(ln.rsplit("--out ", 1)[1]).name
         assert summary["best_val_accuracy"] == pytest.approx(res["runs"][name]["best_val_accuracy"])
+
+
+def test_the_refined_table_shows_the_json_numbers(tiny):
+    res = json.loads((tiny / "results.json").read_text())
+    report = (tiny / "report.md").read_text()
+    rows = _table(report, "| net, top-k refined, on set |")
+    assert [r[0] for r in rows] == [f"{n} on {s}" for n, sets in REFINED.items() for s in sets]
+    for r in rows:
+        name, recipe = r[0].split(" on ")
+        j = res["refined"][name][recipe]
+        assert int(r[1]) == j["images"] == 3  # the tiny scale's fixed subset
+        assert _num(r[2]) == pytest.approx(res["type2"][name][recipe]["argmax"]["E_R_deg"]["mean"], abs=0.005)
+        assert _num(r[3]) == pytest.approx(j["E_R_deg"]["mean"], abs=0.005)
+        assert _num(r[4]) == pytest.approx(j["E_R_deg"]["median"], abs=0.005)
+        assert _num(r[8]) == pytest.approx(j["E_T_m"]["mean"], abs=0.0005)
+        assert _num(r[10]) == pytest.approx(j["esa"]["spec2019"]["score"], abs=5e-5)
+    assert "What E_T measures here" in report and "Not like-for-like" in report
+    assert "imitation_refined.png" in res["figures"] and (tiny / "imitation_refined.png").stat().st_size > 0
+
+
+def test_each_refine_command_of_the_report_resumes_its_records(tiny, capsys):
+    """The report's ``jaxpose eval ... --refine`` lines rerun on this machine (the cache written as a shell
+    variable) and find every image done; an interrupted file (a torn last line, a lost record) is finished by
+    refining only what is missing, to the same answer."""
+    from jaxpose._files import cache_root
+    from jaxpose.paper.reproduce import CACHE
+
+    res = json.loads((tiny / "results.json").read_text())
+    lines = [c for c in res["commands"] if " --refine " in c]
+    assert len(lines) == sum(len(s) for s in REFINED.values()) and all(CACHE in ln for ln in lines)
+    ln = lines[-1]
+    args = shlex.split(ln.replace(CACHE, str(cache_root())))[1:]
+    folder = Path(ln.rsplit("--out ", 1)[1])
+    before = (folder / "records.jsonl").read_text().splitlines()
+    assert main(args) == 0
+    assert (folder / "records.jsonl").read_text().splitlines() == before  # nothing redone
+    assert "E_R mean" in capsys.readouterr().out
+    (folder / "records.jsonl").write_text("\n".join(before[:-1]) + '\n{"id": 12, "q": [1, 0')
+    assert main(args) == 0
+    after = {json.loads(x)["id"]: json.loads(x) for x in (folder / "records.jsonl").read_text().splitlines()}
+    was = {json.loads(x)["id"]: json.loads(x) for x in before}
+    assert set(after) == set(was)
+    for i, rec in was.items():
+        np.testing.assert_allclose(after[i]["q"], rec["q"], atol=1e-6)
+        np.testing.assert_allclose(after[i]["t"], rec["t"], atol=1e-6)
 
 
 def test_a_subset_of_nets_says_what_did_not_run(tiny):

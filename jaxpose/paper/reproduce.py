@@ -244,6 +244,20 @@ def _strip(results: dict) -> dict:
     return clean(results)
 
 
+#: How a report names the cache folder, so that its commands rerun on any machine (the shell expands it).
+CACHE = "${JAXPOSE_CACHE:-$HOME/.cache/jaxpose}"
+
+
+def _cached(path: Path) -> str:
+    """``path`` under the cache written as :data:`CACHE`/..., other paths as they are."""
+    from jaxpose._files import cache_root
+
+    try:
+        return f"{CACHE}/{Path(path).resolve().relative_to(cache_root().resolve()).as_posix()}"
+    except ValueError:
+        return str(path)
+
+
 def _refine_nets(nets, ds, out: Path, results: dict, commands: list[str], scale_cfg: Scale, progress: bool) -> None:
     """Stage 4: the top-k labels of net7 and net8 refined into continuous poses (jaxpose.refine) on their own test
     split (a fixed random subset at most ``refine_limit`` large) and on the flight-like sets; the outline montage."""
@@ -260,8 +274,8 @@ def _refine_nets(nets, ds, out: Path, results: dict, commands: list[str], scale_
             )
             results["refined"].setdefault(name, {})[recipe] = s
             commands.append(
-                f"jaxpose eval {out / 'runs' / name} $JAXPOSE_CACHE/datasets/{ds[recipe].path.name} --split {split} "
-                f"--refine --top-k {scale_cfg.refine_k}" + (f" --limit {limit}" if limit else "") + f" --out {folder}"
+                f"jaxpose eval {out / 'runs' / name} {_cached(ds[recipe].path)} --split {split} --refine "
+                f"--top-k {scale_cfg.refine_k}" + (f" --limit {limit}" if limit else "") + f" --out {folder}"
             )
             if name == "net8" and recipe == "imitation-25":
                 results["figures"].append(_refined_montage(s, ds[recipe], out))

@@ -27,6 +27,8 @@ __all__ = ["BINS", "ImageEdges", "Ridges", "image_edges", "foreground", "noise_s
 BINS = 8
 #: Pixels around the target's box where the nearest-edge maps are filled.
 MARGIN = 24
+#: Sides of the square windows the solver's look-up tables come in (fixed sizes: one compilation each).
+WINDOWS = (64, 96, 128, 192, 256)
 #: A pixel with no edge of a bin's orientation anywhere maps to this far-away point.
 FAR = 1.0e4
 
@@ -50,6 +52,29 @@ class ImageEdges:
     sigma: float
     count: int
     smoothing: float = 0.7
+    box: tuple[int, int, int, int] | None = None  # rows and columns (start, stop) where the maps are filled
+
+    def table(self) -> tuple[np.ndarray, np.ndarray]:
+        """The solver's look-up table: ``origin`` (2,) int32, the (row, column) of a square window of side
+        ``S`` (the smallest of :data:`WINDOWS` that holds the target's box), and ``table`` (BINS * S * S, 4):
+        for each bin and pixel of the window, the nearest edge's ``(u, v)`` and unit normal in one row (one gather
+        per point, from memory small enough to stay in cache). Outside the window the solver clamps to its rim."""
+        _, h, w, _ = self.point.shape
+        r_lo, r_hi, c_lo, c_hi = self.box if self.box is not None else (0, h, 0, w)
+        need = max(r_hi - r_lo, c_hi - c_lo)
+        size = next((s for s in WINDOWS if s >= need), max(h, w))
+        origin = []
+        for lo, hi, full in ((r_lo, r_hi, h), (c_lo, c_hi, w)):
+            start = (lo + hi) // 2 - size // 2
+            origin.append(max(0, min(start, full - size)) if size <= full else 0)
+        r0, c0 = origin
+        out = np.zeros((BINS, size, size, 4), np.float32)
+        out[..., :2] = FAR
+        rows, cols = slice(r0, min(h, r0 + size)), slice(c0, min(w, c0 + size))
+        nr, nc = rows.stop - rows.start, cols.stop - cols.start
+        out[:, :nr, :nc, :2] = self.point[:, rows, cols]
+        out[:, :nr, :nc, 2:] = self.normal[:, rows, cols]
+        return np.array([r0, c0], np.int32), out.reshape(-1, 4)
 
     @property
     def found(self) -> bool:
@@ -222,4 +247,5 @@ def image_edges(image: np.ndarray, smoothing: float | None = None) -> ImageEdges
         normal[b, rows, cols, 0] = np.cos(e.angle[j])
         normal[b, rows, cols, 1] = np.sin(e.angle[j])
         distance[b, rows, cols] = dist
-    return ImageEdges(point, normal, distance, fg, centroid, sigma, len(e.u), s)
+    box = (rows.start, rows.stop, cols.start, cols.stop)
+    return ImageEdges(point, normal, distance, fg, centroid, sigma, len(e.u), s, box)

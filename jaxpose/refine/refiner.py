@@ -218,13 +218,10 @@ class Refiner:
             turn = jnp.asarray(_rotation_between(centre, np.broadcast_to(ray, centre.shape)))
             qs = np.asarray(so3.multiply(turn, jnp.asarray(qs)), np.float64)
             ts = np.asarray(so3.rotate(turn, jnp.asarray(ts)), np.float64)
-        maps = (
-            jnp.asarray(feats.point.reshape(-1, 2)),
-            jnp.asarray(feats.normal.reshape(-1, 2)),
-            jnp.asarray(feats.distance.reshape(-1)),
-        )
+        origin, table = feats.table()
+        lookup = (jnp.asarray(origin), jnp.asarray(table))
         alive = np.arange(len(qs))  # hypotheses still refined: after the first stage, the best `keep` by score
-        q, t, out = qs, ts, None
+        q, t, out = np.array(qs, np.float64), np.array(ts, np.float64), None
         for stage, (scale, iterations) in enumerate(self.stages):
             P, n0, w0, seen = self.edge_points(q[alive], t[alive], feats.smoothing)
             if out is not None and stage == 1 and len(alive) > self.keep:
@@ -234,7 +231,7 @@ class Refiner:
                 alive, P, n0, w0 = alive[pick], P[pick], n0[pick], w0[pick]
             pts = (jnp.asarray(P), jnp.asarray(n0), jnp.asarray(w0))
             R = jnp.asarray(_quat_matrix(q[alive]))
-            out = solve_many(R, jnp.asarray(t[alive]), pts, maps, self._cam, scale, iterations)
+            out = solve_many(R, jnp.asarray(t[alive]), pts, lookup, self._cam, scale, iterations)
             q[alive] = _matrix_quat(np.asarray(out[0], np.float64))
             t[alive] = np.asarray(out[1], np.float64)
         _, _, cost, inliers, total, chamfer, last = (np.asarray(x, np.float64) for x in out)

@@ -38,45 +38,38 @@ def _bin_of(n2d: Array) -> Array:
     return jnp.round(ang / (2 * jnp.pi / BINS)).astype(jnp.int32) % BINS
 
 
-def residuals(R, t, points, maps, cam):
+def residuals(R, t, points, lookup, cam):
     """Residuals (M,), weights (M,), Jacobians (M, 6) and distances to the matched edge (M,) at pose ``(R, t)``.
 
     ``points`` = ``(P, n0, w0)``: body-frame edge points (M, 3), their image gradient directions (M, 2) where
-    they were found and their weights (M,) (0 for padding)."""
+    they were found and their weights (M,) (0 for padding). ``lookup`` = ``(origin, table)``: a square window's
+    (row, column) and, for each direction bin and pixel in it, the nearest edge's sub-pixel ``(u, v)`` and unit
+    normal (BINS * S * S, 4) (:meth:`ImageEdges.table`)."""
     P, n0, w0 = points
-    point, normal, _ = maps
+    b = _bin_of(n0)  # constant in the loop: XLA hoists it
+    origin, table = lookup
+    side = int(round((table.shape[0] // BINS) ** 0.5))
     fx, fy, cx, cy, width, height = cam
-    X = P @ R.T + t
+    # the points turned (before the translation), as elementwise products: XLA's CPU dot is slow on 3 x 3
+    rp = P[:, 0:1] * R[:, 0] + P[:, 1:2] * R[:, 1] + P[:, 2:3] * R[:, 2]
+    X = rp + t
     z = jnp.maximum(X[:, 2], 1e-6)
-    u = jnp.stack([fx * X[:, 0] / z + cx, fy * X[:, 1] / z + cy], axis=-1)
-    zero = jnp.zeros_like(z)
-    du = jnp.stack(
-        [
-            jnp.stack([fx / z, zero, -fx * X[:, 0] / z**2], -1),
-            jnp.stack([zero, fy / z, -fy * X[:, 1] / z**2], -1),
-        ],
-        axis=1,
-    )  # d u / d X (M, 2, 3)
-    iu = jnp.clip(jnp.round(u[:, 0]), 0, width - 1).astype(jnp.int32)
-    iv = jnp.clip(jnp.round(u[:, 1]), 0, height - 1).astype(jnp.int32)
-    flat = (_bin_of(n0) * height + iv) * width + iu
-    e = point[flat]
-    m = normal[flat]
-    r = jnp.sum(m * (u - e), axis=-1)
-    dist = jnp.linalg.norm(u - e, axis=-1)
-    inside = (u[:, 0] >= 0) & (u[:, 0] <= width - 1) & (u[:, 1] >= 0) & (u[:, 1] <= height - 1) & (X[:, 2] > 1e-3)
-    w = w0 * inside * jnp.maximum(jnp.sum(m * n0, axis=-1), 0.0)
-    rp = X - t
-    skew = jnp.stack(
-        [
-            jnp.stack([zero, rp[:, 2], -rp[:, 1]], -1),
-            jnp.stack([-rp[:, 2], zero, rp[:, 0]], -1),
-            jnp.stack([rp[:, 1], -rp[:, 0], zero], -1),
-        ],
-        axis=1,
-    )  # -[R p]x: d X / d omega
-    dX = jnp.concatenate([skew, jnp.broadcast_to(jnp.eye(3, dtype=X.dtype), skew.shape)], axis=-1)  # (M, 3, 6)
-    J = jnp.einsum("mi,mij,mjk->mk", m, du, dX)
+    iz = 1.0 / z
+    xn, yn = X[:, 0] * iz, X[:, 1] * iz
+    u0, u1 = fx * xn + cx, fy * yn + cy
+    iu = jnp.clip(jnp.round(u0).astype(jnp.int32) - origin[1], 0, side - 1)
+    iv = jnp.clip(jnp.round(u1).astype(jnp.int32) - origin[0], 0, side - 1)
+    # one gather of (u, v, m_u, m_v) per point; the indices are in range, and "clip" keeps XLA's gather simple
+    edge = jnp.take(table, (b * side + iv) * side + iu, axis=0, mode="clip")
+    du0, du1 = u0 - edge[:, 0], u1 - edge[:, 1]
+    m0, m1 = edge[:, 2], edge[:, 3]
+    r = m0 * du0 + m1 * du1
+    dist = jnp.sqrt(du0 * du0 + du1 * du1)
+    inside = (u0 >= 0) & (u0 <= width - 1) & (u1 >= 0) & (u1 <= height - 1) & (X[:, 2] > 1e-3)
+    w = w0 * inside * jnp.maximum(m0 * n0[:, 0] + m1 * n0[:, 1], 0.0)
+    # a = (d u / d X)^T m; d r / d t = a and d r / d omega = (R p) x a
+    a = jnp.stack([m0 * fx * iz, m1 * fy * iz, -(m0 * fx * xn + m1 * fy * yn) * iz], axis=-1)
+    J = jnp.concatenate([jnp.cross(rp, a), a], axis=-1)
     return r, w, J, dist
 
 
@@ -84,7 +77,7 @@ def _cost(r, w, s):
     return jnp.sum(w * jnp.log1p((r / s) ** 2)) * (0.5 * s * s)
 
 
-def solve(R0, t0, points, maps, cam, scale, iterations: int):
+def solve(R0, t0, points, lookup, cam, scale, iterations: int):
     """``iterations`` LM steps from ``(R0, t0)`` at Cauchy scale ``scale`` (px): one hypothesis.
 
     Returns the pose, its robust cost per unit weight, the weighted share of inliers (within 1 px of their edge),
@@ -93,10 +86,10 @@ def solve(R0, t0, points, maps, cam, scale, iterations: int):
 
     def body(_, state):
         R, t, lam, _, _ = state
-        r, w, J, _ = residuals(R, t, points, maps, cam)
+        r, w, J, _ = residuals(R, t, points, lookup, cam)
         rw = w / (1.0 + (r / scale) ** 2)
-        H = J.T @ (rw[:, None] * J)
-        g = J.T @ (rw * r)
+        H = jnp.sum((rw[:, None, None] * J[:, :, None]) * J[:, None, :], axis=0)  # J^T W J, fused
+        g = jnp.sum((rw * r)[:, None] * J, axis=0)
         cost = _cost(r, w, scale)
         diag = jnp.diag(H)
         A = H + lam * jnp.diag(diag + 1e-9 * (jnp.max(diag) + 1.0))
@@ -104,7 +97,7 @@ def solve(R0, t0, points, maps, cam, scale, iterations: int):
         step = jnp.where(jnp.all(jnp.isfinite(step)), step, jnp.zeros_like(step))
         R1 = exp_so3(step[:3]) @ R
         t1 = t + step[3:]
-        r1, _, _, _ = residuals(R1, t1, points, maps, cam)
+        r1, _, _, _ = residuals(R1, t1, points, lookup, cam)
         better = _cost(r1, w, scale) < cost
         size = jnp.linalg.norm(step[:3]) + jnp.linalg.norm(step[3:]) / jnp.maximum(jnp.linalg.norm(t), 1e-6)
         R = jnp.where(better, R1, R)
@@ -115,7 +108,7 @@ def solve(R0, t0, points, maps, cam, scale, iterations: int):
     dtype = t0.dtype
     state = (R0, t0, jnp.asarray(1e-2, dtype), jnp.asarray(0.0, dtype), jnp.asarray(False))
     R, t, _, last, _ = jax.lax.fori_loop(0, iterations, body, state)
-    r, w, _, dist = residuals(R, t, points, maps, cam)
+    r, w, _, dist = residuals(R, t, points, lookup, cam)
     total = jnp.sum(w)
     inlier = jnp.sum(w * ((jnp.abs(r) < 1.0) & (dist < 2.0))) / jnp.maximum(total, 1e-9)
     chamfer = jnp.sum(w * jnp.minimum(dist, 3.0)) / jnp.maximum(total, 1e-9) / 3.0
@@ -123,8 +116,8 @@ def solve(R0, t0, points, maps, cam, scale, iterations: int):
 
 
 #: ``solve`` over hypotheses ``R0`` (K, 3, 3), ``t0`` (K, 3), points (K, M, ...), compiled once per shape and stage.
-def _solve_many(R0, t0, points, maps, cam, scale, iterations: int):
-    return jax.vmap(lambda R, t, p: solve(R, t, p, maps, cam, scale, iterations))(R0, t0, points)
+def _solve_many(R0, t0, points, lookup, cam, scale, iterations: int):
+    return jax.vmap(lambda R, t, p: solve(R, t, p, lookup, cam, scale, iterations))(R0, t0, points)
 
 
 solve_many = jax.jit(_solve_many, static_argnames=("cam", "iterations"))

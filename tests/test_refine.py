@@ -1,0 +1,168 @@
+"""Pose refinement (jaxpose.refine) on real renders: accuracy from the truth and from 10 degree seeds, off-centre
+targets, the solver's Jacobian against finite differences, and inputs that must not crash or mislead."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from jaxpose.learn import metrics
+from jaxpose.pose.camera import PAPER_CAMERA
+from jaxpose.refine import Refiner, image_edges, starts_from_labels
+from jaxpose.render import scene
+
+
+def _wxyz(r: Rotation) -> np.ndarray:
+    return r.as_quat()[..., [3, 0, 1, 2]]
+
+
+@pytest.fixture(scope="module")
+def refiner():
+    with Refiner(scene.tango()) as r:
+        yield r
+
+
+@pytest.fixture(scope="module")
+def near_set(refiner):
+    """Twelve random attitudes on the boresight at 3-8 m, rendered as the datasets are (4x MSAA, default sun)."""
+    n, rng = 12, np.random.default_rng(7)
+    q = _wxyz(Rotation.random(n, random_state=7))
+    t = np.stack([np.zeros(n), np.zeros(n), rng.uniform(3, 8, n)], axis=1)
+    return q, t, refiner.renderer.render(q, t), rng
+
+
+def test_seeded_at_the_truth_it_stays_within_half_a_degree(refiner, near_set):
+    q, t, images, _ = near_set
+    errors = []
+    for i in range(len(q)):
+        out = refiner.refine(images[i], q[i : i + 1], t[i : i + 1])
+        assert out.converged, out.reason
+        errors.append(float(metrics.rotation_error_deg(q[i], out.q)))
+        assert np.linalg.norm(out.t - t[i]) / t[i, 2] < 0.01
+    assert max(errors) < 0.5 and np.median(errors) < 0.3, errors
+
+
+def test_from_a_10_degree_and_5_percent_range_seed_most_converge_below_2_degrees(refiner, near_set):
+    q, t, images, rng = near_set
+    axes = rng.normal(size=(len(q), 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    q0 = _wxyz(Rotation.from_rotvec(np.radians(10) * axes) * Rotation.from_quat(q[:, [1, 2, 3, 0]]))
+    t0 = t * (1 + rng.choice([-0.05, 0.05], size=(len(q), 1)))
+    assert np.allclose(metrics.rotation_error_deg(q, q0), 10.0, atol=1e-6)
+    errors = np.array([metrics.rotation_error_deg(q[i], refiner.refine(images[i], q0[i], t0[i]).q) for i in range(12)])
+    assert np.mean(errors < 2.0) >= 10 / 12, errors
+
+
+def test_an_off_centre_target_gets_its_x_and_y_from_a_boresight_label(refiner):
+    """The start is a label's pose (target on the boresight, the attitude seen there); the refinement must move
+    the target to where it is in the image, 45 px off centre."""
+    q_true = _wxyz(Rotation.from_euler("xyz", [30, -20, 50], degrees=True))
+    t_true = np.array([0.55, -0.4, 6.0])
+    image = refiner.renderer.render(q_true[None], t_true[None])[0]
+    # the attitude a camera turned onto the target would see: the label's kind of attitude
+    ray = t_true / np.linalg.norm(t_true)
+    turn = Rotation.align_vectors([ray], [[0.0, 0.0, 1.0]])[0]
+    q_seen = _wxyz(turn.inv() * Rotation.from_quat(q_true[[1, 2, 3, 0]]))
+    feats = image_edges(image)
+    q0, t0 = starts_from_labels(q_seen[None], [6.2], feats.centroid, PAPER_CAMERA, refiner.centre)
+    assert abs(t0[0, 0] - t_true[0]) < 0.15 and abs(t0[0, 1] - t_true[1]) < 0.15  # the bearing, before refining
+    out = refiner.refine(image, q0, t0, recentre=False, features=feats)
+    assert np.linalg.norm(out.t[:2] - t_true[:2]) < 0.02, out.t
+    assert metrics.rotation_error_deg(q_true, out.q) < 1.0
+
+
+def test_q_and_minus_q_give_the_same_answer(refiner, near_set):
+    q, t, images, _ = near_set
+    a = refiner.refine(images[3], q[3], t[3])
+    b = refiner.refine(images[3], -q[3], t[3])
+    assert metrics.rotation_error_deg(a.q, b.q) < 1e-6 and np.allclose(a.t, b.t, atol=1e-9)
+
+
+def test_the_best_of_several_hypotheses_wins_and_bad_ones_are_flagged(refiner, near_set):
+    q, t, images, _ = near_set
+    wrong = _wxyz(Rotation.from_euler("y", 150, degrees=True) * Rotation.from_quat(q[5, [1, 2, 3, 0]]))
+    out = refiner.refine(images[5], np.stack([wrong, q[5], np.full(4, np.nan)]), np.stack([t[5], t[5], t[5]]))
+    assert out.best == 1 and metrics.rotation_error_deg(q[5], out.q) < 0.5
+    h = out.hypotheses
+    assert np.isnan(h["score"][2]) and np.all(np.isnan(h["q"][2]))  # the NaN start is skipped, not refined
+    assert h["score"][0] < h["score"][1]
+
+
+def test_an_image_without_the_target_is_flagged_not_answered(refiner):
+    out = refiner.refine(np.zeros((227, 227), np.uint8), [1.0, 0, 0, 0], [0, 0, 9.0])
+    assert not out.converged and "no target" in out.reason and np.all(np.isnan(out.q)) and out.score == 0.0
+
+
+def test_only_nan_hypotheses_are_flagged(refiner, near_set):
+    _, _, images, _ = near_set
+    out = refiner.refine(images[0], np.full((2, 4), np.nan), np.full((2, 3), 1.0))
+    assert not out.converged and "no usable hypothesis" in out.reason and np.all(np.isnan(out.q))
+
+
+@pytest.mark.parametrize(
+    "q0, t0, message",
+    [
+        (np.zeros((0, 4)), np.zeros((0, 3)), "at least one hypothesis"),
+        (np.ones((2, 4)), np.ones((3, 3)), "same number of hypotheses"),
+    ],
+)
+def test_bad_hypothesis_lists_raise_a_clear_error(refiner, near_set, q0, t0, message):
+    with pytest.raises(ValueError, match=message):
+        refiner.refine(near_set[2][0], q0, t0)
+
+
+def test_an_image_of_the_wrong_size_or_with_nan_pixels_is_refused(refiner):
+    with pytest.raises(ValueError, match=r"image must be \(227, 227\)"):
+        refiner.refine(np.zeros((100, 100), np.uint8), [1.0, 0, 0, 0], [0, 0, 9.0])
+    bad = np.zeros((227, 227))
+    bad[5, 5] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        refiner.refine(bad, [1.0, 0, 0, 0], [0, 0, 9.0])
+
+
+def test_the_solver_jacobian_is_the_finite_difference_of_its_residuals(refiner, near_set):
+    """The analytic d r / d xi (xi: a turn of the body about its camera-frame origin, then a translation) against
+    central differences of the residuals themselves, with maps whose every pixel holds one edge line (so the
+    lookup is constant and r is smooth)."""
+    import jax.numpy as jnp
+
+    from jaxpose.refine.features import BINS
+    from jaxpose.refine.refiner import _quat_matrix
+    from jaxpose.refine.solver import exp_so3, residuals
+
+    q, t, _, _ = near_set
+    P, n0, w0, _ = refiner.edge_points(q[1:2], t[1:2])
+    pts = (jnp.asarray(P[0]), jnp.asarray(n0[0]), jnp.ones_like(jnp.asarray(w0[0])))
+    side = 256  # the whole image inside one window
+    m = np.array([0.6, 0.8])
+    table = np.tile(np.array([[100.0, 120.0, *m]]), (BINS * side * side, 1))
+    maps = (jnp.zeros(2, jnp.int32), jnp.asarray(table))
+    R, t1 = jnp.asarray(_quat_matrix(q[1:2])[0]), jnp.asarray(t[1])
+    r, _, J, _ = residuals(R, t1, pts, maps, refiner._cam)
+
+    def r_at(xi):
+        return np.asarray(residuals(exp_so3(jnp.asarray(xi[:3])) @ R, t1 + xi[3:], pts, maps, refiner._cam)[0])
+
+    h = 1e-6
+    numeric = np.stack([(r_at(h * np.eye(6)[k]) - r_at(-h * np.eye(6)[k])) / (2 * h) for k in range(6)], axis=-1)
+    live = np.asarray(w0[0]) > 0
+    assert live.sum() > 100
+    np.testing.assert_allclose(np.asarray(J)[live], numeric[live], rtol=1e-5, atol=1e-4)
+    # and the residual is the point-to-line distance of the projection
+    X = P[0] @ np.asarray(R).T + t[1]
+    u = np.stack(
+        [refiner._cam[0] * X[:, 0] / X[:, 2] + refiner._cam[2], refiner._cam[1] * X[:, 1] / X[:, 2] + refiner._cam[3]],
+        -1,
+    )
+    np.testing.assert_allclose(np.asarray(r)[live], ((u - [100.0, 120.0]) @ m)[live], rtol=1e-9, atol=1e-9)
+
+
+def test_the_depth_pass_agrees_with_the_pinhole_projection(refiner):
+    """A camera straight above the panel: the depth at the panel centre's pixel is that point's camera z."""
+    q = _wxyz(Rotation.from_euler("x", 180, degrees=True))
+    t = np.array([0.0, 0.0, 5.0])
+    depth = refiner.renderer.depth(q[None], t[None])[0]
+    top = np.array([0.0, 0.0, 0.3215])  # the panel's top face (tango_keypoints 1-4 lie on it)
+    x = Rotation.from_quat(q[[1, 2, 3, 0]]).apply(top) + t
+    u, v = PAPER_CAMERA.fx * x[0] / x[2] + PAPER_CAMERA.cx, PAPER_CAMERA.fy * x[1] / x[2] + PAPER_CAMERA.cy
+    assert depth[int(round(v)), int(round(u))] == pytest.approx(x[2], abs=2e-3)
+    assert np.isinf(depth[0, 0])  # the corner sees space
