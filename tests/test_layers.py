@@ -20,6 +20,7 @@ _STAGES = {
     "cli": "from jaxpose.cli import build_parser, main\nbuild_parser()\nmain(['grids', '6', '--samples', '100'])",
     "learn names": "import jaxpose.learn, jaxpose.learn.config, jaxpose.learn.metrics",
     "render": "import jaxpose.render, jaxpose.datasets",
+    "refine": "import jaxpose.refine",
     "training": "from jaxpose.learn import train, load_run, make_trunk",
 }
 
@@ -46,6 +47,11 @@ def test_the_command_line_parser_and_grids_need_only_the_pose_layer(loaded):
 def test_the_learn_layers_light_modules_load_no_training_stack(loaded):
     """jaxpose.learn's names resolve lazily: its config and metrics load without flax, optax or orbax."""
     assert not {"flax", "optax", "orbax", "moderngl"} & loaded["learn names"]
+
+
+def test_the_refinement_needs_the_render_extra_only(loaded):
+    """jaxpose.refine sits on the render layer: no training stack, no plotting."""
+    assert not {"flax", "optax", "orbax", "sklearn", "matplotlib"} & loaded["refine"]
 
 
 def test_a_command_without_its_extra_names_the_extra(monkeypatch, capsys, tmp_path):

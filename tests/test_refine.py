@@ -166,3 +166,32 @@ def test_the_depth_pass_agrees_with_the_pinhole_projection(refiner):
     u, v = PAPER_CAMERA.fx * x[0] / x[2] + PAPER_CAMERA.cx, PAPER_CAMERA.fy * x[1] / x[2] + PAPER_CAMERA.cy
     assert depth[int(round(v)), int(round(u))] == pytest.approx(x[2], abs=2e-3)
     assert np.isinf(depth[0, 0])  # the corner sees space
+
+
+@pytest.mark.parametrize("axis, seed", [("x", 10), ("y", 11), ("z", 11)])
+def test_a_start_facing_the_wrong_way_is_caught_by_the_flip_retry(refiner, axis, seed):
+    """A start turned 180 degrees about a body axis fits the outline badly (score well under 0.85); the retry
+    over the cube's rotations finds the truth. Without the retry the answer stays flipped and is flagged."""
+    q_true = Rotation.random(random_state=seed)
+    q, t = _wxyz(q_true), np.array([0.0, 0.0, 7.0])
+    image = refiner.renderer.render(q[None], t[None])[0]
+    q0 = _wxyz(q_true * Rotation.from_euler(axis, 180, degrees=True))
+    try:
+        refiner.retry_below = None
+        plain = refiner.refine(image, q0, t)
+    finally:
+        refiner.retry_below = 0.85
+    assert metrics.rotation_error_deg(q, plain.q) > 90 and not plain.converged and plain.score < 0.85
+    out = refiner.refine(image, q0, t)
+    assert metrics.rotation_error_deg(q, out.q) < 0.5 and out.converged and out.best == -1
+
+
+def test_refine_many_is_refine_image_by_image(refiner, near_set):
+    q, t, images, _ = near_set
+    many = refiner.refine_many(images[:2], q[:2, None], t[:2, None])
+    for i, out in enumerate(many):
+        one = refiner.refine(images[i], q[i], t[i])
+        np.testing.assert_allclose(out.q, one.q, atol=1e-12)
+        np.testing.assert_allclose(out.t, one.t, atol=1e-12)
+    with pytest.raises(ValueError, match="refine_many needs images"):
+        refiner.refine_many(images[:2], q[:3, None], t[:2, None])

@@ -9,7 +9,10 @@
 3. stages of Levenberg-Marquardt (:mod:`~jaxpose.refine.solver`) at falling Cauchy scales, every hypothesis at
    once, with a depth render of each current estimate between stages telling which edges are hidden;
 4. a render-and-compare score for each result, silhouette IoU times (1 - capped chamfer), 0..1: the best is
-   the answer and its score the confidence.
+   the answer and its score the confidence;
+5. when even the best score is weak (below ``retry_below``), the best fit turned by each of the cube's 23
+   rotations in the body frame is refined as well (a weak fit is often the right outline with the wrong face
+   forward, for a box-like target) and kept if it scores higher.
 """
 
 from __future__ import annotations
@@ -39,7 +42,8 @@ class Refinement:
     """The refined pose of one image: ``q`` (4,) wxyz, ``t`` (3,) m, ``score`` 0..1, ``converged``, and why not.
 
     ``hypotheses`` holds every start's result: ``q`` (K, 4), ``t`` (K, 3), ``score``, ``iou``, ``chamfer``,
-    ``inliers`` (K,); ``best`` is the index of the answer among them (-1 when there is none)."""
+    ``inliers`` (K,) (NaN for starts that were skipped or dropped after the first stage); ``best`` is the index of
+    the answer among them, -1 when there is none or when it came from the flip retry."""
 
     q: np.ndarray
     t: np.ndarray
@@ -64,6 +68,20 @@ class Refinement:
 def _failed(reason: str, k: int = 0) -> Refinement:
     nan4, nan3 = np.full(4, np.nan), np.full(3, np.nan)
     return Refinement(nan4, nan3, 0.0, False, reason, -1, {"q": np.full((k, 4), np.nan), "t": np.full((k, 3), np.nan)})
+
+
+def _cube_rotations() -> np.ndarray:
+    """The 23 rotations of the cube's symmetry group other than the identity (wxyz)."""
+    from itertools import permutations, product
+
+    out = []
+    for perm in permutations(range(3)):
+        for signs in product((1.0, -1.0), repeat=3):
+            m = np.zeros((3, 3))
+            m[range(3), perm] = signs
+            if np.linalg.det(m) > 0 and not np.allclose(m, np.eye(3)):
+                out.append(_matrix_quat(m))
+    return np.array(out)
 
 
 def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -112,11 +130,17 @@ def starts_from_labels(q_label, range_label, centroid, camera: Camera = PAPER_CA
     return q0, t0
 
 
+_CUBE_ROTATIONS = _cube_rotations()
+
+
 class Refiner:
     """Refines poses of one model seen by one camera; reuse it across images (it compiles once per shape).
 
-    ``renderer`` is a :class:`~jaxpose.render.Renderer` of the same model and camera (made here when not given;
-    only its depth pass is used); ``stages`` the solver's schedule (:data:`DEFAULT_STAGES`)."""
+    ``renderer`` is a :class:`~jaxpose.render.Renderer` of the same model and camera (made here when not given,
+    with ``lighting``: the images' lighting, 4x MSAA as the datasets are rendered); ``stages`` the solver's
+    schedule (:data:`DEFAULT_STAGES`); ``max_points`` the edge points lifted from each render; ``keep`` how many
+    hypotheses go on after the first stage (the best by score); ``retry_below`` the score under which the flip
+    retry runs (None: never)."""
 
     def __init__(
         self,
@@ -128,6 +152,7 @@ class Refiner:
         stages=DEFAULT_STAGES,
         max_points: int = MAX_POINTS,
         keep: int = 3,
+        retry_below: float | None = 0.85,
     ):
         if renderer is None:
             from jaxpose.render import Lighting, Renderer
@@ -142,6 +167,7 @@ class Refiner:
             raise ValueError(f"max_points must be an integer >= 16, got {max_points!r}")
         self.model, self.camera, self.renderer, self.stages = model, camera, renderer, stages
         self.max_points, self.keep = max_points, max(1, int(keep))
+        self.retry_below = retry_below
         lo, hi = np.asarray(model.bounds, np.float64)
         self.centre = (lo + hi) / 2
         self._cam = (camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height)
@@ -220,6 +246,59 @@ class Refiner:
             ts = np.asarray(so3.rotate(turn, jnp.asarray(ts)), np.float64)
         origin, table = feats.table()
         lookup = (jnp.asarray(origin), jnp.asarray(table))
+        res = self._pass(qs, ts, feats, lookup)
+        index = np.flatnonzero(ok)[res["alive"]]
+        if self.retry_below is not None and np.max(res["score"]) < self.retry_below:
+            # a weak best fit is often the right outline with the wrong face forward: try the best fit turned by
+            # each of the cube's 23 rotations in the body frame (flips by 90 and 180 degrees about its axes)
+            j = int(np.argmax(res["score"]))
+            flips = so3.multiply(jnp.asarray(res["q"][j])[None], jnp.asarray(_CUBE_ROTATIONS))
+            flips = np.asarray(flips, np.float64)
+            centre_cam = _quat_matrix(res["q"][j : j + 1])[0] @ self.centre + res["t"][j]
+            t_flip = centre_cam - np.einsum("kij,j->ki", _quat_matrix(flips), self.centre)  # same model centre
+            more = self._pass(flips, t_flip, feats, lookup)
+            if np.max(more["score"]) > np.max(res["score"]):
+                res, index = more, np.full(len(more["score"]), -1)
+        score, inliers, last = res["score"], res["inliers"], res["last"]
+        best = int(np.argmax(score))
+        converged = (
+            score[best] >= CONVERGED["score"]
+            and inliers[best] >= CONVERGED["inliers"]
+            and last[best] <= CONVERGED["step"]
+        )
+        reason = "" if converged else "the best fit is weak (low score or inlier share) or still moving"
+        k = len(q0)
+        hyp = {name: np.full(k, np.nan) for name in ("score", "iou", "chamfer", "inliers", "cost")}
+        hyp["q"], hyp["t"] = np.full((k, 4), np.nan), np.full((k, 3), np.nan)
+        if index[0] >= 0:  # the answer is one of the given starts' results (not a flip of one)
+            for name in ("score", "iou", "chamfer", "inliers", "cost", "q", "t"):
+                hyp[name][index] = res[name]
+        return Refinement(
+            res["q"][best], res["t"][best], float(score[best]), bool(converged), reason, int(index[best]), hyp
+        )
+
+    def refine_many(self, images, q0, t0, *, recentre: bool = True, progress: bool = False) -> list[Refinement]:
+        """:meth:`refine` of each image ``(N, H, W)`` with its own starts ``q0`` (N, K, 4), ``t0`` (N, K, 3), with a
+        progress bar; one bad image gives its flagged result, the others go on. For a whole dataset split, with
+        worker processes and resumable records, see :func:`jaxpose.learn.refined.refine_split`."""
+        from jaxpose._progress import progress_bar
+
+        images, q0, t0 = np.asarray(images), np.asarray(q0, np.float64), np.asarray(t0, np.float64)
+        if images.ndim != 3 or q0.shape[:1] != (len(images),) or t0.shape[:1] != (len(images),):
+            raise ValueError(
+                f"refine_many needs images (N, H, W) and starts (N, K, 4), (N, K, 3), got {images.shape}, "
+                f"{q0.shape}, {t0.shape}"
+            )
+        bar = progress_bar(progress, total=len(images), unit="img", desc="refine")
+        out = []
+        for image, q, t in zip(images, q0, t0, strict=True):
+            out.append(self.refine(image, q, t, recentre=recentre))
+            bar.update(1)
+        bar.close()
+        return out
+
+    def _pass(self, qs: np.ndarray, ts: np.ndarray, feats: ImageEdges, lookup) -> dict:
+        """The staged solve of starts ``qs``, ``ts`` and the render-and-compare score of what survives."""
         alive = np.arange(len(qs))  # hypotheses still refined: after the first stage, the best `keep` by score
         q, t, out = np.array(qs, np.float64), np.array(ts, np.float64), None
         for stage, (scale, iterations) in enumerate(self.stages):
@@ -243,21 +322,17 @@ class Refiner:
         )
         iou = _iou(seen, feats.mask)
         score = np.where(fine & (total > 0), iou * (1.0 - np.clip(chamfer, 0, 1)), 0.0)
-        best = int(np.argmax(score))
-        converged = (
-            score[best] >= CONVERGED["score"]
-            and inliers[best] >= CONVERGED["inliers"]
-            and last[best] <= CONVERGED["step"]
-        )
-        reason = "" if converged else "the best fit is weak (low score or inlier share) or still moving"
-        index = np.flatnonzero(ok)[alive]
-        k = len(q0)
-        hyp = {name: np.full(k, np.nan) for name in ("score", "iou", "chamfer", "inliers", "cost")}
-        hyp["q"], hyp["t"] = np.full((k, 4), np.nan), np.full((k, 3), np.nan)
-        for name, val in (("score", score), ("iou", iou), ("chamfer", chamfer), ("inliers", inliers), ("cost", cost)):
-            hyp[name][index] = val
-        hyp["q"][index], hyp["t"][index] = q, t
-        return Refinement(q[best], t[best], float(score[best]), bool(converged), reason, int(index[best]), hyp)
+        return {
+            "alive": alive,
+            "q": q,
+            "t": t,
+            "score": score,
+            "iou": iou,
+            "chamfer": chamfer,
+            "inliers": inliers,
+            "cost": cost,
+            "last": last,
+        }
 
 
 def refine(image, model, camera: Camera = PAPER_CAMERA, q0=None, t0=None, **kwargs) -> Refinement:
