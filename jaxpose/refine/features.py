@@ -53,6 +53,7 @@ class ImageEdges:
     count: int
     smoothing: float = 0.7
     box: tuple[int, int, int, int] | None = None  # rows and columns (start, stop) where the maps are filled
+    smooth: np.ndarray | None = None  # the smoothed image (0..1) the edges were found in
 
     def table(self) -> tuple[np.ndarray, np.ndarray]:
         """The solver's look-up table: ``origin`` (2,) int32, the (row, column) of a square window of side
@@ -248,4 +249,4 @@ def image_edges(image: np.ndarray, smoothing: float | None = None) -> ImageEdges
         normal[b, rows, cols, 1] = np.sin(e.angle[j])
         distance[b, rows, cols] = dist
     box = (rows.start, rows.stop, cols.start, cols.stop)
-    return ImageEdges(point, normal, distance, fg, centroid, sigma, len(e.u), s, box)
+    return ImageEdges(point, normal, distance, fg, centroid, sigma, len(e.u), s, box, g)

@@ -8,8 +8,9 @@
    their x and y), and turned by the same small rotation (a label's attitude is the one seen on the boresight);
 3. stages of Levenberg-Marquardt (:mod:`~jaxpose.refine.solver`) at falling Cauchy scales, every hypothesis at
    once, with a depth render of each current estimate between stages telling which edges are hidden;
-4. a render-and-compare score for each result, silhouette IoU times (1 - capped chamfer), 0..1: the best is
-   the answer and its score the confidence;
+4. a render-and-compare score for each result, silhouette IoU x (1 - capped chamfer) x the normalised
+   cross-correlation of render and image (0..1; the correlation tells a box's faces apart, which the outline
+   cannot): the best is the answer and its score the confidence;
 5. when even the best score is weak (below ``retry_below``), the best fit turned by each of the cube's 23
    rotations in the body frame is refined as well (a weak fit is often the right outline with the wrong face
    forward, for a box-like target) and kept if it scores higher.
@@ -31,6 +32,8 @@ __all__ = ["DEFAULT_STAGES", "Refinement", "Refiner", "refine", "starts_from_lab
 
 #: (Cauchy scale in pixels, iterations) of each stage; visibility is refreshed before each.
 DEFAULT_STAGES = ((3.0, 6), (2.0, 5), (1.0, 5), (0.7, 5), (0.5, 5))
+#: Extra blur (px) of render and image before their correlation is taken.
+NCC_BLUR = 2.0
 #: Edge points lifted from each render at most (evenly thinned beyond).
 MAX_POINTS = 768
 #: A result counts as converged when its score, its inlier share and its last step pass these.
@@ -41,7 +44,7 @@ CONVERGED = {"score": 0.8, "inliers": 0.5, "step": 2e-3}
 class Refinement:
     """The refined pose of one image: ``q`` (4,) wxyz, ``t`` (3,) m, ``score`` 0..1, ``converged``, and why not.
 
-    ``hypotheses`` holds every start's result: ``q`` (K, 4), ``t`` (K, 3), ``score``, ``iou``, ``chamfer``,
+    ``hypotheses`` holds every start's result: ``q`` (K, 4), ``t`` (K, 3), ``score``, ``iou``, ``ncc``, ``chamfer``,
     ``inliers`` (K,) (NaN for starts that were skipped or dropped after the first stage); ``best`` is the index of
     the answer among them, -1 when there is none or when it came from the flip retry."""
 
@@ -94,6 +97,29 @@ def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     axis = np.where(s[:, None] > 1e-12, axis / np.maximum(s, 1e-12)[:, None], [[1.0, 0.0, 0.0]])
     half = angle / 2
     return np.concatenate([np.cos(half)[:, None], axis * np.sin(half)[:, None]], axis=1)
+
+
+def _ncc(a: np.ndarray, b: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """Normalised cross-correlation of images ``a`` (K, H, W) with ``b`` (H, W) over masks ``where`` (K, H, W)."""
+    n = np.maximum(where.sum(axis=(1, 2)), 1)
+    ma = np.sum(a * where, axis=(1, 2)) / n
+    mb = np.sum(b * where, axis=(1, 2)) / n
+    da, db = (a - ma[:, None, None]) * where, (b - mb[:, None, None]) * where
+    den = np.sqrt(np.sum(da * da, axis=(1, 2)) * np.sum(db * db, axis=(1, 2)))
+    return np.where(den > 0, np.sum(da * db, axis=(1, 2)) / np.where(den > 0, den, 1.0), 0.0)
+
+
+def _score(rendered, feats: ImageEdges, chamfer: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Render and compare: silhouette IoU, the normalised cross-correlation of the smoothed render with the
+    smoothed image over both silhouettes, and the score IoU x (1 - capped chamfer) x max(NCC, 0)."""
+    from scipy.ndimage import gaussian_filter
+
+    masks, smooth = rendered
+    iou = _iou(masks, feats.mask)
+    # blurred to the scale of faces (2 px more): which face is bright counts, sub-pixel texture does not
+    blur = NCC_BLUR
+    ncc = _ncc(gaussian_filter(smooth, (0, blur, blur)), gaussian_filter(feats.smooth, blur), masks | feats.mask)
+    return iou, ncc, iou * (1.0 - np.clip(chamfer, 0, 1)) * np.maximum(ncc, 0.0)
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -197,9 +223,11 @@ class Refiner:
         n0 = np.zeros((k, m, 2))
         w0 = np.zeros((k, m))
         masks = np.zeros(images.shape, bool)
+        smooth = np.zeros(images.shape, np.float64)
         for i in range(k):
             e = ridges(images[i], smoothing, sigma=0.0)
             masks[i] = foreground(e.smooth, 0.0, smoothing)
+            smooth[i] = e.smooth
             z = depth[i, e.rows, e.cols]
             ok = np.flatnonzero(np.isfinite(z))
             if len(ok) > m:
@@ -209,7 +237,7 @@ class Refiner:
             P[i, : len(ok)] = (X - t[i]) @ R[i]  # R^T (X - t), row-wise
             n0[i, : len(ok)] = np.stack([np.cos(e.angle[ok]), np.sin(e.angle[ok])], axis=1)
             w0[i, : len(ok)] = 1.0
-        return P, n0, w0, masks
+        return P, n0, w0, (masks, smooth)
 
     def refine(self, image, q0, t0, *, recentre: bool = True, features: ImageEdges | None = None) -> Refinement:
         """Refine ``K`` starts ``q0`` (K, 4) wxyz, ``t0`` (K, 3) m against one grayscale ``image`` (H, W).
@@ -268,10 +296,10 @@ class Refiner:
         )
         reason = "" if converged else "the best fit is weak (low score or inlier share) or still moving"
         k = len(q0)
-        hyp = {name: np.full(k, np.nan) for name in ("score", "iou", "chamfer", "inliers", "cost")}
+        hyp = {name: np.full(k, np.nan) for name in ("score", "iou", "ncc", "chamfer", "inliers", "cost")}
         hyp["q"], hyp["t"] = np.full((k, 4), np.nan), np.full((k, 3), np.nan)
         if index[0] >= 0:  # the answer is one of the given starts' results (not a flip of one)
-            for name in ("score", "iou", "chamfer", "inliers", "cost", "q", "t"):
+            for name in ("score", "iou", "ncc", "chamfer", "inliers", "cost", "q", "t"):
                 hyp[name][index] = res[name]
         return Refinement(
             res["q"][best], res["t"][best], float(score[best]), bool(converged), reason, int(index[best]), hyp
@@ -302,10 +330,10 @@ class Refiner:
         alive = np.arange(len(qs))  # hypotheses still refined: after the first stage, the best `keep` by score
         q, t, out = np.array(qs, np.float64), np.array(ts, np.float64), None
         for stage, (scale, iterations) in enumerate(self.stages):
-            P, n0, w0, seen = self.edge_points(q[alive], t[alive], feats.smoothing)
+            P, n0, w0, rendered = self.edge_points(q[alive], t[alive], feats.smoothing)
             if out is not None and stage == 1 and len(alive) > self.keep:
                 chamfer = np.asarray(out[5], np.float64)
-                first = _iou(seen, feats.mask) * (1.0 - np.clip(chamfer, 0, 1))
+                first = _score(rendered, feats, chamfer)[2]
                 pick = np.sort(np.argsort(-first, kind="stable")[: self.keep])
                 alive, P, n0, w0 = alive[pick], P[pick], n0[pick], w0[pick]
             pts = (jnp.asarray(P), jnp.asarray(n0), jnp.asarray(w0))
@@ -317,11 +345,11 @@ class Refiner:
         q, t = q[alive], t[alive]
         fine = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(t), axis=1) & (t[:, 2] > 0)
         # render and compare: the silhouette of each result, found as the image's was, against the image's
-        _, _, _, seen = self.edge_points(
+        _, _, _, rendered = self.edge_points(
             np.where(fine[:, None], q, [1.0, 0, 0, 0]), np.where(fine[:, None], t, [0, 0, 10.0]), feats.smoothing
         )
-        iou = _iou(seen, feats.mask)
-        score = np.where(fine & (total > 0), iou * (1.0 - np.clip(chamfer, 0, 1)), 0.0)
+        iou, ncc, score = _score(rendered, feats, chamfer)
+        score = np.where(fine & (total > 0), score, 0.0)
         return {
             "alive": alive,
             "q": q,
@@ -331,6 +359,7 @@ class Refiner:
             "chamfer": chamfer,
             "inliers": inliers,
             "cost": cost,
+            "ncc": ncc,
             "last": last,
         }
 
