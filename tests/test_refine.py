@@ -177,12 +177,13 @@ def test_a_start_facing_the_wrong_way_is_caught_by_the_flip_retry(refiner, axis,
     image = refiner.renderer.render(q[None], t[None])[0]
     q0 = _wxyz(q_true * Rotation.from_euler(axis, 180, degrees=True))
     try:
-        refiner.retry_below = None
+        refiner.retry_below = refiner.search_below = None
         plain = refiner.refine(image, q0, t)
-    finally:
         refiner.retry_below = 0.85
+        out = refiner.refine(image, q0, t)  # the flip retry alone
+    finally:
+        refiner.retry_below, refiner.search_below = 0.85, 0.8
     assert metrics.rotation_error_deg(q, plain.q) > 90 and not plain.converged and plain.score < 0.85
-    out = refiner.refine(image, q0, t)
     assert metrics.rotation_error_deg(q, out.q) < 0.5 and out.converged and out.best == -1
 
 
@@ -195,3 +196,20 @@ def test_refine_many_is_refine_image_by_image(refiner, near_set):
         np.testing.assert_allclose(out.t, one.t, atol=1e-12)
     with pytest.raises(ValueError, match="refine_many needs images"):
         refiner.refine_many(images[:2], q[:3, None], t[:2, None])
+
+
+def test_a_start_far_from_the_truth_is_rescued_by_the_global_search(refiner):
+    """A start 90 degrees off about a tilted axis (outside the solver's basin, and not a flip of the truth): the
+    score stays weak, so the silhouette search over 600 attitudes runs and finds the truth."""
+    q_true = Rotation.random(random_state=21)
+    q, t = _wxyz(q_true), np.array([0.0, 0.0, 6.0])
+    image = refiner.renderer.render(q[None], t[None])[0]
+    q0 = _wxyz(q_true * Rotation.from_rotvec(np.radians(90) * np.array([1.0, 1.0, 0.3]) / np.sqrt(2.09)))
+    try:
+        refiner.search_below = None
+        plain = refiner.refine(image, q0, t)
+    finally:
+        refiner.search_below = 0.8
+    out = refiner.refine(image, q0, t)
+    assert metrics.rotation_error_deg(q, plain.q) > 20 and plain.score < 0.8
+    assert metrics.rotation_error_deg(q, out.q) < 2.0 and out.converged  # found: in the basin, at its floor

@@ -228,7 +228,10 @@ def _refined(res: dict) -> list[str]:
         table(header, rows),
         f"\nEach image's {k} most probable attitudes (probabilities summed over ranges) are refined by fitting the "
         "edges of the model, rendered at each hypothesis, to the image's sub-pixel edges (Levenberg-Marquardt over "
-        "SE(3) in JAX); the best render-and-compare score wins and is the confidence. 'Converged' is a score of "
+        "SE(3) in JAX); the best render-and-compare score (silhouette IoU x (1 - capped chamfer) x the "
+        "correlation of render and image) wins and is the confidence; a weak best fit is retried turned by the "
+        "cube's 23 rotations, and a still weak one by a search over 600 attitudes' silhouettes. "
+        "'Converged' is a score of "
         "at least 0.8 with most edges matched (the share, and the mean E_R on those images). "
         + (
             f"At most {limit} images per set: where 'images' is smaller than the set's test split (imitation-25 "

@@ -13,7 +13,10 @@
    cannot): the best is the answer and its score the confidence;
 5. when even the best score is weak (below ``retry_below``), the best fit turned by each of the cube's 23
    rotations in the body frame is refined as well (a weak fit is often the right outline with the wrong face
-   forward, for a box-like target) and kept if it scores higher.
+   forward, for a box-like target) and kept if it scores higher;
+6. when the best score is still weak (below ``search_below``: the starts missed the target's attitude), a
+   classifier-free search: the silhouettes of 600 attitudes (depth passes) at the fit's range, the best 64
+   by IoU rendered and scored, and the best eight refined.
 """
 
 from __future__ import annotations
@@ -32,6 +35,10 @@ __all__ = ["DEFAULT_STAGES", "Refinement", "Refiner", "refine", "starts_from_lab
 
 #: (Cauchy scale in pixels, iterations) of each stage; visibility is refreshed before each.
 DEFAULT_STAGES = ((3.0, 6), (2.0, 5), (1.0, 5), (0.7, 5), (0.5, 5))
+#: The global search's attitudes (the 3000-label grid's 600: 60 directions x 10 rolls) and how many it refines.
+SEARCH_GRID = "3000"
+SEARCH_KEEP = 8
+SEARCH_SHORTLIST = 64
 #: Extra blur (px) of render and image before their correlation is taken.
 NCC_BLUR = 2.0
 #: Edge points lifted from each render at most (evenly thinned beyond).
@@ -166,7 +173,7 @@ class Refiner:
     with ``lighting``: the images' lighting, 4x MSAA as the datasets are rendered); ``stages`` the solver's
     schedule (:data:`DEFAULT_STAGES`); ``max_points`` the edge points lifted from each render; ``keep`` how many
     hypotheses go on after the first stage (the best by score); ``retry_below`` the score under which the flip
-    retry runs (None: never)."""
+    retry runs, ``search_below`` the score under which the global search runs after it (None: never)."""
 
     def __init__(
         self,
@@ -179,6 +186,7 @@ class Refiner:
         max_points: int = MAX_POINTS,
         keep: int = 3,
         retry_below: float | None = 0.85,
+        search_below: float | None = 0.8,
     ):
         if renderer is None:
             from jaxpose.render import Lighting, Renderer
@@ -193,7 +201,7 @@ class Refiner:
             raise ValueError(f"max_points must be an integer >= 16, got {max_points!r}")
         self.model, self.camera, self.renderer, self.stages = model, camera, renderer, stages
         self.max_points, self.keep = max_points, max(1, int(keep))
-        self.retry_below = retry_below
+        self.retry_below, self.search_below = retry_below, search_below
         lo, hi = np.asarray(model.bounds, np.float64)
         self.centre = (lo + hi) / 2
         self._cam = (camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height)
@@ -287,6 +295,10 @@ class Refiner:
             more = self._pass(flips, t_flip, feats, lookup)
             if np.max(more["score"]) > np.max(res["score"]):
                 res, index = more, np.full(len(more["score"]), -1)
+        if self.search_below is not None and np.max(res["score"]) < self.search_below:
+            more = self._search(res, feats, lookup)
+            if np.max(more["score"]) > np.max(res["score"]):
+                res, index = more, np.full(len(more["score"]), -1)
         score, inliers, last = res["score"], res["inliers"], res["last"]
         best = int(np.argmax(score))
         converged = (
@@ -324,6 +336,29 @@ class Refiner:
             bar.update(1)
         bar.close()
         return out
+
+    def _search(self, res: dict, feats: ImageEdges, lookup) -> dict:
+        """No start found the target: silhouettes of every attitude of :data:`SEARCH_GRID` at the best fit's
+        range, on the centroid's ray (depth passes), the best :data:`SEARCH_SHORTLIST` by IoU rendered and
+        scored (IoU x correlation), and the best :data:`SEARCH_KEEP` of those refined."""
+        from jaxpose.pose.posegrid import PoseGrid
+
+        grid = PoseGrid.preset(SEARCH_GRID)
+        j = int(np.argmax(res["score"]))
+        rng = float(np.linalg.norm(_quat_matrix(res["q"][j : j + 1])[0] @ self.centre + res["t"][j]))
+        q, t = starts_from_labels(grid.attitudes(), rng, feats.centroid, self.camera, self.centre)
+        from scipy.ndimage import gaussian_filter
+
+        iou = _iou(np.isfinite(self.renderer.depth(q, t)), feats.mask)
+        pick = np.argsort(-iou, kind="stable")[:SEARCH_SHORTLIST]  # the outline alone ranks poorly: shortlist
+        masks = np.zeros((len(pick), *feats.mask.shape), bool)
+        smooth = np.zeros(masks.shape)
+        for i, image in enumerate(self.renderer.render(q[pick], t[pick])):
+            smooth[i] = gaussian_filter(image / 255.0, feats.smoothing)
+            masks[i] = foreground(smooth[i], 0.0, feats.smoothing)
+        _, _, score = _score((masks, smooth), feats, np.zeros(len(pick)))
+        pick = pick[np.argsort(-score, kind="stable")[:SEARCH_KEEP]]
+        return self._pass(q[pick], t[pick], feats, lookup)
 
     def _pass(self, qs: np.ndarray, ts: np.ndarray, feats: ImageEdges, lookup) -> dict:
         """The staged solve of starts ``qs``, ``ts`` and the render-and-compare score of what survives."""
