@@ -226,6 +226,18 @@ class Renderer:
             pass
 
     # ----------------------------------------------------------------------------------------------------------
+    def _poses(self, q, t, what: str) -> tuple[np.ndarray, np.ndarray]:
+        """``q`` (N, 4) and ``t`` (N, 3) as float64, checked; ``what`` names the caller in the message."""
+        if self.ctx is None:
+            raise RenderError("this Renderer is closed")
+        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        t = np.atleast_2d(np.asarray(t, dtype=np.float64))
+        if q.shape[-1] != 4 or t.shape[-1] != 3 or q.ndim != 2 or t.ndim != 2 or len(q) != len(t):
+            raise ValueError(f"{what} needs q (N, 4) and t (N, 3) with the same N, got {q.shape} and {t.shape}")
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(t))):
+            raise ValueError(f"{what}: poses contain NaN or infinite values")
+        return q, t
+
     def _draw_shadow(self, sun_body: np.ndarray) -> None:
         if self._shadow_sun is not None and np.array_equal(self._shadow_sun, sun_body):
             return
@@ -257,14 +269,7 @@ class Renderer:
         """
         import moderngl
 
-        if self.ctx is None:
-            raise RenderError("this Renderer is closed")
-        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
-        t = np.atleast_2d(np.asarray(t, dtype=np.float64))
-        if q.shape[-1] != 4 or t.shape[-1] != 3 or q.ndim != 2 or t.ndim != 2 or len(q) != len(t):
-            raise ValueError(f"render needs q (N, 4) and t (N, 3) with the same N, got {q.shape} and {t.shape}")
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(t))):
-            raise ValueError("render: poses contain NaN or infinite values")
+        q, t = self._poses(q, t, "render")
         n = len(q)
         cam = self.camera
         if out is None:
@@ -316,14 +321,7 @@ class Renderer:
         what visibility tests and silhouette masks need."""
         import moderngl
 
-        if self.ctx is None:
-            raise RenderError("this Renderer is closed")
-        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
-        t = np.atleast_2d(np.asarray(t, dtype=np.float64))
-        if q.shape[-1] != 4 or t.shape[-1] != 3 or q.ndim != 2 or t.ndim != 2 or len(q) != len(t):
-            raise ValueError(f"depth needs q (N, 4) and t (N, 3) with the same N, got {q.shape} and {t.shape}")
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(t))):
-            raise ValueError("depth: poses contain NaN or infinite values")
+        q, t = self._poses(q, t, "depth")
         cam = self.camera
         if self._depth_fbo is None:
             self._depth_tex = self.ctx.depth_texture((cam.width, cam.height))
