@@ -217,6 +217,7 @@ def _eval_refined(args: argparse.Namespace) -> int:
         seed=args.seed,
         model=args.model,
         processes=args.processes,
+        fallbacks=not args.no_fallbacks,
     )
     e, esa = s["E_R_deg"], s["esa"]
     print(f"{args.dataset} [{args.split}, {s['images']} images, top-{s['top_k']} starts refined]:")
@@ -505,6 +506,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--limit", type=_int_at_least(1), help="with --refine: a fixed random subset of this size")
     evaluate.add_argument("--seed", type=_SEED, default=0, help="with --limit: the subset's seed")
     evaluate.add_argument("--model", help="with --refine: the model file the dataset was rendered from (default Tango)")
+    evaluate.add_argument(
+        "--no-fallbacks", action="store_true", help="with --refine: no flip retry or global search (quick checks)"
+    )
     evaluate.add_argument("--processes", type=_int_at_least(1), help="with --refine: worker processes (default: cores)")
     evaluate.add_argument(
         "--out", type=_output_folder, help="with --refine: folder of records.jsonl + summary.json (resumable)"

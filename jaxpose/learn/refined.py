@@ -68,15 +68,19 @@ def dataset_model(ds: store.Dataset, model=None):
 _WORKER: dict = {}
 
 
-def _worker_init(ds_path: str, model_path: str | None, k: int) -> None:
+def _refiner(ds: store.Dataset, model, fallbacks: bool):
+    from jaxpose.refine import Refiner
+
+    off = {} if fallbacks else {"retry_below": None, "search_below": None}
+    return Refiner(model, dataset_camera(ds), lighting=dataset_lighting(ds), **off)
+
+
+def _worker_init(ds_path: str, model_path: str | None, k: int, fallbacks: bool = True) -> None:
     import jax
 
     jax.config.update("jax_platforms", "cpu")
-    from jaxpose.refine import Refiner
-
     ds = store.Dataset(ds_path)
-    model = dataset_model(ds, model_path)
-    _WORKER.update(ds=ds, refiner=Refiner(model, dataset_camera(ds), lighting=dataset_lighting(ds)), k=k)
+    _WORKER.update(ds=ds, refiner=_refiner(ds, dataset_model(ds, model_path), fallbacks), k=k)
 
 
 def _refine_one(job) -> dict:
@@ -161,9 +165,11 @@ def refine_split(
     model=None,
     processes: int | None = None,
     progress: bool = True,
+    fallbacks: bool = True,
 ) -> dict:
     """Refine the top-``k`` labels of run ``run`` on ``split`` of ``ds`` (a fixed random ``limit`` of its images
-    when given, drawn with ``seed``) into folder ``out``; returns :func:`summarise` of every image done."""
+    when given, drawn with ``seed``) into folder ``out``; returns :func:`summarise` of every image done.
+    ``fallbacks=False`` turns off the refiner's flip retry and global search (quick checks only)."""
     from jaxpose.learn.run import load_run
     from jaxpose.pose.posegrid import PoseGrid
 
@@ -193,13 +199,13 @@ def refine_split(
     bar = progress_bar(progress, total=len(ids), initial=len(ids) - len(jobs), unit="img", desc="refine")
     with open(path, "a") as f:
         if workers == 1 or len(jobs) < 8:
-            _local_init(ds, dataset_model(ds, model), k)
+            _local_init(ds, dataset_model(ds, model), k, fallbacks)
             results = map(_refine_one, jobs)
             pool = None
         else:
             import multiprocessing as mp
 
-            pool = mp.get_context("spawn").Pool(workers, _worker_init, (str(ds.path), model_path, k))
+            pool = mp.get_context("spawn").Pool(workers, _worker_init, (str(ds.path), model_path, k, fallbacks))
             results = pool.imap_unordered(_refine_one, jobs, chunksize=4)
         try:
             for rec in results:
@@ -228,13 +234,12 @@ def refine_split(
             "limit": limit,
             "seed": seed,
             "records": str(path),
+            "fallbacks": fallbacks,
         }
     )
     atomic_write_bytes(out / SUMMARY, json_bytes(summary))
     return summary
 
 
-def _local_init(ds: store.Dataset, model, k: int) -> None:
-    from jaxpose.refine import Refiner
-
-    _WORKER.update(ds=ds, refiner=Refiner(model, dataset_camera(ds), lighting=dataset_lighting(ds)), k=k)
+def _local_init(ds: store.Dataset, model, k: int, fallbacks: bool = True) -> None:
+    _WORKER.update(ds=ds, refiner=_refiner(ds, model, fallbacks), k=k)

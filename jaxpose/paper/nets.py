@@ -71,6 +71,7 @@ class Scale:
     skip: tuple[str, ...] = ()  # nets not run at this scale (the report says so)
     refine_limit: int | None = None  # refined images per set: a fixed random subset of this size (None: all)
     refine_k: int = 10  # distinct top-k attitudes refined per image
+    refine_fallbacks: bool = True  # the refiner's flip retry and global search (off: a quick check only)
 
     def scale_of(self, recipe: str) -> float:
         return float(self.dataset_scale.get(recipe, self.dataset_scale["default"]))
@@ -87,8 +88,9 @@ SCALES: dict[str, Scale] = {
         compare_trunks=(),
         batch_size=16,
         hidden=(64,),
-        refine_limit=3,
-        refine_k=3,
+        refine_limit=2,
+        refine_k=2,
+        refine_fallbacks=False,
     ),
     # The README's main job: under 15 minutes on a 2-core CPU, EfficientNet-Lite0 ImageNet features.
     "small": Scale(

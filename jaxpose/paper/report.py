@@ -221,7 +221,8 @@ def _refined(res: dict) -> list[str]:
         "s / image",
     ]
     k = next(iter(next(iter(ref.values())).values()))["top_k"]
-    limit = next(iter(next(iter(ref.values())).values()))["limit"]
+    first = next(iter(next(iter(ref.values())).values()))
+    limit = first["limit"]
     peers = PEERS
     return [
         "## Refined poses: the top-k labels into a continuous pose (`jaxpose.refine`)\n",
@@ -230,7 +231,9 @@ def _refined(res: dict) -> list[str]:
         "edges of the model, rendered at each hypothesis, to the image's sub-pixel edges (Levenberg-Marquardt over "
         "SE(3) in JAX); the best render-and-compare score (silhouette IoU x (1 - capped chamfer) x the "
         "correlation of render and image) wins and is the confidence; a weak best fit is retried turned by the "
-        "cube's 23 rotations, and a still weak one by a search over 600 attitudes' silhouettes. "
+        "cube's 23 rotations, and a still weak one by a search over 600 attitudes' silhouettes"
+        + ("" if first.get("fallbacks", True) else " (not at this scale: a quick check only)")
+        + ". "
         "'Converged' is a score of "
         "at least 0.8 with most edges matched (the share, and the mean E_R on those images). "
         + (

@@ -270,12 +270,22 @@ def _refine_nets(nets, ds, out: Path, results: dict, commands: list[str], scale_
             folder = out / "refine" / f"{name}-{recipe}"
             limit = scale_cfg.refine_limit
             s = refine_split(
-                out / "runs" / name, ds[recipe], folder, split, k=scale_cfg.refine_k, limit=limit, progress=progress
+                out / "runs" / name,
+                ds[recipe],
+                folder,
+                split,
+                k=scale_cfg.refine_k,
+                limit=limit,
+                progress=progress,
+                fallbacks=scale_cfg.refine_fallbacks,
             )
             results["refined"].setdefault(name, {})[recipe] = s
             commands.append(
                 f"jaxpose eval {out / 'runs' / name} {_cached(ds[recipe].path)} --split {split} --refine "
-                f"--top-k {scale_cfg.refine_k}" + (f" --limit {limit}" if limit else "") + f" --out {folder}"
+                f"--top-k {scale_cfg.refine_k}"
+                + (f" --limit {limit}" if limit else "")
+                + ("" if scale_cfg.refine_fallbacks else " --no-fallbacks")
+                + f" --out {folder}"
             )
             if name == "net8" and recipe == "imitation-25":
                 results["figures"].append(_refined_montage(s, ds[recipe], out))
