@@ -80,7 +80,7 @@ def _worker_init(ds_path: str, model_path: str | None, k: int, fallbacks: bool =
 
     jax.config.update("jax_platforms", "cpu")
     ds = store.Dataset(ds_path)
-    _WORKER.update(ds=ds, refiner=_refiner(ds, dataset_model(ds, model_path), fallbacks), k=k)
+    _local_init(ds, dataset_model(ds, model_path), k, fallbacks)
 
 
 def _refine_one(job) -> dict:

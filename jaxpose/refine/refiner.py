@@ -223,19 +223,14 @@ class Refiner:
         from scipy.ndimage import minimum_filter
 
         k, m = len(q), self.max_points
-        images = self.renderer.render(q, t)
+        found, rendered = self._views(q, t, smoothing)
         depth = minimum_filter(self.renderer.depth(q, t), size=(1, 3, 3))
         R = _quat_matrix(q)
         cam = self.camera
         P = np.zeros((k, m, 3))
         n0 = np.zeros((k, m, 2))
         w0 = np.zeros((k, m))
-        masks = np.zeros(images.shape, bool)
-        smooth = np.zeros(images.shape, np.float64)
-        for i in range(k):
-            e = ridges(images[i], smoothing, sigma=0.0)
-            masks[i] = foreground(e.smooth, 0.0, smoothing)
-            smooth[i] = e.smooth
+        for i, e in enumerate(found):
             z = depth[i, e.rows, e.cols]
             ok = np.flatnonzero(np.isfinite(z))
             if len(ok) > m:
@@ -245,7 +240,15 @@ class Refiner:
             P[i, : len(ok)] = (X - t[i]) @ R[i]  # R^T (X - t), row-wise
             n0[i, : len(ok)] = np.stack([np.cos(e.angle[ok]), np.sin(e.angle[ok])], axis=1)
             w0[i, : len(ok)] = 1.0
-        return P, n0, w0, (masks, smooth)
+        return P, n0, w0, rendered
+
+    def _views(self, q: np.ndarray, t: np.ndarray, smoothing: float):
+        """Render each pose and find its edges as the image's were: the edges, and (foregrounds, smoothed)."""
+        images = self.renderer.render(q, t)
+        found = [ridges(image, smoothing, sigma=0.0) for image in images]
+        smooth = np.stack([e.smooth for e in found])
+        masks = np.stack([foreground(e.smooth, 0.0, smoothing) for e in found])
+        return found, (masks, smooth)
 
     def refine(self, image, q0, t0, *, recentre: bool = True, features: ImageEdges | None = None) -> Refinement:
         """Refine ``K`` starts ``q0`` (K, 4) wxyz, ``t0`` (K, 3) m against one grayscale ``image`` (H, W).
@@ -380,7 +383,7 @@ class Refiner:
         q, t = q[alive], t[alive]
         fine = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(t), axis=1) & (t[:, 2] > 0)
         # render and compare: the silhouette of each result, found as the image's was, against the image's
-        _, _, _, rendered = self.edge_points(
+        _, rendered = self._views(
             np.where(fine[:, None], q, [1.0, 0, 0, 0]), np.where(fine[:, None], t, [0, 0, 10.0]), feats.smoothing
         )
         iou, ncc, score = _score(rendered, feats, chamfer)
