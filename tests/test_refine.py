@@ -176,13 +176,14 @@ def test_a_start_facing_the_wrong_way_is_caught_by_the_flip_retry(refiner, axis,
     q, t = _wxyz(q_true), np.array([0.0, 0.0, 7.0])
     image = refiner.renderer.render(q[None], t[None])[0]
     q0 = _wxyz(q_true * Rotation.from_euler(axis, 180, degrees=True))
+    defaults = refiner.retry_below, refiner.search_below
     try:
         refiner.retry_below = refiner.search_below = None
         plain = refiner.refine(image, q0, t)
-        refiner.retry_below = 0.85
+        refiner.retry_below = defaults[0]
         out = refiner.refine(image, q0, t)  # the flip retry alone
     finally:
-        refiner.retry_below, refiner.search_below = 0.85, 0.8
+        refiner.retry_below, refiner.search_below = defaults
     assert metrics.rotation_error_deg(q, plain.q) > 90 and not plain.converged and plain.score < 0.85
     assert metrics.rotation_error_deg(q, out.q) < 0.5 and out.converged and out.best == -1
 
@@ -200,16 +201,37 @@ def test_refine_many_is_refine_image_by_image(refiner, near_set):
 
 def test_a_start_far_from_the_truth_is_rescued_by_the_global_search(refiner):
     """A start 90 degrees off about a tilted axis (outside the solver's basin, and not a flip of the truth): the
-    score stays weak, so the silhouette search over 600 attitudes runs and finds the truth."""
+    score stays weak, so the silhouette search runs and finds the truth."""
     q_true = Rotation.random(random_state=21)
     q, t = _wxyz(q_true), np.array([0.0, 0.0, 6.0])
     image = refiner.renderer.render(q[None], t[None])[0]
     q0 = _wxyz(q_true * Rotation.from_rotvec(np.radians(90) * np.array([1.0, 1.0, 0.3]) / np.sqrt(2.09)))
+    default = refiner.search_below
     try:
         refiner.search_below = None
         plain = refiner.refine(image, q0, t)
     finally:
-        refiner.search_below = 0.8
+        refiner.search_below = default
     out = refiner.refine(image, q0, t)
-    assert metrics.rotation_error_deg(q, plain.q) > 20 and plain.score < 0.8
+    assert metrics.rotation_error_deg(q, plain.q) > 20 and plain.score < default
     assert metrics.rotation_error_deg(q, out.q) < 2.0 and out.converged  # found: in the basin, at its floor
+
+
+def test_the_search_finds_off_centre_targets_from_a_wrong_range_and_attitude(refiner):
+    """No start near the truth, the wrong range (14 m for a target at 6.5 m) and the target 40 px off centre:
+    each attitude of the search is put at the range and on the ray where its lit silhouette has the image's area
+    and centroid, so the search still finds attitude and position on most of four attitudes, and a miss is
+    flagged (not converged), never given as a confident answer."""
+    found = 0
+    for seed in (3, 4, 5, 6):
+        q_true = Rotation.random(random_state=seed)
+        q = _wxyz(q_true)
+        t = np.array([0.0, 0.0, 6.5])
+        t[:2] = np.array([40.0, -25.0]) / PAPER_CAMERA.fx * t[2]
+        image = refiner.renderer.render(q[None], t[None])[0]
+        q0 = _wxyz(q_true * Rotation.from_rotvec([0.0, 2.0, 0.4]))  # 117 degrees off
+        out = refiner.refine(image, q0[None], np.array([[0.0, 0.0, 14.0]]))
+        ok = metrics.rotation_error_deg(q, out.q) < 2.0 and np.linalg.norm(out.t - t) < 0.05 * np.linalg.norm(t)
+        assert ok or not out.converged, (seed, out)
+        found += bool(ok and out.converged)
+    assert found >= 3

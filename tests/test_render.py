@@ -154,3 +154,48 @@ def test_bad_render_input(tango):
         Lighting(frame="world")
     with pytest.raises(ValueError, match="sun"):
         Lighting(sun=(0.0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("name", list(CAMERAS))
+def test_the_preview_is_the_render_without_shadows_or_msaa(name, tango):
+    """``preview`` draws a whole atlas of poses per instanced call: each tile must be the single-sample render of
+    its pose, poses cut by the image's edge included (the clip distances keep a pose inside its tile)."""
+    cam = CAMERAS[name]
+    q, t = _poses(70, seed=17, t=(0.0, 0.0, 4.0))  # more poses than one atlas holds
+    t[::3, 0] = 0.9  # a third cut by the image's right edge
+    with Renderer(tango, cam, samples=0, lighting=Lighting(shadows=False)) as r:
+        reference = r.render(q, t)
+        preview = r.preview(q, t)
+        small = r.preview(q, t, shrink=3)
+        with pytest.raises(ValueError, match="shrink"):
+            r.preview(q, t, shrink=0)
+    assert (reference[::3, :, -1] > 0).any()  # some poses do cross the edge
+    off = np.abs(preview.astype(int) - reference) > 2
+    assert off.sum(axis=(1, 2)).max() <= 3  # a pixel on a shared triangle edge may fall either way, no more
+    # each shrunk pixel is one sample at the centre of its 3 x 3 block of camera pixels: what it covers is the
+    # same (its shade is not: textures are read from a coarser mipmap level at the lower resolution)
+    h, w = small.shape[1:]
+    assert (h, w) == (cam.height // 3, cam.width // 3)
+    centres = reference[:, 1::3, 1::3][:, :h, :w]
+    assert (centres > 5).sum() > 1000
+    assert np.mean((small > 5) != (centres > 5)) < 1e-3  # rasterisation ties at triangle edges only
+
+
+def test_tiled_depth_and_silhouettes_are_the_one_pose_passes(tango):
+    """The depth pass drawn 64 poses per readback equals it drawn one pose at a time; silhouettes are where the
+    depth is finite, and they cover the pinhole projection of the model's vertices' hull."""
+    q, t = _poses(70, seed=19, t=(0.2, -0.1, 5.0))
+    with Renderer(tango) as r:
+        depth = r.depth(q, t)
+        one = np.stack([r.depth(q[i : i + 1], t[i : i + 1])[0] for i in (0, 33, 69)])
+        masks = r.silhouettes(q, t)
+    np.testing.assert_array_equal(np.isfinite(one), np.isfinite(depth[[0, 33, 69]]))
+    seen = np.isfinite(one)  # equal to float32 rounding of the viewport transform (0.1 mm)
+    np.testing.assert_allclose(np.where(seen, one, 0), np.where(seen, depth[[0, 33, 69]], 0), rtol=0, atol=1e-4)
+    np.testing.assert_array_equal(masks, np.isfinite(depth))
+    for m, qi, ti in zip(masks[:5], q[:5], t[:5], strict=True):
+        uv = np.asarray(project(PAPER_CAMERA, tango.vertices, qi, ti))
+        rows, cols = np.nonzero(m)
+        np.testing.assert_allclose(
+            [cols.min(), rows.min(), cols.max(), rows.max()], [*uv.min(0), *uv.max(0)], atol=1.5
+        )  # pixel centres only: a corner pokes past

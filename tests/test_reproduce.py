@@ -104,7 +104,8 @@ def test_the_refined_table_shows_the_json_numbers(tiny):
         name, recipe = r[0].split(" on ")
         j = res["refined"][name][recipe]
         assert int(r[1]) == j["images"] == 2  # the tiny scale's fixed subset
-        assert _num(r[2]) == pytest.approx(res["type2"][name][recipe]["argmax"]["E_R_deg"]["mean"], abs=0.005)
+        assert _num(r[2]) == pytest.approx(j["argmax"]["E_R_deg"]["mean"], abs=0.005)  # on the same images
+        assert _num(r[7]) == pytest.approx(j["argmax"]["E_T_m"]["mean"], abs=0.0005)
         assert _num(r[3]) == pytest.approx(j["E_R_deg"]["mean"], abs=0.005)
         assert _num(r[4]) == pytest.approx(j["E_R_deg"]["median"], abs=0.005)
         assert _num(r[8]) == pytest.approx(j["E_T_m"]["mean"], abs=0.0005)

@@ -225,6 +225,12 @@ def refine_split(
                 _WORKER.pop("refiner").close()
     wanted = [done[int(i)] for i in ids if int(i) in done]
     summary = summarise(wanted, ds)
+    # the arg-max label's errors on the very same images: the column the refined errors are compared with
+    q_arg, t_arg = (np.asarray(x, np.float64) for x in estimate.argmax_pose(probs, grid))
+    summary["argmax"] = {
+        "E_R_deg": metrics.angle_summary(metrics.rotation_error_deg(ds.poses["q"][ids], q_arg)),
+        "E_T_m": metrics.summary(metrics.translation_error_m(ds.poses["t"][ids], t_arg)),
+    }
     summary.update(
         {
             "run": str(run),

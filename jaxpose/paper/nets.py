@@ -51,7 +51,11 @@ NETS: dict[str, Net] = {
 #: Sets whose every image is a test image (the flight-like sets: nothing trains on them).
 WHOLE_SETS = ("imitation-25", "flight-1k")
 #: The nets whose top-k labels ``reproduce`` refines (jaxpose.refine), and on which sets.
-REFINED = {"net7": ("clean-648", "imitation-25", "flight-1k"), "net8": ("clean-3k", "imitation-25", "flight-1k")}
+REFINED = {
+    "net1": ("uncentered-1", "uncentered-2", "uncentered-3", "gaussian-1"),
+    "net7": ("clean-648", "imitation-25", "flight-1k"),
+    "net8": ("clean-3k", "imitation-25", "flight-1k"),
+}
 
 #: Paper-scale train-split sizes (60 %) of the recipes the nets train on: counts scale with them.
 PAPER_TRAIN = {"clean": 961, "gaussian-1": 961, "clean-18": 2882, "clean-648": 24581, "clean-3k": 75000}

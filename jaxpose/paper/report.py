@@ -185,7 +185,7 @@ def _refined(res: dict) -> list[str]:
     for name, sets in ref.items():
         for recipe, s in sets.items():
             e, c = s["E_R_deg"], s["converged_only"]["E_R_deg"]
-            arg = t2.get(name, {}).get(recipe, {}).get("argmax", {})
+            arg = s.get("argmax") or t2.get(name, {}).get(recipe, {}).get("argmax", {})
             rows.append(
                 [
                     f"{name} on {recipe}",
@@ -230,8 +230,8 @@ def _refined(res: dict) -> list[str]:
         f"\nEach image's {k} most probable attitudes (probabilities summed over ranges) are refined by fitting the "
         "edges of the model, rendered at each hypothesis, to the image's sub-pixel edges (Levenberg-Marquardt over "
         "SE(3) in JAX); the best render-and-compare score (silhouette IoU x (1 - capped chamfer) x the "
-        "correlation of render and image) wins and is the confidence; a weak best fit is retried turned by the "
-        "cube's 23 rotations, and a still weak one by a search over 600 attitudes' silhouettes"
+        "correlation of render and image) wins and is the confidence; a best fit scoring under 0.9 is retried "
+        "turned by the cube's 23 rotations, and a still weak one by a search over 4800 attitudes' lit silhouettes"
         + ("" if first.get("fallbacks", True) else " (not at this scale: a quick check only)")
         + ". "
         "'Converged' is a score of "
@@ -242,9 +242,15 @@ def _refined(res: dict) -> list[str]:
             if limit
             else "Every test image. "
         )
-        + "The arg-max columns are the same net's arg-max label on the whole split.\n",
+        + (
+            "The arg-max columns are the same net's arg-max label on the same images.\n"
+            if all("argmax" in s for sets in ref.values() for s in sets.values())
+            else "The arg-max columns are the same net's arg-max label on the whole split.\n"
+        ),
         "**What E_T measures here.** On clean-648 and clean-3k the test poses lie on the label grid (boresight, "
-        "grid ranges), so the arg-max E_T only counts range-class errors. The refined E_T is a continuous "
+        "grid ranges), so the arg-max E_T only counts range-class errors; on uncentered-1..3 (clean's attitudes at "
+        "3 m, the target moved 0.2 m off the boresight along x, y or both) it is that offset, since a label puts "
+        "the target on the boresight. The refined E_T is a continuous "
         "estimate on every set; on imitation-25 and flight-1k (off-grid: continuous ranges, free roll, the "
         "target off the boresight) it is a real translation error for both columns.\n",
         "**Not like-for-like, for context only:** the SPEC2019 winner's ESA score "

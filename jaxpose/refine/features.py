@@ -206,10 +206,15 @@ def smoothing_for(sigma: float) -> float:
     return 0.7 + min(2.3, 18.0 * max(sigma, 0.0))
 
 
+def foreground_threshold(sigma: float, smoothing: float) -> float:
+    """The level (0..1) above which a pixel of an image smoothed by ``smoothing`` px, with noise ``sigma``, counts
+    as the target's: 0.02, or four times the noise left after smoothing when that is higher."""
+    return max(0.02, 4.0 * sigma / (2.0 * math.sqrt(math.pi) * smoothing))
+
+
 def foreground(smooth: np.ndarray, sigma: float, smoothing: float) -> np.ndarray:
-    """The target's pixels in a smoothed image: above 0.02 and above four times the noise left after smoothing;
-    the largest pieces only."""
-    return _largest_component(smooth > max(0.02, 4.0 * sigma / (2.0 * math.sqrt(math.pi) * smoothing)))
+    """The target's pixels in a smoothed image: above :func:`foreground_threshold`; the largest pieces only."""
+    return _largest_component(smooth > foreground_threshold(sigma, smoothing))
 
 
 def image_edges(image: np.ndarray, smoothing: float | None = None) -> ImageEdges:

@@ -13,10 +13,12 @@
    cannot): the best is the answer and its score the confidence;
 5. when even the best score is weak (below ``retry_below``), the best fit turned by each of the cube's 23
    rotations in the body frame is refined as well (a weak fit is often the right outline with the wrong face
-   forward, for a box-like target) and kept if it scores higher;
+   forward, for a box-like target) and kept if it scores :data:`SWITCH_MARGIN` higher;
 6. when the best score is still weak (below ``search_below``: the starts missed the target's attitude), a
-   classifier-free search: the silhouettes of 600 attitudes (depth passes) at the fit's range, the best 64
-   by IoU rendered and scored, and the best eight refined.
+   classifier-free search (:meth:`Refiner._search`): the lit silhouettes of 4800 attitudes, each at the range
+   and on the ray that match the image's area and centroid, two local steps about the best, the best 64
+   rendered and scored, and the best eight refined; kept on the same margin;
+7. a fallback's answer is refined once more from where it ended.
 """
 
 from __future__ import annotations
@@ -28,17 +30,25 @@ import numpy as np
 
 from jaxpose.pose import so3
 from jaxpose.pose.camera import PAPER_CAMERA, Camera
-from jaxpose.refine.features import ImageEdges, foreground, image_edges, ridges
+from jaxpose.refine.features import ImageEdges, foreground, foreground_threshold, image_edges, ridges
 from jaxpose.refine.solver import solve_many
 
 __all__ = ["DEFAULT_STAGES", "Refinement", "Refiner", "refine", "starts_from_labels"]
 
 #: (Cauchy scale in pixels, iterations) of each stage; visibility is refreshed before each.
 DEFAULT_STAGES = ((3.0, 6), (2.0, 5), (1.0, 5), (0.7, 5), (0.5, 5))
-#: The global search's attitudes (the 3000-label grid's 600: 60 directions x 10 rolls) and how many it refines.
-SEARCH_GRID = "3000"
+#: The global search's attitudes (300 Thomson directions x 16 rolls: 4800, about 12 deg apart), the factor by
+#: which its silhouettes' resolution is divided, how many it renders in full (shortlist) and refines (keep).
+SEARCH_GRID = (300, 16)
+SEARCH_SHRINK = 3
 SEARCH_KEEP = 8
 SEARCH_SHORTLIST = 64
+#: The search's local steps (deg) about the best silhouettes' attitudes, and how many distinct ones each turns.
+SEARCH_STEPS = (10.0, 5.0)
+SEARCH_SEEDS = 24
+#: A fallback's answer replaces the one before only when it scores higher by this much (scores of good fits
+#: vary by a few hundredths; a near-symmetric view's wrong twin must not win on that).
+SWITCH_MARGIN = 0.02
 #: Extra blur (px) of render and image before their correlation is taken.
 NCC_BLUR = 2.0
 #: Edge points lifted from each render at most (evenly thinned beyond).
@@ -122,11 +132,61 @@ def _score(rendered, feats: ImageEdges, chamfer: np.ndarray) -> tuple[np.ndarray
     from scipy.ndimage import gaussian_filter
 
     masks, smooth = rendered
-    iou = _iou(masks, feats.mask)
-    # blurred to the scale of faces (2 px more): which face is bright counts, sub-pixel texture does not
+    # blurred to the scale of faces (2 px more): which face is bright counts, sub-pixel texture does not. Only
+    # the box around every silhouette matters, with a margin wider than the blur's reach
     blur = NCC_BLUR
-    ncc = _ncc(gaussian_filter(smooth, (0, blur, blur)), gaussian_filter(feats.smooth, blur), masks | feats.mask)
+    rows, cols = _box(masks.any(axis=0) | feats.mask, int(4 * blur) + 2)
+    masks, smooth, image, mask = (
+        masks[:, rows, cols],
+        smooth[:, rows, cols],
+        feats.smooth[rows, cols],
+        feats.mask[rows, cols],
+    )
+    iou = _iou(masks, mask)
+    ncc = _ncc(gaussian_filter(smooth, (0, blur, blur)), gaussian_filter(image, blur), masks | mask)
     return iou, ncc, iou * (1.0 - np.clip(chamfer, 0, 1)) * np.maximum(ncc, 0.0)
+
+
+def _box(mask: np.ndarray, margin: int) -> tuple[slice, slice]:
+    """Rows and columns of ``mask``'s bounding box grown by ``margin`` (within the image); all of it when empty."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if not len(rows):
+        return slice(0, mask.shape[0]), slice(0, mask.shape[1])
+    h, w = mask.shape
+    return (
+        slice(max(rows[0] - margin, 0), min(rows[-1] + margin + 1, h)),
+        slice(max(cols[0] - margin, 0), min(cols[-1] + margin + 1, w)),
+    )
+
+
+def _mask_moments(masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Areas (K,) in pixels and centroids (K, 2) ``(u, v)`` of masks (K, H, W) (NaN for an empty mask)."""
+    area = masks.sum(axis=(1, 2)).astype(np.float64)
+    u = masks.sum(axis=1) @ np.arange(masks.shape[2], dtype=np.float64)
+    v = masks.sum(axis=2) @ np.arange(masks.shape[1], dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return area, np.stack([u, v], axis=1) / area[:, None]
+
+
+def _distinct(q: np.ndarray, value: np.ndarray, n: int, degrees: float) -> np.ndarray:
+    """Indices of up to ``n`` attitudes ``q`` (K, 4) of highest ``value``, each more than ``degrees`` from those
+    picked before it (greedy non-maximum suppression; q and -q are one attitude)."""
+    cos_half = np.cos(np.deg2rad(degrees) / 2.0)
+    picked: list[int] = []
+    for i in np.argsort(-np.asarray(value), kind="stable"):
+        if picked and np.max(np.abs(q[picked] @ q[i])) > cos_half:
+            continue
+        picked.append(int(i))
+        if len(picked) == n:
+            break
+    return np.array(picked, int)
+
+
+def _rotvec_quat(v: np.ndarray) -> np.ndarray:
+    """Quaternions (K, 4) wxyz of rotation vectors ``v`` (K, 3) in radians."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(v).as_quat()[..., [3, 0, 1, 2]]
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -185,8 +245,8 @@ class Refiner:
         stages=DEFAULT_STAGES,
         max_points: int = MAX_POINTS,
         keep: int = 3,
-        retry_below: float | None = 0.85,
-        search_below: float | None = 0.8,
+        retry_below: float | None = 0.9,
+        search_below: float | None = 0.9,
     ):
         if renderer is None:
             from jaxpose.render import Lighting, Renderer
@@ -204,6 +264,8 @@ class Refiner:
         self.retry_below, self.search_below = retry_below, search_below
         lo, hi = np.asarray(model.bounds, np.float64)
         self.centre = (lo + hi) / 2
+        self._reach = float(np.linalg.norm(hi - lo) / 2)  # the model's half-diagonal about its centre (m)
+        self._table = None  # the search's attitudes and their silhouettes' sizes, made when first needed
         self._cam = (camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height)
 
     def close(self) -> None:
@@ -296,12 +358,20 @@ class Refiner:
             centre_cam = _quat_matrix(res["q"][j : j + 1])[0] @ self.centre + res["t"][j]
             t_flip = centre_cam - np.einsum("kij,j->ki", _quat_matrix(flips), self.centre)  # same model centre
             more = self._pass(flips, t_flip, feats, lookup)
-            if np.max(more["score"]) > np.max(res["score"]):
+            if np.max(more["score"]) > np.max(res["score"]) + SWITCH_MARGIN:
                 res, index = more, np.full(len(more["score"]), -1)
         if self.search_below is not None and np.max(res["score"]) < self.search_below:
             more = self._search(res, feats, lookup)
-            if np.max(more["score"]) > np.max(res["score"]):
+            if np.max(more["score"]) > np.max(res["score"]) + SWITCH_MARGIN:
                 res, index = more, np.full(len(more["score"]), -1)
+        if index[0] < 0:
+            # a fallback's answer started far from where it ended: refined once more from there, its edges are
+            # lifted at the right pose from the first stage on
+            j = int(np.argmax(res["score"]))
+            again = self._pass(res["q"][j : j + 1], res["t"][j : j + 1], feats, lookup)
+            if again["score"][0] >= res["score"][j]:
+                res = {key: (value[j : j + 1] if key == "alive" else again[key]) for key, value in res.items()}
+                index = index[:1]
         score, inliers, last = res["score"], res["inliers"], res["last"]
         best = int(np.argmax(score))
         converged = (
@@ -341,27 +411,85 @@ class Refiner:
         return out
 
     def _search(self, res: dict, feats: ImageEdges, lookup) -> dict:
-        """No start found the target: silhouettes of every attitude of :data:`SEARCH_GRID` at the best fit's
-        range, on the centroid's ray (depth passes), the best :data:`SEARCH_SHORTLIST` by IoU rendered and
-        scored (IoU x correlation), and the best :data:`SEARCH_KEEP` of those refined."""
-        from jaxpose.pose.posegrid import PoseGrid
+        """No start found the target: a classifier-free search over the lit silhouettes of :data:`SEARCH_GRID`'s
+        attitudes, drawn at a :data:`SEARCH_SHRINK`-th of the resolution without shadows.
 
-        grid = PoseGrid.preset(SEARCH_GRID)
-        j = int(np.argmax(res["score"]))
-        rng = float(np.linalg.norm(_quat_matrix(res["q"][j : j + 1])[0] @ self.centre + res["t"][j]))
-        q, t = starts_from_labels(grid.attitudes(), rng, feats.centroid, self.camera, self.centre)
+        1. Each attitude is put at the range and on the ray that give its lit silhouette the image's area and
+           centroid (from :meth:`_search_table`), drawn, and compared with the image: the IoU of its lit parts
+           with the image's foreground times the correlation of the shading around the target.
+        2. For each step of :data:`SEARCH_STEPS`, the best :data:`SEARCH_SEEDS` distinct attitudes are turned by
+           that angle about the camera's three axes, both ways, and compared too.
+        3. The best :data:`SEARCH_SHORTLIST` distinct attitudes are rendered in full and scored, and the best
+           :data:`SEARCH_KEEP` distinct ones by score are refined."""
         from scipy.ndimage import gaussian_filter
 
-        iou = _iou(np.isfinite(self.renderer.depth(q, t)), feats.mask)
-        pick = np.argsort(-iou, kind="stable")[:SEARCH_SHORTLIST]  # the outline alone ranks poorly: shortlist
+        att, area_ref, offset_ref, r_ref = self._search_table()
+        k = SEARCH_SHRINK
+        c_img = np.asarray(feats.centroid, np.float64)
+        mask = feats.mask[k // 2 :: k, k // 2 :: k][: self.camera.height // k, : self.camera.width // k]
+        a_img = max(float(mask.sum()) * k * k, 1.0)
+        level = np.uint8(min(255, int(255 * foreground_threshold(feats.sigma, feats.smoothing))))
+
+        rows, cols = _box(mask, 5)
+        image = gaussian_filter(feats.smooth[k // 2 :: k, k // 2 :: k][: mask.shape[0], : mask.shape[1]], 1.0)
+        image, near = image[rows, cols], mask[rows, cols]
+
+        def fit_of(q, rng, aim):
+            """The lit parts (what the image can show) against the image's foreground (IoU), times the correlation
+            of the shading around the target (both blurred by a pixel), as the full score does it."""
+            low = self.renderer.preview(*self._aimed(q, rng, aim), shrink=k)
+            lit = low > level
+            shade = gaussian_filter(low[:, rows, cols].astype(np.float32) / 255.0, (0, 1.0, 1.0))
+            return _iou(lit, mask) * (0.5 + 0.5 * np.maximum(_ncc(shade, image, lit[:, rows, cols] | near), 0.0))
+
+        rng = np.maximum(r_ref * np.sqrt(area_ref / a_img), 1.5 * self._reach)
+        aim = c_img - offset_ref * (r_ref / rng)[:, None]
+        q_all, r_all, aim_all = att, rng, aim
+        fit = fit_of(att, rng, aim)
+        for step in SEARCH_STEPS:
+            seeds = _distinct(q_all, fit, SEARCH_SEEDS, 2.0 * step)
+            turns = _rotvec_quat(np.concatenate([np.eye(3), -np.eye(3)]) * np.deg2rad(step))
+            q_new = np.asarray(so3.multiply(jnp.asarray(turns)[None], jnp.asarray(q_all[seeds])[:, None]), np.float64)
+            q_new = q_new.reshape(-1, 4)
+            r_new, aim_new = np.repeat(r_all[seeds], len(turns)), np.repeat(aim_all[seeds], len(turns), axis=0)
+            q_all, r_all = np.concatenate([q_all, q_new]), np.concatenate([r_all, r_new])
+            aim_all, fit = np.concatenate([aim_all, aim_new]), np.concatenate([fit, fit_of(q_new, r_new, aim_new)])
+        pick = _distinct(q_all, fit, SEARCH_SHORTLIST, 4.0)
+        q, t = self._aimed(q_all[pick], r_all[pick], aim_all[pick])
         masks = np.zeros((len(pick), *feats.mask.shape), bool)
         smooth = np.zeros(masks.shape)
-        for i, image in enumerate(self.renderer.render(q[pick], t[pick])):
-            smooth[i] = gaussian_filter(image / 255.0, feats.smoothing)
+        for i, view in enumerate(self.renderer.render(q, t)):
+            smooth[i] = gaussian_filter(view / 255.0, feats.smoothing)
             masks[i] = foreground(smooth[i], 0.0, feats.smoothing)
         _, _, score = _score((masks, smooth), feats, np.zeros(len(pick)))
-        pick = pick[np.argsort(-score, kind="stable")[:SEARCH_KEEP]]
-        return self._pass(q[pick], t[pick], feats, lookup)
+        keep = _distinct(q, score, SEARCH_KEEP, 10.0)
+        return self._pass(q[keep], t[keep], feats, lookup)
+
+    def _search_table(self):
+        """The search's attitudes (N, 4) and, for each, its lit silhouette's area (px) and centroid offset from the
+        principal point (N, 2) px with the model's centre on the boresight at the reference range (m, also
+        returned); drawn once per refiner at a :data:`SEARCH_SHRINK`-th of the resolution."""
+        if self._table is None:
+            from jaxpose.pose.posegrid import PoseGrid
+
+            cam, k = self.camera, SEARCH_SHRINK
+            att = np.asarray(PoseGrid((1.0,), *SEARCH_GRID).attitudes(), np.float64)
+            r_ref = self._reach / (0.5 * (cam.width / 2) / cam.fx)  # the model about half the image wide
+            centre = np.broadcast_to([cam.cx, cam.cy], (len(att), 2))
+            lit = self.renderer.preview(*self._aimed(att, np.full(len(att), r_ref), centre), shrink=k) > 5
+            area, centroid = _mask_moments(lit)
+            centroid = (centroid + 0.5) * k - 0.5  # block centres in the camera's pixels
+            offset = np.where(area[:, None] > 0, centroid - centre, 0.0)
+            self._table = (att, np.maximum(area, 1.0) * k * k, offset, r_ref)
+        return self._table
+
+    def _aimed(self, q: np.ndarray, rng: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Poses of attitudes ``q`` (K, 4) with the model's centre at range ``rng`` (K,) on the rays through
+        pixels ``uv`` (K, 2)."""
+        cam = self.camera
+        ray = np.stack([(uv[:, 0] - cam.cx) / cam.fx, (uv[:, 1] - cam.cy) / cam.fy, np.ones(len(uv))], axis=1)
+        ray *= (rng / np.linalg.norm(ray, axis=1))[:, None]
+        return q, ray - np.einsum("kij,j->ki", _quat_matrix(q), self.centre)
 
     def _pass(self, qs: np.ndarray, ts: np.ndarray, feats: ImageEdges, lookup) -> dict:
         """The staged solve of starts ``qs``, ``ts`` and the render-and-compare score of what survives."""

@@ -111,7 +111,7 @@ def solve(R0, t0, points, lookup, cam, scale, iterations: int):
     r, w, _, dist = residuals(R, t, points, lookup, cam)
     total = jnp.sum(w)
     inlier = jnp.sum(w * ((jnp.abs(r) < 1.0) & (dist < 2.0))) / jnp.maximum(total, 1e-9)
-    chamfer = jnp.sum(w * jnp.minimum(dist, 3.0)) / jnp.maximum(total, 1e-9) / 3.0
+    chamfer = jnp.sum(w * jnp.minimum(jnp.abs(r), 3.0)) / jnp.maximum(total, 1e-9) / 3.0
     return R, t, _cost(r, w, scale) / jnp.maximum(total, 1e-9), inlier, total, chamfer, last
 
 

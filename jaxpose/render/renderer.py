@@ -87,6 +87,54 @@ void main() {
 }
 """
 
+# The preview draws a whole atlas of poses per part in one instanced call: each instance's projection is squeezed
+# into its tile, and clip distances cut what would fall outside the tile. The shading is _FRAGMENT's, with the
+# per-pose vectors arriving from the vertex shader instead of uniforms.
+_INSTANCED_VERTEX = """
+#version 330
+uniform vec2 tiles;          // atlas columns and rows
+in vec3 in_position;
+in vec3 in_normal;
+in vec2 in_uv;
+in mat4 i_mvp;
+in vec3 i_eye;
+in vec3 i_sun;
+in vec3 i_fill;
+in vec2 i_tile;              // this pose's tile (column, row)
+out vec3 v_position;
+out vec3 v_normal;
+out vec2 v_uv;
+flat out vec3 eye;
+flat out vec3 sun;
+flat out vec3 fill_dir;
+out float gl_ClipDistance[4];
+void main() {
+    v_position = in_position;
+    v_normal = in_normal;
+    v_uv = in_uv;
+    eye = i_eye;
+    sun = i_sun;
+    fill_dir = i_fill;
+    vec4 p = i_mvp * vec4(in_position, 1.0);
+    gl_ClipDistance[0] = p.w + p.x;
+    gl_ClipDistance[1] = p.w - p.x;
+    gl_ClipDistance[2] = p.w + p.y;
+    gl_ClipDistance[3] = p.w - p.y;
+    p.x = (p.x + p.w * (1.0 + 2.0 * i_tile.x)) / tiles.x - p.w;
+    p.y = (p.y + p.w * (1.0 + 2.0 * i_tile.y)) / tiles.y - p.w;
+    gl_Position = p;
+}
+"""
+_INSTANCED_FRAGMENT = (
+    _FRAGMENT.replace("uniform vec3 eye;", "flat in vec3 eye;")
+    .replace("uniform vec3 sun;", "flat in vec3 sun;")
+    .replace("uniform vec3 fill_dir;", "flat in vec3 fill_dir;")
+)
+_GL_CLIP_DISTANCE0 = 0x3000
+
+#: Depth passes are drawn into an atlas of (columns, rows) viewports and read back once per atlas.
+DEPTH_TILES = (8, 8)
+
 _DEPTH_VERTEX = """
 #version 330
 uniform mat4 mvp;
@@ -157,6 +205,8 @@ class Renderer:
         self.program = ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
         self.depth_program = ctx.program(vertex_shader=_DEPTH_VERTEX, fragment_shader=_DEPTH_FRAGMENT)
         self._draws = []
+        self._buffers = []  # each part's vertex and index buffers (the instanced preview draws from them too)
+        self._instanced = None  # the preview's instanced program and vertex arrays, made when first used
         white = ctx.texture((1, 1), 1, np.ones(1, np.float32).tobytes(), dtype="f4")
         for part in model.parts:
             data = np.concatenate([part.positions, part.normals, part.uv], axis=-1, dtype=np.float32).reshape(-1, 8)
@@ -175,6 +225,7 @@ class Renderer:
                 tex.build_mipmaps()
                 tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
             self._draws.append((vao, dvao, tex, part.material))
+            self._buffers.append((vbo, ibo))
         self.shadow = ctx.depth_texture((shadow_size, shadow_size))
         self.shadow.compare_func = "<="
         self.shadow.filter = (moderngl.LINEAR, moderngl.LINEAR)
@@ -196,7 +247,7 @@ class Renderer:
                 depth_attachment=ctx.depth_renderbuffer((w, h)),
             )
         self._scratch = np.empty((h, w), np.uint8) if s > 1 else None
-        self._depth_fbo = None  # made on the first call of depth()
+        self._atlas: dict = {}  # the tiled passes' framebuffers (depth, and lit), made when first used
         p = self.program
         p["albedo_map"].value = 0
         p["shadow_map"].value = 1
@@ -315,36 +366,152 @@ class Renderer:
         bar.close()
         return out
 
+    def _tiles(self, q: np.ndarray, t: np.ndarray, lit: bool, cam: Camera | None = None):
+        """Poses ``q``, ``t`` drawn into atlases of up to :data:`DEPTH_TILES` viewports (more for a small ``cam``),
+        one readback per atlas (the readback's wait, not the drawing, is what costs). Yields ``(start, raw)`` for
+        poses ``start .. start + n``: with ``lit``, shaded images (n, H, W) uint8 (no shadows, one sample per
+        pixel); otherwise the window depths (n, H, W) float32 in 0..1 (1 where nothing is drawn). ``cam`` is the
+        camera drawn with (this renderer's by default)."""
+        import moderngl
+
+        cam = self.camera if cam is None else cam
+        cols, rows = DEPTH_TILES
+        grow = max(1, int(np.sqrt(self.camera.width * self.camera.height / (cam.width * cam.height))))
+        cols, rows = cols * grow, rows * grow
+        whole = (0, 0, cam.width * cols, cam.height * rows)
+        key = (lit, cam.width, cam.height)
+        if self._atlas.get(key) is None:
+            depth = self.ctx.depth_texture(whole[2:])
+            color = [self.ctx.renderbuffer(whole[2:], 1, dtype="f1")] if lit else []
+            self._atlas[key] = self.ctx.framebuffer(color_attachments=color, depth_attachment=depth)
+        fbo = self._atlas[key]
+        u = frame_uniforms(cam, q, t, self._radius, self.lighting)
+        fbo.use()
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        if lit:
+            program, vaos, instances = self._instanced_arrays(cols * rows)
+            program["tiles"].value = (float(cols), float(rows))
+            j = np.arange(len(q)) % (cols * rows)
+            per_pose = np.concatenate(
+                [
+                    u.mvp.reshape(len(q), 16),
+                    u.eye.reshape(len(q), 3),
+                    u.sun_body.reshape(len(q), 3),
+                    u.fill_body.reshape(len(q), 3),
+                    np.stack([j % cols, j // cols], axis=1),
+                ],
+                axis=1,
+                dtype=np.float32,
+            )
+            for c in range(4):
+                self.ctx.enable_direct(_GL_CLIP_DISTANCE0 + c)
+        try:
+            for start in range(0, len(q), cols * rows):
+                n = min(cols * rows, len(q) - start)
+                fbo.viewport = whole
+                fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+                if lit:
+                    instances.write(np.ascontiguousarray(per_pose[start : start + n]).tobytes())
+                    for vao, (_, _, tex, mat) in zip(vaos, self._draws, strict=True):
+                        tex.use(location=0)
+                        program["albedo"].value = mat.albedo
+                        program["specular"].value = mat.specular
+                        program["shininess"].value = mat.shininess
+                        program["emissive"].value = mat.emissive
+                        vao.render(moderngl.TRIANGLES, instances=n)
+                else:
+                    for j in range(n):
+                        fbo.viewport = ((j % cols) * cam.width, (j // cols) * cam.height, cam.width, cam.height)
+                        self.depth_program["mvp"].write(u.mvp[start + j].tobytes())
+                        for _, dvao, _, _ in self._draws:
+                            dvao.render(moderngl.TRIANGLES)
+                used = -(-n // cols)  # atlas rows drawn: read only those
+                fbo.viewport = whole
+                view = (0, 0, cam.width * cols, cam.height * used)
+                if lit:
+                    data, dtype = fbo.read(viewport=view, components=1, alignment=1, dtype="f1"), np.uint8
+                else:
+                    data = fbo.read(viewport=view, components=1, attachment=-1, alignment=4, dtype="f4")
+                    dtype = np.float32
+                atlas = np.frombuffer(data, dtype).reshape(used, cam.height, cols, cam.width)
+                yield start, atlas.transpose(0, 2, 1, 3).reshape(-1, cam.height, cam.width)[:n]
+        finally:
+            fbo.viewport = whole
+            if lit:
+                for c in range(4):
+                    self.ctx.disable_direct(_GL_CLIP_DISTANCE0 + c)
+            else:
+                self._shadow_sun = None  # the depth program's mvp was overwritten: redraw the shadow map next time
+
+    def _instanced_arrays(self, most: int):
+        """The preview's program, one instanced vertex array per part, and the per-pose buffer (room for
+        ``most`` poses), made once."""
+        if self._instanced is None or self._instanced[2].size < most * 27 * 4:
+            if self._instanced is None:
+                program = self.ctx.program(vertex_shader=_INSTANCED_VERTEX, fragment_shader=_INSTANCED_FRAGMENT)
+                program["albedo_map"].value = 0
+                program["shadow_map"].value = 1
+                program["use_shadow"].value = False
+                for name in ("sun_intensity", "ambient", "fill"):
+                    program[name].value = self.program[name].value
+            else:
+                program = self._instanced[0]
+            instances = self.ctx.buffer(reserve=most * 27 * 4)
+            vaos = [
+                self.ctx.vertex_array(
+                    program,
+                    [
+                        (vbo, "3f 3f 2f", "in_position", "in_normal", "in_uv"),
+                        (instances, "16f 3f 3f 3f 2f/i", "i_mvp", "i_eye", "i_sun", "i_fill", "i_tile"),
+                    ],
+                    index_buffer=ibo,
+                )
+                for vbo, ibo in self._buffers
+            ]
+            self._instanced = (program, vaos, instances)
+        return self._instanced
+
+    def preview(self, q: np.ndarray, t: np.ndarray, shrink: int = 1) -> np.ndarray:
+        """Quick images ``(N, H // shrink, W // shrink)`` uint8 of poses ``q`` (N, 4), ``t`` (N, 3): shaded as
+        :meth:`render` shades them but without shadows or multisampling, many per readback (for searches over
+        many poses). With ``shrink`` k > 1 each pixel is one sample at the centre of a k x k block of the camera's
+        pixels (block ``(i, j)`` covers rows ``k i .. k i + k - 1`` and columns ``k j .. k j + k - 1``)."""
+        q, t = self._poses(q, t, "preview")
+        if not (isinstance(shrink, int) and 1 <= shrink <= min(self.camera.width, self.camera.height)):
+            raise ValueError(f"shrink must be an integer from 1 to the image's size, got {shrink!r}")
+        c, k = self.camera, shrink
+        cam = Camera(c.width // k, c.height // k, c.fx / k, c.fy / k, (c.cx + 0.5) / k - 0.5, (c.cy + 0.5) / k - 0.5)
+        out = np.empty((len(q), cam.height, cam.width), np.uint8)
+        for start, raw in self._tiles(q, t, lit=True, cam=cam):
+            out[start : start + len(raw)] = raw
+        return out
+
     def depth(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Camera-frame depth ``z`` (N, H, W) float32 in metres of poses ``q`` (N, 4), ``t`` (N, 3); ``inf`` where
         no surface is seen. One sample per pixel centre at the camera's resolution (no MSAA, no supersampling):
         what visibility tests and silhouette masks need."""
-        import moderngl
-
         q, t = self._poses(q, t, "depth")
         cam = self.camera
-        if self._depth_fbo is None:
-            self._depth_tex = self.ctx.depth_texture((cam.width, cam.height))
-            self._depth_fbo = self.ctx.framebuffer(depth_attachment=self._depth_tex)
-        u = frame_uniforms(cam, q, t, self._radius, self.lighting)
         dist = np.linalg.norm(t, axis=1)
         near = np.maximum(dist - 1.05 * self._radius, 1e-3 * np.maximum(dist, 1.0))
         far = dist + 1.05 * self._radius
         out = np.empty((len(q), cam.height, cam.width), np.float32)
-        self._depth_fbo.use()
-        self.ctx.enable(moderngl.DEPTH_TEST)
-        for i in range(len(q)):
-            self._depth_fbo.clear(depth=1.0)
-            self.depth_program["mvp"].write(u.mvp[i].tobytes())
-            for _, dvao, _, _ in self._draws:
-                dvao.render(moderngl.TRIANGLES)
-            d = np.frombuffer(self._depth_tex.read(), np.float32).reshape(cam.height, cam.width)
-            ndc = 2.0 * d.astype(np.float64) - 1.0
-            a, b = (far[i] + near[i]) / (far[i] - near[i]), -2.0 * far[i] * near[i] / (far[i] - near[i])
+        a, b = (far + near) / (far - near), -2.0 * far * near / (far - near)
+        for start, raw in self._tiles(q, t, lit=False):
+            i = slice(start, start + len(raw))
             with np.errstate(divide="ignore"):
-                z = b / (ndc - a)
-            out[i] = np.where(d < 1.0, z, np.inf)
-        self._shadow_sun = None  # the depth program's mvp was overwritten: redraw the shadow map next time
+                z = b[i, None, None] / (2.0 * raw.astype(np.float64) - 1.0 - a[i, None, None])
+            out[i] = np.where(raw < 1.0, z, np.inf)
+        return out
+
+    def silhouettes(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Where the model covers each pixel centre, (N, H, W) bool, for poses ``q`` (N, 4), ``t`` (N, 3): the
+        depth pass's coverage (``np.isfinite(depth(q, t))``) without turning depths into metres."""
+        q, t = self._poses(q, t, "silhouettes")
+        cam = self.camera
+        out = np.empty((len(q), cam.height, cam.width), bool)
+        for start, raw in self._tiles(q, t, lit=False):
+            np.less(raw, 1.0, out=out[start : start + len(raw)])
         return out
 
 
