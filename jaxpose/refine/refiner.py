@@ -415,8 +415,8 @@ class Refiner:
         attitudes, drawn at a :data:`SEARCH_SHRINK`-th of the resolution without shadows.
 
         1. Each attitude is put at the range and on the ray that give its lit silhouette the image's area and
-           centroid (from :meth:`_search_table`), drawn, and compared with the image: the IoU of its lit parts
-           with the image's foreground times the correlation of the shading around the target.
+           centroid (from :meth:`_search_table`), drawn, and compared with the image's foreground by the IoU of
+           its lit parts.
         2. For each step of :data:`SEARCH_STEPS`, the best :data:`SEARCH_SEEDS` distinct attitudes are turned by
            that angle about the camera's three axes, both ways, and compared too.
         3. The best :data:`SEARCH_SHORTLIST` distinct attitudes are rendered in full and scored, and the best
@@ -430,17 +430,10 @@ class Refiner:
         a_img = max(float(mask.sum()) * k * k, 1.0)
         level = np.uint8(min(255, int(255 * foreground_threshold(feats.sigma, feats.smoothing))))
 
-        rows, cols = _box(mask, 5)
-        image = gaussian_filter(feats.smooth[k // 2 :: k, k // 2 :: k][: mask.shape[0], : mask.shape[1]], 1.0)
-        image, near = image[rows, cols], mask[rows, cols]
-
         def fit_of(q, rng, aim):
-            """The lit parts (what the image can show) against the image's foreground (IoU), times the correlation
-            of the shading around the target (both blurred by a pixel), as the full score does it."""
-            low = self.renderer.preview(*self._aimed(q, rng, aim), shrink=k)
-            lit = low > level
-            shade = gaussian_filter(low[:, rows, cols].astype(np.float32) / 255.0, (0, 1.0, 1.0))
-            return _iou(lit, mask) * (0.5 + 0.5 * np.maximum(_ncc(shade, image, lit[:, rows, cols] | near), 0.0))
+            """The IoU of the lit parts (what the image can show) with the image's foreground. (Weighting it by the
+            shading's correlation, as the full score does, was tried: it did worse on paper-scale flight-1k.)"""
+            return _iou(self.renderer.preview(*self._aimed(q, rng, aim), shrink=k) > level, mask)
 
         rng = np.maximum(r_ref * np.sqrt(area_ref / a_img), 1.5 * self._reach)
         aim = c_img - offset_ref * (r_ref / rng)[:, None]
@@ -454,7 +447,7 @@ class Refiner:
             r_new, aim_new = np.repeat(r_all[seeds], len(turns)), np.repeat(aim_all[seeds], len(turns), axis=0)
             q_all, r_all = np.concatenate([q_all, q_new]), np.concatenate([r_all, r_new])
             aim_all, fit = np.concatenate([aim_all, aim_new]), np.concatenate([fit, fit_of(q_new, r_new, aim_new)])
-        pick = _distinct(q_all, fit, SEARCH_SHORTLIST, 4.0)
+        pick = _distinct(q_all, fit, SEARCH_SHORTLIST, 4.0)  # the outline alone ranks poorly: shortlist
         q, t = self._aimed(q_all[pick], r_all[pick], aim_all[pick])
         masks = np.zeros((len(pick), *feats.mask.shape), bool)
         smooth = np.zeros(masks.shape)
