@@ -96,7 +96,8 @@ SCALES: dict[str, Scale] = {
         refine_k=2,
         refine_fallbacks=False,
     ),
-    # The README's main job: under 15 minutes on a 2-core CPU, EfficientNet-Lite0 ImageNet features.
+    # The README's main job (EfficientNet-Lite0 ImageNet features): about 10 min on a 2-core CPU before the
+    # refinement stage, which adds about 14 min (README: the main job's time).
     "small": Scale(
         "small",
         {"default": 0.25, "clean-18": 0.4, "clean-648": 0.1, "clean-3k": 0.04},
