@@ -220,7 +220,8 @@ def _refined(res: dict) -> list[str]:
         "converged [%] (its E_R mean)",
         "s / image",
     ]
-    k = next(iter(next(iter(ref.values())).values()))["top_k"]
+    ks = sorted({s["top_k"] for sets in ref.values() for s in sets.values()})
+    k = str(ks[-1]) if len(ks) == 1 else f"{ks[-1]} (or, for a net with fewer attitudes, all {ks[0]})"
     first = next(iter(next(iter(ref.values())).values()))
     limit = first["limit"]
     peers = PEERS
