@@ -30,7 +30,7 @@ import numpy as np
 
 from jaxpose.pose import so3
 from jaxpose.pose.camera import PAPER_CAMERA, Camera
-from jaxpose.refine.features import ImageEdges, foreground, foreground_threshold, image_edges, ridges
+from jaxpose.refine.features import ImageEdges, _box, foreground, foreground_threshold, image_edges, ridges
 from jaxpose.refine.solver import solve_many
 
 __all__ = ["DEFAULT_STAGES", "Refinement", "Refiner", "refine", "starts_from_labels"]
@@ -147,18 +147,6 @@ def _score(rendered, feats: ImageEdges, chamfer: np.ndarray) -> tuple[np.ndarray
     return iou, ncc, iou * (1.0 - np.clip(chamfer, 0, 1)) * np.maximum(ncc, 0.0)
 
 
-def _box(mask: np.ndarray, margin: int) -> tuple[slice, slice]:
-    """Rows and columns of ``mask``'s bounding box grown by ``margin`` (within the image); all of it when empty."""
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    if not len(rows):
-        return slice(0, mask.shape[0]), slice(0, mask.shape[1])
-    h, w = mask.shape
-    return (
-        slice(max(rows[0] - margin, 0), min(rows[-1] + margin + 1, h)),
-        slice(max(cols[0] - margin, 0), min(cols[-1] + margin + 1, w)),
-    )
-
-
 def _mask_moments(masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Areas (K,) in pixels and centroids (K, 2) ``(u, v)`` of masks (K, H, W) (NaN for an empty mask)."""
     area = masks.sum(axis=(1, 2)).astype(np.float64)
@@ -182,11 +170,9 @@ def _distinct(q: np.ndarray, value: np.ndarray, n: int, degrees: float) -> np.nd
     return np.array(picked, int)
 
 
-def _rotvec_quat(v: np.ndarray) -> np.ndarray:
-    """Quaternions (K, 4) wxyz of rotation vectors ``v`` (K, 3) in radians."""
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_rotvec(v).as_quat()[..., [3, 0, 1, 2]]
+def _level(sigma: float, smoothing: float) -> np.uint8:
+    """:func:`~jaxpose.refine.features.foreground_threshold` on the 0..255 scale of rendered images."""
+    return np.uint8(min(255, int(255 * foreground_threshold(sigma, smoothing))))
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -428,7 +414,7 @@ class Refiner:
         c_img = np.asarray(feats.centroid, np.float64)
         mask = feats.mask[k // 2 :: k, k // 2 :: k][: self.camera.height // k, : self.camera.width // k]
         a_img = max(float(mask.sum()) * k * k, 1.0)
-        level = np.uint8(min(255, int(255 * foreground_threshold(feats.sigma, feats.smoothing))))
+        level = _level(feats.sigma, feats.smoothing)
 
         def fit_of(q, rng, aim):
             """The IoU of the lit parts (what the image can show) with the image's foreground. (Weighting it by the
@@ -441,8 +427,8 @@ class Refiner:
         fit = fit_of(att, rng, aim)
         for step in SEARCH_STEPS:
             seeds = _distinct(q_all, fit, SEARCH_SEEDS, 2.0 * step)
-            turns = _rotvec_quat(np.concatenate([np.eye(3), -np.eye(3)]) * np.deg2rad(step))
-            q_new = np.asarray(so3.multiply(jnp.asarray(turns)[None], jnp.asarray(q_all[seeds])[:, None]), np.float64)
+            turns = so3.from_rotvec(jnp.asarray(np.concatenate([np.eye(3), -np.eye(3)]) * np.deg2rad(step)))
+            q_new = np.asarray(so3.multiply(turns[None], jnp.asarray(q_all[seeds])[:, None]), np.float64)
             q_new = q_new.reshape(-1, 4)
             r_new, aim_new = np.repeat(r_all[seeds], len(turns)), np.repeat(aim_all[seeds], len(turns), axis=0)
             q_all, r_all = np.concatenate([q_all, q_new]), np.concatenate([r_all, r_new])
@@ -469,7 +455,7 @@ class Refiner:
             att = np.asarray(PoseGrid((1.0,), *SEARCH_GRID).attitudes(), np.float64)
             r_ref = self._reach / (0.5 * (cam.width / 2) / cam.fx)  # the model about half the image wide
             centre = np.broadcast_to([cam.cx, cam.cy], (len(att), 2))
-            lit = self.renderer.preview(*self._aimed(att, np.full(len(att), r_ref), centre), shrink=k) > 5
+            lit = self.renderer.preview(*self._aimed(att, np.full(len(att), r_ref), centre), shrink=k) > _level(0, 1)
             area, centroid = _mask_moments(lit)
             centroid = (centroid + 0.5) * k - 0.5  # block centres in the camera's pixels
             offset = np.where(area[:, None] > 0, centroid - centre, 0.0)
