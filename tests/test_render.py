@@ -181,18 +181,17 @@ def test_the_preview_is_the_render_without_shadows_or_msaa(name, tango):
     assert np.mean((small > 5) != (centres > 5)) < 1e-3  # rasterisation ties at triangle edges only
 
 
-def test_tiled_depth_and_silhouettes_are_the_one_pose_passes(tango):
-    """The depth pass drawn 64 poses per readback equals it drawn one pose at a time; silhouettes are where the
-    depth is finite, and they cover the pinhole projection of the model's vertices' hull."""
+def test_the_tiled_depth_pass_is_the_one_pose_pass(tango):
+    """The depth pass drawn 64 poses per readback equals it drawn one pose at a time, and where it is finite
+    covers the pinhole projection of the model's vertices' hull."""
     q, t = _poses(70, seed=19, t=(0.2, -0.1, 5.0))
     with Renderer(tango) as r:
         depth = r.depth(q, t)
         one = np.stack([r.depth(q[i : i + 1], t[i : i + 1])[0] for i in (0, 33, 69)])
-        masks = r.silhouettes(q, t)
+    masks = np.isfinite(depth)
     np.testing.assert_array_equal(np.isfinite(one), np.isfinite(depth[[0, 33, 69]]))
     seen = np.isfinite(one)  # equal to float32 rounding of the viewport transform (0.1 mm)
     np.testing.assert_allclose(np.where(seen, one, 0), np.where(seen, depth[[0, 33, 69]], 0), rtol=0, atol=1e-4)
-    np.testing.assert_array_equal(masks, np.isfinite(depth))
     for m, qi, ti in zip(masks[:5], q[:5], t[:5], strict=True):
         uv = np.asarray(project(PAPER_CAMERA, tango.vertices, qi, ti))
         rows, cols = np.nonzero(m)

@@ -131,6 +131,7 @@ _INSTANCED_FRAGMENT = (
     .replace("uniform vec3 fill_dir;", "flat in vec3 fill_dir;")
 )
 _GL_CLIP_DISTANCE0 = 0x3000
+_PER_POSE = 16 + 3 + 3 + 3 + 2  # floats per instance: mvp, eye, sun, fill, tile
 
 #: Depth passes are drawn into an atlas of (columns, rows) viewports and read back once per atlas.
 DEPTH_TILES = (8, 8)
@@ -446,7 +447,7 @@ class Renderer:
     def _instanced_arrays(self, most: int):
         """The preview's program, one instanced vertex array per part, and the per-pose buffer (room for
         ``most`` poses), made once."""
-        if self._instanced is None or self._instanced[2].size < most * 27 * 4:
+        if self._instanced is None or self._instanced[2].size < most * _PER_POSE * 4:
             if self._instanced is None:
                 program = self.ctx.program(vertex_shader=_INSTANCED_VERTEX, fragment_shader=_INSTANCED_FRAGMENT)
                 program["albedo_map"].value = 0
@@ -456,7 +457,7 @@ class Renderer:
                     program[name].value = self.program[name].value
             else:
                 program = self._instanced[0]
-            instances = self.ctx.buffer(reserve=most * 27 * 4)
+            instances = self.ctx.buffer(reserve=most * _PER_POSE * 4)
             vaos = [
                 self.ctx.vertex_array(
                     program,
@@ -502,16 +503,6 @@ class Renderer:
             with np.errstate(divide="ignore"):
                 z = b[i, None, None] / (2.0 * raw.astype(np.float64) - 1.0 - a[i, None, None])
             out[i] = np.where(raw < 1.0, z, np.inf)
-        return out
-
-    def silhouettes(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """Where the model covers each pixel centre, (N, H, W) bool, for poses ``q`` (N, 4), ``t`` (N, 3): the
-        depth pass's coverage (``np.isfinite(depth(q, t))``) without turning depths into metres."""
-        q, t = self._poses(q, t, "silhouettes")
-        cam = self.camera
-        out = np.empty((len(q), cam.height, cam.width), bool)
-        for start, raw in self._tiles(q, t, lit=False):
-            np.less(raw, 1.0, out=out[start : start + len(raw)])
         return out
 
 
