@@ -15,7 +15,7 @@ from pathlib import Path
 def _grids(args: argparse.Namespace) -> int:
     from jaxpose._files import check_memory
     from jaxpose._progress import progress_bar
-    from jaxpose.pose.posegrid import PRESETS, PoseGrid, quantisation_error
+    from jaxpose.pose.posegrid import PRESETS, PoseGrid, grid_floors
 
     names = args.levels or list(PRESETS)
     for name in names:
@@ -24,23 +24,8 @@ def _grids(args: argparse.Namespace) -> int:
     rows = []
     for name in progress_bar(iterable=names, desc="pose-label grids", unit="level", file=sys.stderr):
         t0 = time.perf_counter()
-        grid = PoseGrid.preset(name)
-        grid.attitudes()  # sphere points (Thomson descent) and look-at attitudes
-        uniform = quantisation_error(grid, samples=args.samples, seed=args.seed)
-        roll_free = quantisation_error(grid, samples=args.samples, seed=args.seed, roll_free=True)
-        rows.append(
-            {
-                "level": name,
-                "labels": grid.num_labels,
-                "radii_m": list(grid.radii),
-                "n": grid.n,
-                "m": grid.m,
-                "floor_uniform_mean_deg": uniform["mean_deg"],
-                "floor_uniform_max_deg": uniform["max_deg"],
-                "floor_roll0_mean_deg": roll_free["mean_deg"],
-                "seconds": time.perf_counter() - t0,
-            }
-        )
+        row = grid_floors(name, samples=args.samples, seed=args.seed)
+        rows.append({**row, "seconds": time.perf_counter() - t0})
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
@@ -159,6 +144,7 @@ def _import_speed(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     from jaxpose import learn
     from jaxpose.datasets import store
+    from jaxpose.learn.config import HEADS
 
     if args.distributed:
         import jax
@@ -180,8 +166,9 @@ def _train(args: argparse.Namespace) -> int:
         level=level,
         trunk=args.trunk,
         trunk_weights=args.trunk_weights,
-        hidden=tuple(args.hidden),
-        dropout=args.dropout,
+        hidden=tuple(HEADS[args.head]["hidden"] if args.hidden is None else args.hidden),
+        dropout=HEADS[args.head]["dropout"] if args.dropout is None else args.dropout,
+        norm=HEADS[args.head]["norm"],
         epochs=args.epochs,
         batch_size=args.batch_size,
         learning_rate=args.lr,
@@ -390,7 +377,7 @@ def _camera_options(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from jaxpose.learn.config import TRUNKS, TrainConfig
+    from jaxpose.learn.config import HEADS, TRUNKS, TrainConfig
     from jaxpose.paper.nets import NETS, SCALES
     from jaxpose.pose.posegrid import PRESETS
     from jaxpose.render.gl import Lighting
@@ -471,9 +458,16 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--trunk", default=train_defaults["trunk"], choices=list(TRUNKS))
     train.add_argument("--trunk-weights", help="AlexNet weights (.pth torchvision or bvlc .npy); default random")
     train.add_argument("--train-trunk", action="store_true", help="train AlexNet end to end instead of frozen")
-    train.add_argument("--hidden", type=_int_at_least(1), nargs="*", default=list(train_defaults["hidden"]))
     train.add_argument(
-        "--dropout", type=_number(0.0, 1.0, low_open=False, high_open=True), default=train_defaults["dropout"]
+        "--head",
+        choices=list(HEADS),
+        default="jaxpose",
+        help="jaxpose: LayerNorm, one 2048-unit layer, dropout 0.1; paper: 2048, 2048, dropout 0.5, no LayerNorm "
+        "(--hidden and --dropout override the preset's)",
+    )
+    train.add_argument("--hidden", type=_int_at_least(1), nargs="*", help="hidden layer widths (default: the head's)")
+    train.add_argument(
+        "--dropout", type=_number(0.0, 1.0, low_open=False, high_open=True), help="dropout rate (default: the head's)"
     )
     train.add_argument("--epochs", type=_int_at_least(1), default=train_defaults["epochs"])
     train.add_argument("--batch-size", type=_int_at_least(1), default=train_defaults["batch_size"])

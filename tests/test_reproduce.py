@@ -12,10 +12,12 @@ from jaxpose.paper.nets import NETS, REFINED, TYPE1_TESTS
 from jaxpose.paper.reproduce import reproduce
 
 
-def _table(report: str, header_start: str) -> list[list[str]]:
-    """Rows (cells) of the first Markdown table whose header line starts with ``header_start``."""
+def _table(report: str, header_start: str, after: str = "") -> list[list[str]]:
+    """Rows (cells) of the first Markdown table whose header line starts with ``header_start`` (after the first
+    line that starts with ``after``)."""
     lines = report.splitlines()
-    start = next(i for i, ln in enumerate(lines) if ln.startswith(header_start))
+    first = next(i for i, ln in enumerate(lines) if ln.startswith(after))
+    start = next(i for i, ln in enumerate(lines) if i >= first and ln.startswith(header_start))
     rows = []
     for ln in lines[start + 2 :]:
         if not ln.startswith("|"):
@@ -68,31 +70,37 @@ def test_report_numbers_are_the_json_numbers(tiny):
     for r in _table(report, "| net on set |"):
         name, recipe = r[0].split(" on ")
         j = res["type2"][name][recipe]
-        assert _num(r[1]) == pytest.approx(100 * j["accuracy"], abs=0.05)
-        assert _num(r[2]) == pytest.approx(j["argmax"]["E_R_deg"]["mean"], abs=0.005)
-        assert _num(r[3]) == pytest.approx(j["argmax"]["E_T_m"]["mean"], abs=0.0005)
-        assert _num(r[4]) == pytest.approx(j["top5"]["E_R_deg"]["mean"], abs=0.005)
+        assert _num(r[3]) == pytest.approx(100 * j["accuracy"], abs=0.05)
+        assert _num(r[4]) == pytest.approx(j["argmax"]["E_R_deg"]["mean"], abs=0.005)
+        assert _num(r[5]) == pytest.approx(j["top5"]["E_R_deg"]["mean"], abs=0.005)
+        assert _num(r[6]) == pytest.approx(j["argmax"]["E_T_m"]["mean"], abs=0.0005)
     imitation = {r[0]: r for r in _table(report, "| method |")}
     j = res["type2"]["net8"]["imitation-25"]
     assert _num(imitation["net8 argmax"][1]) == pytest.approx(j["argmax"]["E_R_deg"]["mean"], abs=0.005)
     assert _num(imitation["net8 argmax"][4]) == pytest.approx(j["argmax"]["E_R_deg"]["std"], abs=0.005)
     hc = imitation["net8 argmax, high confidence"]
     assert _num(hc[-1]) == pytest.approx(100 * j["confidence"]["high_fraction"], abs=0.05)
-    assert imitation["paper net8"][1] == "30.75"
+    assert imitation["paper net8 (real flight images, not rerun)"][1] == "30.75"
     assert np.isfinite(res["steps_seconds"]["datasets"])
 
 
 def test_each_train_command_of_the_report_finds_its_own_run(tiny, capsys):
     """Rerun through the CLI, every ``jaxpose train`` line of the report names the same config and data as the run
     in its --out folder (train refuses a folder holding another run), so it resumes there: no epoch is left."""
+    from jaxpose._files import cache_root
+    from jaxpose.paper.reproduce import CACHE
+
     res = json.loads((tiny / "results.json").read_text())
     lines = [c for c in res["commands"] if c.startswith("jaxpose train ")]
-    assert sorted(ln.rsplit("--out ", 1)[1] for ln in lines) == sorted(str(tiny / "runs" / n) for n in NETS)
+    runs = [*NETS, *(f"{n}-paperhead" for n in NETS if n != "net8-15000")]
+    assert sorted(ln.rsplit("--out ", 1)[1] for ln in lines) == sorted(str(tiny / "runs" / n) for n in runs)
     for ln in lines:
-        assert main(shlex.split(ln)[1:]) == 0, ln
+        assert str(cache_root()) not in ln and CACHE in ln  # reruns on any machine
+        assert main(shlex.split(ln.replace(CACHE, str(cache_root())))[1:]) == 0, ln
         summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
         name = Path(ln.rsplit("--out ", 1)[1]).name
-        assert summary["best_val_accuracy"] == pytest.approx(res["runs"][name]["best_val_accuracy"])
+        best = res["heads"][name[: -len("-paperhead")]] if name.endswith("-paperhead") else res["runs"][name]
+        assert summary["best_val_accuracy"] == pytest.approx(best["best_val_accuracy"])
 
 
 def test_the_refined_table_shows_the_json_numbers(tiny):
@@ -141,6 +149,93 @@ def test_each_refine_command_of_the_report_resumes_its_records(tiny, capsys):
         np.testing.assert_allclose(after[i]["t"], rec["t"], atol=1e-6)
 
 
+def test_the_type1_comment_is_the_numbers(tiny):
+    """Each of the paper's Type 1 trends is said to hold exactly when the JSON's accuracies say so."""
+    res = json.loads((tiny / "results.json").read_text())
+    report = (tiny / "report.md").read_text()
+    acc = {n: {d: res["type1"][n][d]["accuracy"] for d in TYPE1_TESTS} for n in res["type1"]}
+    said = {}
+    for ln in report.splitlines():
+        if ln.startswith("- holds: ") or ln.startswith("- **does not hold**: "):
+            verdict, text = ln[2:].split(": ", 1)
+            said[text.split(":")[0]] = verdict == "holds"
+    nets = ["net1", "net2", "net3", "net4", "net5"]
+    clean = [acc[n]["clean"] for n in nets]
+    assert said["the nets are about equally accurate on clean (within 5 points)"] == (
+        100 * (max(clean) - min(clean)) <= 5
+    )
+    noise = ("clean", "gaussian-1", "gaussian-5", "gaussian-10")
+    falls = all(all(acc[n][a] >= acc[n][b] for a, b in zip(noise, noise[1:])) for n in nets)
+    key = next(k for k in said if k.startswith("accuracy falls as noise grows"))
+    assert said[key] == falls
+    for d in noise[1:]:
+        assert said[f"net5 (trained with some noise) is the most accurate on {d}"] == (
+            acc["net5"][d] >= max(acc[n][d] for n in nets)
+        )
+    for d in ("clean", "uncentered-1", "uncentered-2", "uncentered-3"):
+        assert said[f"net1 (the most clean training images) beats net2, net3 and net4 on {d}"] == all(
+            acc["net1"][d] > acc[n][d] for n in ("net2", "net3", "net4")
+        )
+
+
+def test_the_floors_and_shared_attitudes_are_recomputed_by_brute_force(tiny):
+    """The report's arg-max floors equal a brute-force nearest label (every label attitude, NumPy), and the share of
+    clean-18 test attitudes seen in training equals a direct comparison of the quaternions."""
+    from jaxpose.datasets import store
+    from jaxpose.pose.posegrid import PoseGrid
+
+    res = json.loads((tiny / "results.json").read_text())
+    report = (tiny / "report.md").read_text()
+    for recipe, level in (("clean-648", "648"), ("clean-3k", "3000"), ("clean-3k", "15000")):
+        ds = store.Dataset(res["datasets"][recipe]["path"])
+        q = ds.poses["q"][ds.split_ids("test")].astype(np.float64)
+        labels = np.asarray(PoseGrid.preset(level).attitudes(), np.float64)
+        dots = np.abs(q @ labels.T).max(axis=1)
+        floor = np.degrees(2 * np.arccos(np.clip(dots, 0, 1))).mean()
+        assert res["floors"][recipe][level] == pytest.approx(floor, abs=1e-3)
+    rows = {r[0]: r for r in _table(report, "| net on set |")}
+    assert _num(rows["net8 on clean-3k"][2]) == pytest.approx(res["floors"]["clean-3k"]["3000"], abs=0.005)
+    assert _num(rows["net8-15000 on clean-3k"][2]) == pytest.approx(res["floors"]["clean-3k"]["15000"], abs=0.005)
+    assert "is a reinterpretation" in report and "0.50 m for the paper's net7" in report  # (1 - 0.833) x 3 m
+
+    ds = store.Dataset(res["datasets"]["clean-18"]["path"])
+    train, test = ds.split_ids("train"), ds.split_ids("test")
+    same = np.abs(ds.poses["q"][test].astype(np.float64) @ ds.poses["q"][train].astype(np.float64).T) > 1 - 1e-9
+    share = same.any(axis=1).mean()
+    assert res["type2"]["net6"]["clean-18"]["test_attitudes_in_train"] == pytest.approx(share)
+    assert f"{100 * share:.1f} % of clean-18's test images have an attitude" in report
+
+
+def test_the_flight_rows_and_heads_are_labelled_as_what_they_are(tiny):
+    """The paper's flight-image rows carry its numbers and say they were not rerun; the head comparison shows the
+    JSON's numbers for both heads, and the paper's head run has no LayerNorm and dropout 0.5."""
+    from jaxpose.paper.nets import PAPER
+
+    res = json.loads((tiny / "results.json").read_text())
+    report = (tiny / "report.md").read_text()
+    rows = {r[0]: r for r in _table(report, "| method |")}
+    for method, v in PAPER["flight_table"].items():
+        r = rows[f"paper {method} (real flight images, not rerun)"]
+        assert [_num(c) for c in r[1:5]] == pytest.approx(v["E_R_deg"]) and _num(r[5]) == v["E_T_m"][0]
+    assert _num(rows["paper net7 (real flight images, not rerun)"][1]) == 82.18
+    assert "folded so that q and -q give the same error" in report
+    head6 = {r[0]: r for r in _table(report, "| net | clean |", after="## Heads compared")}
+    for n, r in head6.items():
+        mine, paper = r[1].split(" / ")
+        assert _num(mine) == pytest.approx(100 * res["type1"][n]["clean"]["accuracy"], abs=0.05)
+        assert _num(paper) == pytest.approx(100 * res["heads"][n]["sets"]["clean"]["paper"]["accuracy"], abs=0.05)
+    for r in _table(report, "| net | test set | accuracy [%] |"):
+        v = res["heads"][r[0]]["sets"][r[1]]
+        assert _num(r[3].split(" / ")[1]) == pytest.approx(v["paper"]["E_R_deg"], abs=0.005)
+    cfg = json.loads((tiny / "runs" / "net8-paperhead" / "run.json").read_text())["config"]
+    assert cfg["norm"] is False and cfg["dropout"] == 0.5 and len(cfg["hidden"]) == 2
+    for fig in ("discretisation.png", "clean648_labels.png"):
+        assert fig in res["figures"] and (tiny / fig).stat().st_size > 0
+    tested = {r[0]: r[-1] for r in _table(report, "| recipe | scale |")}
+    assert tested["imitation-25"] == "all 25 (the whole set)"
+
+
+# last: it rewrites the module's folder with net7 alone
 def test_a_subset_of_nets_says_what_did_not_run(tiny):
     """--nets net7 into the same folder: the trained run is reused, the report names the nets left out and
     says nothing of net8's imitation montages."""

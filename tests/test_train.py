@@ -235,6 +235,54 @@ def test_train_command_with_a_paper_net(tiny, tmp_path, capsys):
     assert "--net net6 trains on 1 dataset(s) (clean-18), got 2" in capsys.readouterr().err
 
 
+def _saved_params(run: Path) -> dict:
+    """The best checkpoint's parameters read straight from its Orbax folder (not through jaxpose)."""
+    import warnings
+
+    import orbax.checkpoint as ocp
+
+    step = max(int(p.name) for p in (run / "ckpt" / "best").iterdir() if p.name.isdigit())
+    with warnings.catch_warnings(), ocp.PyTreeCheckpointer() as c:
+        warnings.simplefilter("ignore")  # "sharding info not provided": one CPU device
+        return c.restore(run / "ckpt" / "best" / str(step) / "default")["params"]
+
+
+def test_the_papers_head_has_no_layernorm_and_computes_fc_relu_layers(tiny, tmp_path):
+    """--head paper trains fc-ReLU-dropout layers with no normalisation: its logits (dropout off) are the NumPy
+    product of the saved weights; --hidden overrides the preset's widths."""
+    run = tmp_path / "paper"
+    base = ["train", str(tiny.path), "--trunk", "pixels", "--epochs", "1", "--batch-size", "16"]
+    assert main([*base, "--head", "paper", "--hidden", "16", "8", "--out", str(run)]) == 0
+    cfg = json.loads((run / "run.json").read_text())["config"]
+    assert (cfg["norm"], cfg["hidden"], cfg["dropout"]) == (False, [16, 8], 0.5)
+    assert learn.TrainConfig(norm=False, hidden=(2048, 2048), dropout=0.5).head == "paper"
+    assert learn.TrainConfig().head == "jaxpose"
+    w = _saved_params(run)
+    assert set(w) == {"layers", "out"}  # no LayerNorm scale or bias saved
+    r = learn.load_run(run, tiny)
+    x = r.inputs(tiny, tiny.split_ids("test")[:5])
+    h = np.asarray(x, np.float64)
+    for k in ("0", "1"):
+        h = np.maximum(h @ w["layers"][k]["kernel"]["value"] + w["layers"][k]["bias"]["value"], 0)
+    logits = h @ w["out"]["kernel"]["value"] + w["out"]["bias"]["value"]
+    np.testing.assert_allclose(np.asarray(r.logits_and_hidden(x)[0]), logits, rtol=1e-4, atol=1e-4)
+
+
+def test_a_run_written_before_a_config_field_existed_is_still_the_same_run(tiny, tmp_path):
+    """run.json from an older jaxpose (no 'norm' field) resumes and loads: a missing field is its default."""
+    run = tmp_path / "old"
+    config = learn.TrainConfig(level="18", trunk="pixels", epochs=1, batch_size=16, hidden=(8,))
+    learn.train([(tiny, None)], [(tiny, None)], config, run, progress=False)
+    old = json.loads((run / "run.json").read_text())
+    del old["config"]["norm"]
+    (run / "run.json").write_text(json.dumps(old))
+    learn.train([(tiny, None)], [(tiny, None)], config, run, progress=False)  # claims it: no "another config"
+    assert learn.load_run(run, tiny).config == config
+    other = learn.TrainConfig(level="18", trunk="pixels", epochs=1, batch_size=16, hidden=(8,), norm=False)
+    with pytest.raises(learn.TrainingError, match="holds a run of another config"):
+        learn.train([(tiny, None)], [(tiny, None)], other, run, progress=False)
+
+
 def test_a_trunk_is_built_once_per_process(tmp_path, monkeypatch):
     a, b = learn.make_trunk("alexnet-torchvision"), learn.make_trunk("alexnet-torchvision")
     assert a is b  # training then evaluating a run builds (and compiles) the trunk once

@@ -7,11 +7,18 @@ import math
 
 from jaxpose._files import as_json
 
-__all__ = ["TRUNKS", "TrainConfig", "TrainingError"]
+__all__ = ["HEADS", "TRUNKS", "TrainConfig", "TrainingError"]
 
 #: Frozen trunks: EfficientNet-Lite0 (ImageNet weights), AlexNet as the paper draws it (random or a weights file),
 #: torchvision's AlexNet layout, and raw 32 x 32 pixels (a baseline).
 TRUNKS = ("efficientnet", "alexnet", "alexnet-torchvision", "pixels")
+
+#: The fully connected heads a run can train (``jaxpose train --head``): jaxpose's default, and the paper's
+#: (AlexNet's fc6, fc7 and the label layer: two 2048-unit ReLU layers with dropout 0.5, no normalisation).
+HEADS = {
+    "jaxpose": {"norm": True, "hidden": (2048,), "dropout": 0.1},
+    "paper": {"norm": False, "hidden": (2048, 2048), "dropout": 0.5},
+}
 
 
 class TrainingError(RuntimeError):
@@ -29,6 +36,7 @@ class TrainConfig:
     # many-label levels (clean-648 at small scale: 0.5 % validation accuracy with 0.5, 45 % with 2048 units, 0).
     hidden: tuple[int, ...] = (2048,)
     dropout: float = 0.1
+    norm: bool = True  # LayerNorm on the features before the first layer (the paper's head has none)
     epochs: int = 40
     batch_size: int = 64
     learning_rate: float = 1e-3
@@ -57,10 +65,23 @@ class TrainConfig:
             raise ValueError(f"TrainConfig dropout must be in [0, 1), got {self.dropout!r}")
         if not (self.learning_rate > 0 and math.isfinite(self.learning_rate)):
             raise ValueError(f"TrainConfig learning_rate must be positive, got {self.learning_rate!r}")
+        if not isinstance(self.norm, bool):
+            raise ValueError(f"TrainConfig norm must be True or False, got {self.norm!r}")
         if self.trunk not in TRUNKS:
             raise ValueError(f"unknown trunk {self.trunk!r}; choose one of {', '.join(TRUNKS)}")
         if self.train_trunk and self.trunk != "alexnet":
             raise ValueError("train_trunk=True trains AlexNet end to end; set trunk='alexnet'")
 
+    @property
+    def head(self) -> str:
+        """The name of the preset in :data:`HEADS` this config's head is, or ``"custom"``."""
+        mine = {"norm": self.norm, "hidden": self.hidden, "dropout": self.dropout}
+        return next((name for name, h in HEADS.items() if h == mine), "custom")
+
     def to_json(self) -> dict:
         return as_json(self)
+
+    @classmethod
+    def from_json(cls, cfg: dict) -> TrainConfig:
+        """The config of a ``run.json`` (a field it lacks, from an older jaxpose, takes its default)."""
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})

@@ -17,11 +17,13 @@ __all__ = ["EndToEnd", "Head", "build_model", "num_classes"]
 
 
 class Head(nnx.Module):
-    """Fully connected classifier: ``hidden`` ReLU layers with dropout, then the label logits."""
+    """Fully connected classifier: LayerNorm (``norm``), ``hidden`` ReLU layers with dropout, then the logits."""
 
-    def __init__(self, in_dim: int, hidden: Sequence[int], num_classes: int, dropout: float, *, rngs: nnx.Rngs):
+    def __init__(
+        self, in_dim: int, hidden: Sequence[int], num_classes: int, dropout: float, *, norm: bool = True, rngs: nnx.Rngs
+    ):
         dims = [in_dim, *hidden]
-        self.norm = nnx.LayerNorm(in_dim, rngs=rngs)
+        self.norm = nnx.LayerNorm(in_dim, rngs=rngs) if norm else None
         self.layers = nnx.List([nnx.Linear(a, b, rngs=rngs) for a, b in zip(dims[:-1], dims[1:], strict=True)])
         self.out = nnx.Linear(dims[-1], num_classes, rngs=rngs)
         self.rate = dropout
@@ -33,7 +35,8 @@ class Head(nnx.Module):
         return jnp.where(keep, x / (1 - self.rate), 0.0)
 
     def __call__(self, x, key=None, return_hidden=False):
-        x = self.norm(x)
+        if self.norm is not None:
+            x = self.norm(x)
         for i, layer in enumerate(self.layers):
             x = self._drop(jax.nn.relu(layer(x)), None if key is None else jax.random.fold_in(key, i))
         return (self.out(x), x) if return_hidden else self.out(x)
@@ -42,9 +45,9 @@ class Head(nnx.Module):
 class EndToEnd(nnx.Module):
     """AlexNet's convolutional trunk and a :class:`Head`, trained together from gray images."""
 
-    def __init__(self, num_classes: int, hidden, dropout, *, rngs: nnx.Rngs):
+    def __init__(self, num_classes: int, hidden, dropout, *, norm: bool = True, rngs: nnx.Rngs):
         self.trunk = AlexNet("original", num_classes=1, hidden=1, rngs=rngs)
-        self.head = Head(9216, hidden, num_classes, dropout, rngs=rngs)
+        self.head = Head(9216, hidden, num_classes, dropout, norm=norm, rngs=rngs)
 
     def __call__(self, images, key=None, return_hidden=False):
         f = self.trunk.features_gray(images)
@@ -60,9 +63,9 @@ def build_model(config: TrainConfig, first: store.Dataset) -> tuple[int, Trunk |
     )
     rngs = nnx.Rngs(config.seed)
     if config.train_trunk:
-        model = EndToEnd(classes, config.hidden, config.dropout, rngs=rngs)
+        model = EndToEnd(classes, config.hidden, config.dropout, norm=config.norm, rngs=rngs)
     else:
-        model = Head(trunk.dim, config.hidden, classes, config.dropout, rngs=rngs)
+        model = Head(trunk.dim, config.hidden, classes, config.dropout, norm=config.norm, rngs=rngs)
     return classes, trunk, model
 
 

@@ -31,6 +31,17 @@ from jaxpose.learn.trunks import Trunk
 __all__ = ["Run", "RunFolder", "load_run", "predict"]
 
 
+def _normal(identity):
+    """``identity`` with its config's missing fields at their defaults, so that a run written before a field
+    existed is still the same run."""
+    if not (isinstance(identity, dict) and isinstance(identity.get("config"), dict)):
+        return identity
+    try:
+        return {**identity, "config": TrainConfig.from_json(identity["config"]).to_json()}
+    except (TypeError, ValueError):
+        return identity
+
+
 @dataclasses.dataclass(frozen=True)
 class RunFolder:
     """The files of one training run under ``path``."""
@@ -56,7 +67,7 @@ class RunFolder:
         """Make this folder the run ``identity``: write ``run.json``, or check that it already holds this run."""
         self.path.mkdir(parents=True, exist_ok=True)
         if self.run_json.exists():
-            if read_json(self.run_json, error=TrainingError) != identity:
+            if _normal(read_json(self.run_json, error=TrainingError)) != _normal(identity):
                 raise TrainingError(
                     f"{self.path} holds a run of another config or data; use another --out or delete it"
                 )
@@ -75,7 +86,7 @@ class RunFolder:
         """The :class:`TrainConfig` the run was trained with."""
         cfg = self.identity()["config"]
         try:
-            return TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
+            return TrainConfig.from_json(cfg)
         except (TypeError, ValueError) as e:
             raise TrainingError(f"{self.run_json}: its config is not a TrainConfig ({e})") from None
 

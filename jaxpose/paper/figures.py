@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["montage", "pose_caption", "tsne_by_range", "bar_chart"]
+__all__ = ["bar_chart", "discretisation", "montage", "pose_caption", "tsne_by_range"]
 
 
 def _pyplot():
@@ -24,7 +24,7 @@ def _save(fig, path: str | Path, dpi: int) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
+    fig.savefig(path, dpi=dpi, bbox_inches="tight", pad_inches=0.08)  # nothing cut off, captions included
     _pyplot().close(fig)
     return path
 
@@ -128,4 +128,43 @@ def bar_chart(
     ax.legend(fontsize=7, ncol=min(len(series), 5))
     if title:
         ax.set_title(title, fontsize=9)
+    return _save(fig, path, dpi=120)
+
+
+def discretisation(
+    path: str | Path, *, locations: int = 10242, labels: int = 162, spheres: int = 2, per_sphere: int = 10
+):
+    """The paper's two discretisation figures side by side: ``spheres`` concentric spheres with ``per_sphere``
+    Thomson camera locations each (every location looks at the target at the centre), and ``locations`` camera
+    locations on the unit sphere coloured by the nearest of ``labels`` label locations (black)."""
+    plt = _pyplot()
+    from jaxpose.pose.sphere import sphere_points
+
+    fig = plt.figure(figsize=(10, 4.8))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    pts = sphere_points(per_sphere)
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 40), np.linspace(0, np.pi, 20))
+    for k in range(1, spheres + 1):
+        ax.plot_wireframe(k * np.cos(u) * np.sin(v), k * np.sin(u) * np.sin(v), k * np.cos(v), lw=0.2, color="0.7")
+        ax.scatter(*(k * pts).T, s=18, color=f"C{k - 1}", depthshade=False, label=f"sphere {k}: {per_sphere} cameras")
+        for p in k * pts:
+            ax.plot(*np.stack([p, 0.82 * p]).T, color=f"C{k - 1}", lw=1.2)  # the camera's boresight, at the centre
+    ax.scatter([0], [0], [0], s=40, marker="*", color="k", label="target")
+    ax.set_title(f"{spheres} spheres, {per_sphere} camera locations each", fontsize=9)
+    ax.legend(fontsize=7, loc="lower left")
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_axis_off()
+
+    ax = fig.add_subplot(1, 2, 2, projection="3d")
+    cams, labs = sphere_points(locations), sphere_points(labels)
+    nearest = np.argmax(cams @ labs.T, axis=1)
+    colours = plt.get_cmap("hsv")(np.random.default_rng(0).permutation(labels) / labels)
+    front = cams @ np.array([1.0, 1.0, 1.0]) > 0  # the visible hemisphere, so colours do not show through
+    ax.scatter(*cams[front].T, s=2, c=colours[nearest[front]], depthshade=False)
+    lf = labs @ np.array([1.0, 1.0, 1.0]) > 0
+    ax.scatter(*labs[lf].T * 1.01, s=16, color="k", depthshade=False)
+    ax.view_init(elev=35.26, azim=45)  # looking along (1, 1, 1)
+    ax.set_title(f"{locations} camera locations coloured by their nearest of {labels} labels (black)", fontsize=9)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_axis_off()
     return _save(fig, path, dpi=120)

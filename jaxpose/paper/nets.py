@@ -76,6 +76,7 @@ class Scale:
     refine_limit: int | None = None  # refined images per set: a fixed random subset of this size (None: all)
     refine_k: int = 10  # distinct top-k attitudes refined per image
     refine_fallbacks: bool = True  # the refiner's flip retry and global search (off: a quick check only)
+    paper_head: tuple[int, ...] = (2048, 2048)  # the paper's head's hidden widths at this scale (its fc6, fc7)
 
     def scale_of(self, recipe: str) -> float:
         return float(self.dataset_scale.get(recipe, self.dataset_scale["default"]))
@@ -95,6 +96,7 @@ SCALES: dict[str, Scale] = {
         refine_limit=2,
         refine_k=2,
         refine_fallbacks=False,
+        paper_head=(64, 64),
     ),
     # The README's main job (EfficientNet-Lite0 ImageNet features): about 10 min on a 2-core CPU before the
     # refinement stage, which adds about 14 min (README: the main job's time).
@@ -127,6 +129,23 @@ PAPER = {
     "net8_imitation_high": {"E_R_deg": 14.35, "E_T_m": 0.83, "availability": 0.68},
     "svd_high": {"E_R_deg": 2.76, "E_T_m": 0.53, "availability": 0.20},
     "epnp_ransac": {"E_R_deg": 140.71, "E_T_m": 1.45},
+    # The paper's comparison table on the 25 real PRISMA flight images (its net7 / net8 / SVD / EPnP columns):
+    # E_R and E_T as mean, min, max, std; availability [%]. Not rerun here: those images are not public.
+    "flight_table": {
+        "net7": {"E_R_deg": (82.18, 19.16, 174.98, 55.04), "E_T_m": (1.79, 0.28, 5.04, 1.39), "available": 100},
+        "net8": {"E_R_deg": (30.75, 5.05, 175.05, 48.62), "E_T_m": (1.12, 0.34, 3.06, 0.77), "available": 100},
+        "net8, high confidence": {
+            "E_R_deg": (14.35, 5.05, 38.32, 9.99),
+            "E_T_m": (0.83, 0.34, 2.20, 0.52),
+            "available": 68,
+        },
+        "SVD (features), high confidence": {
+            "E_R_deg": (2.76, 0.67, 4.94, 1.98),
+            "E_T_m": (0.53, 0.14, 0.71, 0.10),
+            "available": 20,
+        },
+        "EPnP + RANSAC": {"E_R_deg": (140.71, 22.9, 215.9, 54.9), "E_T_m": (1.45, 0.19, 5.01, 1.25), "available": 100},
+    },
 }
 
 #: Other systems' published numbers, for context only: each on its own test set, never this report's.

@@ -7,9 +7,9 @@ import re
 
 import numpy as np
 
-from jaxpose.paper.nets import PAPER, PEERS, TYPE1_TESTS
+from jaxpose.paper.nets import PAPER, PEERS, TYPE1_TESTS, WHOLE_SETS
 
-__all__ = ["render_report", "table"]
+__all__ = ["render_report", "table", "type1_trends"]
 
 
 def _pct(x) -> str:
@@ -41,6 +41,11 @@ def _header(res: dict) -> list[str]:
         "the trunk comparison at the end shows the others that ran.\n",
         "**Data:** rendered by jaxpose (procedural Tango, moderngl EGL), not the paper's renderer; "
         "`imitation-25` is a stand-in for the PRISMA flight images (simulated HCW trajectory).\n",
+        "**Definitions.** Accuracy: the share of test images whose most probable label is their true label "
+        "(Algorithm 1). E_R: the angle of q_true * conj(q_est) in degrees, folded so that q and -q give the same "
+        "error (0 to 180 deg); the paper writes 2 acos(z_s) without the absolute value, which runs to 360 deg "
+        "(its EPnP maximum of 215.9 deg needs that form). E_T: |t_est - t_true| in metres; what it measures "
+        "depends on the test set, and each section says what.\n",
     ]
 
 
@@ -58,9 +63,68 @@ def _type1(res: dict) -> list[str]:
         "\nMacro F-measure [%]:\n",
         table(["net", *TYPE1_TESTS], rows("macro_f1")),
         "\n![Type 1 accuracy](type1_accuracy.png)\n",
-        "The paper's figure shows accuracy falling with noise, net5 (trained with some noise) holding up best "
-        "on the noisy sets, and more training images helping (net1 > net4).\n",
+        "The paper's trends, each checked against the table above:\n",
+        *(f"- {'holds' if ok else '**does not hold**'}: {text}" for text, ok in type1_trends(t1)),
+        "",
     ]
+
+
+#: How far apart (percentage points) the nets' clean accuracies may be for "about equally accurate" to hold.
+EQUAL_WITHIN = 5.0
+
+
+def type1_trends(t1: dict) -> list[tuple[str, bool]]:
+    """The paper's Type 1 findings, each as ``(sentence with the measured numbers, whether it holds)``: only
+    those whose nets were all run."""
+    nets = [n for n in ("net1", "net2", "net3", "net4", "net5") if n in t1]
+
+    def acc(n, d):
+        return 100 * t1[n][d]["accuracy"]
+
+    out = []
+    if len(nets) == 5:
+        clean = [acc(n, "clean") for n in nets]
+        spread = max(clean) - min(clean)
+        out.append(
+            (
+                f"the nets are about equally accurate on clean (within {EQUAL_WITHIN:g} points): they span "
+                f"{min(clean):.1f} to {max(clean):.1f} % ({spread:.1f} points)",
+                spread <= EQUAL_WITHIN,
+            )
+        )
+    noisy = ("clean", "gaussian-1", "gaussian-5", "gaussian-10")
+    falls = [n for n in nets if all(acc(n, a) >= acc(n, b) for a, b in zip(noisy[:-1], noisy[1:], strict=True))]
+    if nets:
+        rest = [n for n in nets if n not in falls]
+        out.append(
+            (
+                "accuracy falls as noise grows (clean >= gaussian-1 >= gaussian-5 >= gaussian-10) for every net"
+                + (f"; not for {', '.join(rest)}" if rest else "")
+                + ": "
+                + "; ".join(f"{n} " + " / ".join(f"{acc(n, d):.1f}" for d in noisy) for n in nets),
+                not rest,
+            )
+        )
+    if len(nets) == 5:
+        for d in noisy[1:]:
+            best = max(nets, key=lambda n: acc(n, d))
+            out.append(
+                (
+                    f"net5 (trained with some noise) is the most accurate on {d}: net5 {acc('net5', d):.1f} %"
+                    + ("" if best == "net5" else f", {best} {acc(best, d):.1f} %"),
+                    acc("net5", d) >= acc(best, d),
+                )
+            )
+        for d in ("clean", "uncentered-1", "uncentered-2", "uncentered-3"):
+            others = {n: acc(n, d) for n in ("net2", "net3", "net4")}
+            out.append(
+                (
+                    f"net1 (the most clean training images) beats net2, net3 and net4 on {d}: net1 "
+                    f"{acc('net1', d):.1f} % against " + ", ".join(f"{n} {v:.1f}" for n, v in others.items()),
+                    all(acc("net1", d) > v for v in others.values()),
+                )
+            )
+    return out
 
 
 def _net6(res: dict) -> list[str]:
@@ -71,9 +135,19 @@ def _net6(res: dict) -> list[str]:
         ["accuracy [%]", _pct(a["accuracy"]), _pct(PAPER["net6_accuracy"])],
         ["macro F-measure [%]", _pct(a["macro_f1"]), "-"],
     ]
+    shared = a.get("test_attitudes_in_train")
     return [
         "## net6 on clean-18 (18 labels)\n",
         table(["", "jaxpose", "paper"], rows) + "\n",
+        *(
+            [
+                f"{_pct(shared)} % of clean-18's test images have an attitude that is also a training image's, at "
+                "another range: the paper's protocol puts the same camera directions on each of the three spheres, "
+                "so most test views were seen in training at another distance.\n"
+            ]
+            if shared is not None
+            else []
+        ),
         "![t-SNE of net6's penultimate layer by range](net6_tsne.png)\n",
     ]
 
@@ -82,44 +156,102 @@ def _top(r: dict) -> str:
     return next(k for k in r if k.startswith("top"))
 
 
+#: The Type 2 rows: (net, its test set, the paper's numbers it is set against, how the row reads the paper).
+TYPE2_ROWS = (
+    ("net7", "clean-648", "net7_clean648", "648 labels"),
+    ("net8", "clean-3k", "net8_clean3k", "the 3000-label reading"),
+    ("net8-15000", "clean-3k", "net8_clean3k", "the literal 15,000-label reading"),
+)
+
+
+def _grid(res: dict, level: str) -> dict | None:
+    return next((g for g in (res.get("grids") or {}).get("rows", []) if g["level"] == level), None)
+
+
+def _grid_cell(g: dict | None, level: str) -> str:
+    if g is None:
+        return level
+    radii = g["radii_m"]
+    return f"{g['labels']} ({radii[0]:g}..{radii[-1]:g} m, n = {g['n']}, m = {g['m']})"
+
+
+def et_bound(accuracy: float, radii) -> float:
+    """The most on-grid E_T can be at ``accuracy``: every wrong image one whole radius span off."""
+    return (1 - accuracy) * (max(radii) - min(radii))
+
+
 def _type2(res: dict) -> list[str]:
     t2, rows = res["type2"], []
-    for name, recipe, paper in (
-        ("net7", "clean-648", PAPER["net7_clean648"]),
-        ("net8", "clean-3k", PAPER["net8_clean3k"]),
-        ("net8-15000", "clean-3k", PAPER["net8_clean3k"]),
-    ):
+    levels = {"net7": "648", "net8": "3000", "net8-15000": "15000"}
+    for name, recipe, key, _ in TYPE2_ROWS:
+        paper = PAPER[key]
+        level = levels[name]
+        floor = (res.get("floors") or {}).get(recipe, {}).get(level)
+        cells = [f"{name} on {recipe}", _grid_cell(_grid(res, level), level), _f(floor)]
+        paper_cell = f"{_pct(paper['accuracy'])} / {_f(paper['E_R_deg'])} / {_f(paper['E_T_m'], 2)}"
         if name in t2 and recipe in t2[name]:
             r = t2[name][recipe]
             top = _top(r)
-            rows.append(
-                [
-                    f"{name} on {recipe}",
-                    _pct(r["accuracy"]),
-                    _f(r["argmax"]["E_R_deg"]["mean"]),
-                    _f(r["argmax"]["E_T_m"]["mean"], 3),
-                    _f(r[top]["E_R_deg"]["mean"]),
-                    _f(r[top]["E_T_m"]["mean"], 3),
-                    f"{_pct(paper['accuracy'])} / {_f(paper['E_R_deg'])} / {_f(paper['E_T_m'], 2)}",
-                ]
-            )
+            cells += [
+                _pct(r["accuracy"]),
+                _f(r["argmax"]["E_R_deg"]["mean"]),
+                _f(r[top]["E_R_deg"]["mean"]),
+                _f(r["argmax"]["E_T_m"]["mean"], 3),
+                _f(r[top]["E_T_m"]["mean"], 3),
+            ]
+        elif floor is not None:  # its test set was built for another net: the row says it did not run
+            cells += ["not run in this report"] + [""] * 4
+        else:
+            continue
+        rows.append(cells + [paper_cell])
     if not rows:
         return []
     header = [
         "net on set",
+        "labels (radii, n, m)",
+        "arg-max E_R floor [deg]",
         "accuracy [%]",
         "E_R arg-max [deg]",
-        "E_T arg-max [m]",
         "E_R top-5 mean [deg]",
+        "E_T arg-max [m]",
         "E_T top-5 mean [m]",
         "paper: acc / E_R / E_T",
     ]
-    return [
-        "## Type 2: pose accuracy on the test splits\n",
-        table(header, rows),
+    shown = {r[0].split(" on ")[0] for r in rows}
+    notes = [
         "\nArg-max is the paper's estimate (the most probable label's pose); the top-5 mean is jaxpose's "
-        "(probability-weighted quaternion mean and expected range of the five most probable labels).\n",
+        "(probability-weighted quaternion mean and expected range of the five most probable labels). The arg-max "
+        "E_R floor is the mean angle from the test split's true attitudes to their nearest label attitude: no "
+        "arg-max estimate can have a lower mean E_R on this split.\n",
     ]
+    if shown & {"net8", "net8-15000"}:
+        notes.append(
+            "**Two readings of net8.** The paper's table gives its 3000-label level as n = 300 camera locations "
+            "with m = 10 rolls on 5 spheres, which is 15,000 labels, not 3000. jaxpose's `3000` preset "
+            "(n = 60, m = 10) is a reinterpretation that gives 3000 labels; `net8-15000` trains the row as written. "
+            "Accuracy is judged under the grid a row trains on, so the two rows' accuracies are not the same "
+            "measure; the paper's 11.94 deg lies "
+            + (
+                f"below the 3000-label grid's floor ({_f(res['floors']['clean-3k']['3000'])} deg) and above the "
+                f"15,000-label one ({_f(res['floors']['clean-3k']['15000'])} deg) on this test split."
+                if "clean-3k" in (res.get("floors") or {})
+                else "between the two grids' floors."
+            )
+            + "\n"
+        )
+    g648 = _grid(res, "648")
+    if g648 is not None:
+        p = PAPER["net7_clean648"]
+        bound = et_bound(p["accuracy"], g648["radii_m"])
+        notes.append(
+            "**What E_T measures here.** The test images of clean-648 and clean-3k sit exactly on their grid's "
+            "ranges and a label's estimate is t = (0, 0, r_label), so E_T is 0 whenever the range class is right: it "
+            "counts range-class errors, nothing else. At accuracy a on spheres r_min..r_max it can be at most "
+            f"(1 - a)(r_max - r_min): {_f(bound)} m for the paper's net7 (83.3 % on 8..11 m), below the paper's "
+            f"{_f(p['E_T_m'])} m, so the paper's E_T cannot be this definition on this kind of test set and the E_T "
+            "columns are not compared with it. The refined rows below measure a continuous E_T.\n"
+        )
+    return ["## Type 2: pose accuracy on the test splits\n", table(header, rows), *notes]
 
 
 def _error_cells(e_r: dict, e_t: dict) -> list[str]:
@@ -143,32 +275,21 @@ def _imitation(res: dict) -> list[str]:
                 )
     if not rows:
         return []
-    p = PAPER
-
-    def paper_row(method, e_r, e_t, available):
-        return [method, _f(e_r), "", "", "", _f(e_t), "", "", "", available]
-
-    rows += [
-        paper_row("paper net8", p["net8_imitation"]["E_R_deg"], p["net8_imitation"]["E_T_m"], "100"),
-        paper_row(
-            "paper net8 high confidence",
-            p["net8_imitation_high"]["E_R_deg"],
-            p["net8_imitation_high"]["E_T_m"],
-            _pct(p["net8_imitation_high"]["availability"]),
-        ),
-        paper_row(
-            "paper SVD (features), high confidence",
-            p["svd_high"]["E_R_deg"],
-            p["svd_high"]["E_T_m"],
-            _pct(p["svd_high"]["availability"]),
-        ),
-        paper_row("paper EPnP + RANSAC", p["epnp_ransac"]["E_R_deg"], p["epnp_ransac"]["E_T_m"], ""),
-    ]
+    for method, v in PAPER["flight_table"].items():
+        rows.append(
+            [f"paper {method} (real flight images, not rerun)", *(_f(x) for x in v["E_R_deg"])]
+            + [_f(x) for x in v["E_T_m"]]
+            + [f"{v['available']:g}"]
+        )
     header = ["method", "E_R mean", "E_R min", "E_R max", "E_R std"]
     header += ["E_T mean", "E_T min", "E_T max", "E_T std", "available [%]"]
     out = [
         "## imitation-25 (stand-in for the flight images): the paper's comparison table\n",
         table(header, rows) + "\n",
+        "The paper's rows are its own numbers on the 25 real PRISMA flight images, which are not public; jaxpose's "
+        "rows are on imitation-25, 25 renders along a simulated trajectory: not the same test set, so neither "
+        "side is better than the other on this table. Availability is the share of images given an answer "
+        "(high confidence: the two most probable labels' probability ratio above 2).\n",
     ]
     for kind in ("high", "low"):
         fig = f"imitation_{kind}_confidence.png"
@@ -267,6 +388,80 @@ def _refined(res: dict) -> list[str]:
     ]
 
 
+def _heads(res: dict) -> list[str]:
+    """Every net trained with jaxpose's head and with the paper's, on the same features, data and schedule."""
+    heads = res.get("heads") or {}
+    if not heads:
+        return []
+
+    def pair(v, key, cell):
+        mine = (v["jaxpose"] or {}).get(key)
+        return f"{cell(mine)} / {cell(v['paper'].get(key))}"
+
+    six = [n for n, h in heads.items() if h["config"]["level"] == "6"]
+    rows6 = [[n, *(pair(heads[n]["sets"][d], "accuracy", _pct) for d in TYPE1_TESTS)] for n in six]
+    rows = [
+        [n, d, pair(v, "accuracy", _pct), pair(v, "E_R_deg", _f)]
+        for n, h in heads.items()
+        if n not in six
+        for d, v in h["sets"].items()
+    ]
+    first = next(iter(res["runs"].values()))["config"]
+    theirs = next(iter(heads.values()))["config"]
+    out = [
+        "## Heads compared: jaxpose's default and the paper's\n",
+        f"jaxpose's head: LayerNorm on the frozen features, then {' x '.join(map(str, first['hidden']))} ReLU "
+        f"units with dropout {first['dropout']:g}, then the labels. The paper's head: fc layers of "
+        f"{' and '.join(map(str, theirs['hidden']))} ReLU units, each with dropout {theirs['dropout']:g}, then the "
+        "labels, no normalisation (`jaxpose train --head paper`). Both train on the same cached trunk features, "
+        "images, epochs and optimiser. Each cell is jaxpose's head / the paper's head.\n",
+    ]
+    if rows6:
+        out += ["Accuracy [%], 6 labels:\n", table(["net", *TYPE1_TESTS], rows6), ""]
+    if rows:
+        out += [table(["net", "test set", "accuracy [%]", "arg-max mean E_R [deg]"], rows), ""]
+    return out
+
+
+def _discretisation(res: dict) -> list[str]:
+    """The label grids with their E_R floors, and the paper's discretisation figures."""
+    grids = res.get("grids")
+    if not grids:
+        return []
+    floors = res.get("floors") or {}
+    sets = list(floors)
+    rows = []
+    for g in grids["rows"]:
+        radii = ", ".join(f"{r:g}" for r in g["radii_m"])
+        rows.append(
+            [
+                g["level"],
+                g["labels"],
+                f"{{{radii}}}",
+                g["n"],
+                g["m"],
+                f"{_f(g['floor_uniform_mean_deg'])} / {_f(g['floor_uniform_max_deg'])}",
+                _f(g["floor_roll0_mean_deg"]),
+                *(_f(floors[d].get(g["level"], float("nan"))) for d in sets),
+            ]
+        )
+    header = ["level", "labels", "radii [m]", "n", "m", "uniform SO(3): mean / max [deg]", "roll 0: mean [deg]"]
+    header += [f"on {d}: mean [deg]" for d in sets]
+    out = [
+        "## Pose-space discretisation\n",
+        table(header, rows),
+        f"\nEach cell is the angle from attitudes to their nearest label attitude, the E_R floor of an arg-max "
+        f"label: over {grids['samples']} uniformly random attitudes, over as many camera directions with zero "
+        "roll (what the m = 1 datasets contain), and over each set's test split (flight-like sets: every image). "
+        "'3000' is jaxpose's reading of the paper's 3000-label row; '15000' is the row as written.\n",
+    ]
+    if "discretisation.png" in res["figures"]:
+        out.append("![The pose space's discretisation](discretisation.png)\n")
+    if "clean648_labels.png" in res["figures"]:
+        out.append("![Images of four clean-648 labels](clean648_labels.png)\n")
+    return out
+
+
 def _trunks(res: dict) -> list[str]:
     if not res.get("trunks"):
         return []
@@ -282,8 +477,10 @@ def _datasets(res: dict) -> list[str]:
     rows = []
     for r, d in res["datasets"].items():
         s = d["splits"]
-        rows.append([r, f"{d['scale']:g}", d["images"], f"{s['train']} / {s['val']} / {s['test']}"])
-    return ["## Datasets\n", table(["recipe", "scale", "images", "train / val / test"], rows)]
+        tested = f"all {d['images']} (the whole set)" if r in WHOLE_SETS else f"test split ({s['test']})"
+        rows.append([r, f"{d['scale']:g}", d["images"], f"{s['train']} / {s['val']} / {s['test']}", tested])
+    header = ["recipe", "scale", "images", "train / val / test", "evaluated on"]
+    return ["## Datasets\n", table(header, rows)]
 
 
 def _settings(res: dict) -> list[str]:
@@ -318,7 +515,7 @@ def _times(res: dict) -> list[str]:
 
 def render_report(res: dict) -> str:
     """The Markdown report of a results dictionary (every number comes from it)."""
-    sections = [_header, _type1, _net6, _type2, _imitation, _refined]
+    sections = [_header, _discretisation, _type1, _net6, _type2, _imitation, _refined, _heads]
     lines = [ln for section in sections for ln in section(res)]
     if res.get("skipped"):
         lines.append(f"**Not run in this report:** {', '.join(res['skipped'])}.\n")

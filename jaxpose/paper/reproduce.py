@@ -35,29 +35,37 @@ def _count_at_scale(recipe: str, paper_count: int | None, ds: store.Dataset) -> 
     return max(1, min(n_train, int(round(paper_count / PAPER_TRAIN[recipe] * n_train))))
 
 
-def _train_net(net, trunk: str, trunk_weights, scale_cfg: Scale, ds: dict, run_dir: Path, progress: bool):
+def _train_net(
+    net, trunk: str, trunk_weights, scale_cfg: Scale, ds: dict, run_dir: Path, progress: bool, head: str | None = None
+):
     """Train ``net`` at scale ``scale_cfg`` on ``trunk`` into ``run_dir`` (resuming it): ``(summary, the jaxpose train
-    line that does the same)``. The model is selected on the first training set's val split."""
+    line that does the same)``. The model is selected on the first training set's val split. ``head``: a preset of
+    :data:`~jaxpose.learn.config.HEADS` (None: jaxpose's head at the scale's widths)."""
+    from jaxpose.learn.config import HEADS
+
     sources = [(ds[r], _count_at_scale(r, c, ds[r])) for r, c in net.train]
+    shape = {"hidden": scale_cfg.hidden} if head is None else {**HEADS[head], "hidden": scale_cfg.paper_head}
     config = learn.TrainConfig(
         level=net.level,
         trunk=trunk,
         trunk_weights=trunk_weights,
         epochs=scale_cfg.epochs,
         batch_size=scale_cfg.batch_size,
-        hidden=scale_cfg.hidden,
         flip=net.flip,
+        **shape,
     )
     summary = learn.train(sources, [(sources[0][0], None)], config, run_dir, progress=progress)
     counts = " ".join("all" if c is None else str(c) for _, c in sources)
     return summary, (
-        f"jaxpose train {' '.join(str(d.path) for d, _ in sources)} --level {net.level} --trunk {trunk} "
+        f"jaxpose train {' '.join(_cached(d.path) for d, _ in sources)} --level {net.level} --trunk {trunk} "
         + (f"--trunk-weights {trunk_weights} " if trunk_weights else "")
         + f"--epochs {scale_cfg.epochs} --batch-size {scale_cfg.batch_size} "
-        f"--hidden {' '.join(map(str, scale_cfg.hidden))} --max-train {counts}"
+        + ("" if head is None else f"--head {head} ")
+        + f"--hidden {' '.join(map(str, config.hidden))} "
+        + f"--max-train {counts}"
         + (" --flip" if net.flip else "")
         # the model is selected on the first training set's val split (net5: clean, not gaussian-1)
-        + (f" --val {sources[0][0].path}" if len(sources) > 1 else "")
+        + (f" --val {_cached(sources[0][0].path)}" if len(sources) > 1 else "")
         + f" --out {run_dir}"
     )
 
@@ -97,7 +105,7 @@ def _datasets(scale_cfg: Scale, nets, progress: bool, commands: list[str]) -> di
         path = datasets.default_out(datasets.get_recipe(recipe), s, 0, model)
         datasets.synthesize(recipe, path, scale=s, model=model, progress=progress)
         ds[recipe] = store.Dataset(path)
-        commands.append(f"jaxpose synth {recipe} --scale {s:g} --out {path}")
+        commands.append(f"jaxpose synth {recipe} --scale {s:g} --out {_cached(path)}")
     return ds
 
 
@@ -115,12 +123,76 @@ def _evaluate_nets(nets, ds, out: Path, results: dict) -> None:
             else:
                 results["type2"].setdefault(name, {})[recipe] = r
             if name == "net6":
+                r["test_attitudes_in_train"] = _shared_attitudes(ds[recipe])
                 figures.tsne_by_range(
                     feats, ds[recipe].poses["range"][ids], out / "net6_tsne.png", title="net6 on clean-18 (test)"
                 )
                 results["figures"].append("net6_tsne.png")
             if recipe == "imitation-25" and name == "net8":
                 results["figures"] += _imitation_montages(r, ds[recipe], out)
+
+
+def _shared_attitudes(ds: store.Dataset) -> float:
+    """The share of ``ds``'s test images whose attitude (q or -q, to 1e-6) is also a training image's: the
+    paper's protocol draws the same camera directions on every sphere, so a test view is often seen in training
+    at another range."""
+
+    def keys(ids):
+        q = ds.poses["q"][ids].astype(np.float64)
+        q = q * np.where(q[:, :1] < 0, -1.0, 1.0)  # one of q, -q
+        return {tuple(k) for k in np.round(q, 6)}, [tuple(k) for k in np.round(q, 6)]
+
+    train, _ = keys(ds.split_ids("train"))
+    _, test = keys(ds.split_ids("test"))
+    return float(np.mean([k in train for k in test])) if test else float("nan")
+
+
+#: The label levels whose E_R floor the report gives on each Type 2 and flight-like set.
+FLOOR_LEVELS = {"clean-648": ("648",), "clean-3k": ("3000", "15000")}
+
+
+def _discretisation(scale_cfg: Scale, ds, out: Path, results: dict) -> None:
+    """Stage 3: every label grid with its E_R floors (as ``jaxpose grids``), the arg-max floor on each Type 2
+    test split (the mean angle from its true attitudes to the nearest label attitude), and the paper's
+    discretisation figures."""
+    from jaxpose.pose.posegrid import PRESETS, PoseGrid, grid_floors, nearest_grid_attitude
+
+    samples = 100_000 if scale_cfg.name != "tiny" else 2_000
+    results["grids"] = {"samples": samples, "rows": [grid_floors(name, samples=samples) for name in PRESETS]}
+    results["floors"] = {}
+    for recipe in (r for r in ds if r in FLOOR_LEVELS or r in WHOLE_SETS):
+        split = "all" if recipe in WHOLE_SETS else "test"
+        q = ds[recipe].poses["q"][ds[recipe].split_ids(split)]
+        for level in FLOOR_LEVELS.get(recipe, ("648", "3000", "15000")):
+            _, ang = nearest_grid_attitude(q, PoseGrid.preset(level))
+            results["floors"].setdefault(recipe, {})[level] = float(np.degrees(np.asarray(ang, np.float64)).mean())
+    figures.discretisation(out / "discretisation.png")
+    results["figures"].append("discretisation.png")
+    if "clean-648" in ds:
+        results["figures"].append(_label_montage(ds["clean-648"], "clean-648", "648", out / "clean648_labels.png"))
+
+
+def _label_montage(d: store.Dataset, recipe: str, level: str, path: Path, labels: int = 4, per_label: int = 5) -> str:
+    """The paper's montage of images from four labels: the ``labels`` labels with the most images, each a row."""
+    y = d.labels(level)
+    counts = np.bincount(y, minlength=1)
+    chosen = np.sort(np.argsort(-counts, kind="stable")[:labels])
+    per_label = int(min(per_label, counts[chosen].min()))  # rows of equal length
+    ids, caps = [], []
+    for lab in chosen:
+        mine = d.poses["id"][y == lab][:per_label]
+        for i in mine:
+            ids.append(int(i))
+            caps.append(f"label {lab}  #{i}\nr = {np.linalg.norm(d.poses['t'][i]):.1f} m")
+    figures.montage(
+        d.images(np.array(ids)),
+        caps,
+        path,
+        cols=per_label,
+        crop=64,
+        title=f"images of {len(chosen)} {recipe} labels (one label per row)",
+    )
+    return path.name
 
 
 def _compare_trunks(trunk, scale_cfg: Scale, ds, out: Path, results: dict, commands: list[str], progress: bool) -> None:
@@ -136,10 +208,51 @@ def _compare_trunks(trunk, scale_cfg: Scale, ds, out: Path, results: dict, comma
         run_dir = out / "runs" / f"net6-{other}"
         summ, command = _train_net(NETS["net6"], other, None, scale_cfg, ds, run_dir, progress)
         commands.append(command)
-        commands.append(f"jaxpose eval {run_dir} {ds['clean-18'].path} --split test")
+        commands.append(f"jaxpose eval {run_dir} {_cached(ds['clean-18'].path)} --split test")
         probs, ids = learn.predict(run_dir, ds["clean-18"], "test")
         acc = metrics.accuracy(ds["clean-18"].labels("18")[ids], probs.argmax(1))
         results["trunks"][other] = {"accuracy": acc, "weights": summ["trunk"]["weights"]}
+
+
+#: The suffix of the run folders trained with the paper's head.
+PAPER_HEAD = "paperhead"
+
+
+def _compare_heads(nets, trunk, trunk_weights, scale_cfg: Scale, ds, out: Path, results: dict, commands, progress):
+    """Stage 6: each net trained again with the paper's head (fc 2048-2048 with dropout 0.5, no LayerNorm) into
+    ``runs/<net>-paperhead``, and both heads measured on each of the net's test sets."""
+    results["heads"] = {}
+    for name in nets:
+        if name == "net8-15000":
+            continue  # the head comparison is on the 3000-label reading only (the 15000 one costs hours per head)
+        net = NETS[name]
+        run_dir = out / "runs" / f"{name}-{PAPER_HEAD}"
+        summ, command = _train_net(net, trunk, trunk_weights, scale_cfg, ds, run_dir, progress, head="paper")
+        commands.append(command)
+        run = learn.load_run(run_dir, ds[net.train[0][0]])
+        row = {
+            "config": summ["config"],
+            "best_epoch": summ["best_epoch"],
+            "best_val_accuracy": summ["best_val_accuracy"],
+            "sets": {},
+        }
+        for recipe in net.tests:
+            split = "all" if recipe in WHOLE_SETS else "test"
+            probs, ids, _ = run.predict(ds[recipe], split)
+            r = learn.score_probs(probs, ids, ds[recipe], net.level, split)
+            mine = (results["type1"] if net.level == "6" else results["type2"]).get(name, {}).get(recipe, {})
+            row["sets"][recipe] = {"paper": _head_numbers(r, net.level), "jaxpose": _head_numbers(mine, net.level)}
+        results["heads"][name] = row
+
+
+def _head_numbers(r: dict, level: str) -> dict | None:
+    """Accuracy, macro F-measure and (above 6 labels) the arg-max E_R of one evaluation (None: not evaluated)."""
+    if not r:
+        return None
+    out = {k: r[k] for k in ("accuracy", "macro_f1") if k in r}
+    if level != "6":
+        out["E_R_deg"] = r["argmax"]["E_R_deg"]["mean"]
+    return out
 
 
 def _epoch_seconds(runs_dir: Path) -> dict:
@@ -205,13 +318,22 @@ def reproduce(
     steps["evaluation"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    _refine_nets(nets, ds, out, results, commands, scale_cfg, progress)
-    steps["refinement"] = time.perf_counter() - t0
+    _discretisation(scale_cfg, ds, out, results)
+    steps["discretisation"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     if "net6" in nets:
         _compare_trunks(trunk, scale_cfg, ds, out, results, commands, progress)
     steps["trunk comparison"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    if scale_cfg.paper_head:
+        _compare_heads(nets, trunk, trunk_weights, scale_cfg, ds, out, results, commands, progress)
+    steps["head comparison"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    _refine_nets(nets, ds, out, results, commands, scale_cfg, progress)
+    steps["refinement"] = time.perf_counter() - t0
 
     if results["type1"]:
         values = {

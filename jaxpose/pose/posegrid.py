@@ -39,6 +39,7 @@ __all__ = [
     "assign_labels",
     "nearest_attitude",
     "nearest_grid_attitude",
+    "grid_floors",
     "quantisation_error",
 ]
 
@@ -476,4 +477,22 @@ def quantisation_error(
         "median_deg": float(np.median(deg)),
         "p99_deg": float(np.percentile(deg, 99)),
         "max_deg": float(deg.max()),
+    }
+
+
+def grid_floors(name: str | int, samples: int = 100_000, seed: int = 0) -> dict:
+    """One row of ``jaxpose grids``: preset ``name``'s shape (labels, radii, n, m) and its E_R floors from
+    :func:`quantisation_error`: the mean and maximum over uniform attitudes, and the mean over roll-0 ones."""
+    grid = PoseGrid.preset(name)
+    uniform = quantisation_error(grid, samples=samples, seed=seed)
+    roll_free = quantisation_error(grid, samples=samples, seed=seed, roll_free=True)
+    return {
+        "level": str(name),
+        "labels": grid.num_labels,
+        "radii_m": [float(r) for r in grid.radii],
+        "n": grid.n,
+        "m": grid.m,
+        "floor_uniform_mean_deg": uniform["mean_deg"],
+        "floor_uniform_max_deg": uniform["max_deg"],
+        "floor_roll0_mean_deg": roll_free["mean_deg"],
     }
