@@ -1,5 +1,6 @@
 import json
 
+import numpy as np
 import pytest
 
 from jaxpose.cli import main
@@ -45,3 +46,32 @@ def test_train_refuses_a_bad_max_train(tmp_path, capsys):
         with pytest.raises(SystemExit) as e:
             main(["train", str(tmp_path), "--out", str(tmp_path / "run"), "--max-train", bad])
         assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+def _text_lines(band: np.ndarray) -> int:
+    """How many lines of dark text a white band of a grayscale picture holds (runs of rows with dark pixels)."""
+    inked = (band < 128).any(axis=1)
+    return int(np.sum(inked[1:] & ~inked[:-1]) + inked[0]) if len(inked) else 0
+
+
+def test_montage_captions_are_inside_the_picture_and_clear_of_the_next_row(tmp_path):
+    """Two-line captions under a one-row and a two-row montage of mostly black 227 x 227 images: both lines of
+    every caption are inside the saved PNG and between a tile and the next row's tile (none cut, none covered)."""
+    from PIL import Image
+
+    from jaxpose.paper.figures import montage
+
+    images = np.zeros((12, 227, 227), np.uint8)
+    images[:, 100:120, 100:130] = 90
+    for n in (4, 12):
+        caps = ["#2 ratio 1.4\nE_R 36.2 deg E_T 0.53 m"] * n
+        path = montage(images[:n], caps, tmp_path / f"m{n}.png", cols=6, crop=64, title="a title")
+        g = np.asarray(Image.open(path).convert("L"), np.float64)
+        tile = (g < 30).mean(axis=1) > 0.3  # rows through the black tiles
+        edges = np.flatnonzero(np.diff(tile.astype(int)))  # tile rows start (+1) and end (-1)
+        ends = [e for e in edges if tile[e] and not tile[e + 1]]
+        starts = [e + 1 for e in edges if not tile[e] and tile[e + 1]]
+        assert len(ends) == -(-n // 6)
+        for k, end in enumerate(ends):
+            stop = starts[k + 1] if k + 1 < len(starts) else len(g)
+            assert _text_lines(g[end + 1 : stop]) == 2, f"row {k}: a caption line is cut off or covered"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxpose.cli import main
-from jaxpose.paper.nets import NETS, REFINED, TYPE1_TESTS
+from jaxpose.paper.nets import NETS, REFINED, SCALES, TYPE1_TESTS
 from jaxpose.paper.reproduce import reproduce
 
 
@@ -92,7 +92,7 @@ def test_each_train_command_of_the_report_finds_its_own_run(tiny, capsys):
 
     res = json.loads((tiny / "results.json").read_text())
     lines = [c for c in res["commands"] if c.startswith("jaxpose train ")]
-    runs = [*NETS, *(f"{n}-paperhead" for n in NETS if n != "net8-15000")]
+    runs = [*NETS, *(f"{n}-paperhead" for n in NETS if n not in SCALES["tiny"].paper_head_skip)]
     assert sorted(ln.rsplit("--out ", 1)[1] for ln in lines) == sorted(str(tiny / "runs" / n) for n in runs)
     for ln in lines:
         assert str(cache_root()) not in ln and CACHE in ln  # reruns on any machine

@@ -66,7 +66,8 @@ def classification_report(y_true, y_pred) -> dict[str, float]:
 
 
 def rotation_error_deg(q_true, q_est) -> np.ndarray:
-    """The paper's E_R in degrees, per image; q and -q give the same error."""
+    """The paper's E_R in degrees, per image, folded to 0..180 deg (:func:`jaxpose.pose.so3.angle_between`): q and -q
+    give the same error, where the paper's unfolded ``2 acos(z_s)`` would not."""
     return np.degrees(np.asarray(_angle_between(np.asarray(q_true), np.asarray(q_est))))
 
 

@@ -20,10 +20,11 @@ def _pyplot():
     return plt
 
 
-def _save(fig, path: str | Path, dpi: int) -> Path:
+def _save(fig, path: str | Path, dpi: int, tight: bool = True) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
+    if tight:
+        fig.tight_layout()
     fig.savefig(path, dpi=dpi, bbox_inches="tight", pad_inches=0.08)  # nothing cut off, captions included
     _pyplot().close(fig)
     return path
@@ -62,8 +63,15 @@ def montage(
         raise ValueError(f"montage outlines must match the images' shape {images.shape}, got {np.shape(outlines)}")
     cols = max(1, min(cols, len(images)))
     rows = -(-len(images) // cols)
+    lines = max(len(c.splitlines()) for c in captions)
+    below = 0.12 * lines + 0.08  # inches of caption under each tile
     fig, axes = plt.subplots(
-        rows, cols, figsize=(cols * tile_inches, rows * (tile_inches + 0.45)), squeeze=False, facecolor="white"
+        rows,
+        cols,
+        figsize=(cols * tile_inches, rows * (tile_inches + below) + (0.4 if title else 0)),
+        squeeze=False,
+        facecolor="white",
+        gridspec_kw={"hspace": below / tile_inches + 0.05, "wspace": 0.05},
     )
     for ax in axes.ravel():
         ax.axis("off")
@@ -76,10 +84,10 @@ def montage(
             cv, cu = bright.mean(axis=0) if len(bright) else (img.shape[0] / 2, img.shape[1] / 2)
             ax.set_xlim(cu - crop, cu + crop)
             ax.set_ylim(cv + crop, cv - crop)
-        ax.set_title(cap, fontsize=6.5, y=-0.22, family="monospace")
+        ax.text(0.5, -0.03, cap, transform=ax.transAxes, ha="center", va="top", fontsize=6.5, family="monospace")
     if title:
         fig.suptitle(title, fontsize=10)
-    return _save(fig, path, dpi=110)
+    return _save(fig, path, dpi=110, tight=False)  # the grid's spacing leaves room for the captions
 
 
 def tsne_by_range(

@@ -77,6 +77,7 @@ class Scale:
     refine_k: int = 10  # distinct top-k attitudes refined per image
     refine_fallbacks: bool = True  # the refiner's flip retry and global search (off: a quick check only)
     paper_head: tuple[int, ...] = (2048, 2048)  # the paper's head's hidden widths at this scale (its fc6, fc7)
+    paper_head_skip: tuple[str, ...] = ("net8-15000",)  # nets not trained again with the paper's head here
 
     def scale_of(self, recipe: str) -> float:
         return float(self.dataset_scale.get(recipe, self.dataset_scale["default"]))
@@ -108,6 +109,8 @@ SCALES: dict[str, Scale] = {
         compare_trunks=("alexnet-torchvision", "pixels"),
         # 15000 labels on 3000 training images (0.2 per label) teach nothing and cost most of the time budget.
         skip=("net8-15000",),
+        # the paper's head on 648 and 3000 labels would add about 10 min to the main job (the paper scale has it)
+        paper_head_skip=("net7", "net8", "net8-15000"),
         refine_limit=100,
     ),
     "paper": Scale(

@@ -420,6 +420,8 @@ def _heads(res: dict) -> list[str]:
         out += ["Accuracy [%], 6 labels:\n", table(["net", *TYPE1_TESTS], rows6), ""]
     if rows:
         out += [table(["net", "test set", "accuracy [%]", "arg-max mean E_R [deg]"], rows), ""]
+    if res.get("heads_skipped"):
+        out.append(f"Not trained with the paper's head at this scale: {', '.join(res['heads_skipped'])}.\n")
     return out
 
 

@@ -222,9 +222,8 @@ def _compare_heads(nets, trunk, trunk_weights, scale_cfg: Scale, ds, out: Path, 
     """Stage 6: each net trained again with the paper's head (fc 2048-2048 with dropout 0.5, no LayerNorm) into
     ``runs/<net>-paperhead``, and both heads measured on each of the net's test sets."""
     results["heads"] = {}
-    for name in nets:
-        if name == "net8-15000":
-            continue  # the head comparison is on the 3000-label reading only (the 15000 one costs hours per head)
+    results["heads_skipped"] = [n for n in nets if n in scale_cfg.paper_head_skip]
+    for name in (n for n in nets if n not in scale_cfg.paper_head_skip):
         net = NETS[name]
         run_dir = out / "runs" / f"{name}-{PAPER_HEAD}"
         summ, command = _train_net(net, trunk, trunk_weights, scale_cfg, ds, run_dir, progress, head="paper")
@@ -457,7 +456,12 @@ def _imitation_montages(r: dict, ds: store.Dataset, out: Path) -> list[str]:
         caps = [f"#{ids[i]} ratio {ratio[i]:.1f}\nE_R {e_r[i]:.1f} deg E_T {e_t[i]:.2f} m" for i in sel]
         fig = f"imitation_{name}_confidence.png"
         figures.montage(
-            ds.images(ids[sel]), caps, out / fig, cols=6, title=f"net8 on imitation-25 (stand-in): {name}-confidence"
+            ds.images(ids[sel]),
+            caps,
+            out / fig,
+            cols=6,
+            crop=64,
+            title=f"net8 on imitation-25 (stand-in): {name}-confidence",
         )
         written.append(fig)
     return written

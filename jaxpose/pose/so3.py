@@ -190,10 +190,11 @@ def as_rotvec(q: Float[ArrayLike, "*batch 4"]) -> Float[Array, "*batch 3"]:
 
 
 def angle_between(q1: Float[ArrayLike, "*batch 4"], q2: Float[ArrayLike, "*batch 4"]) -> Float[Array, "*batch"]:
-    """The paper's ``E_R = 2 acos(|z_s|)``, ``z = q1 * conj(q2)``, in radians in ``[0, pi]``.
+    """The paper's E_R, folded: ``2 acos(|z_s|)``, ``z = q1 * conj(q2)``, in radians in ``[0, pi]``.
 
-    Computed as ``2 atan2(|z_v|, |z_s|)``, equal to the arccos form but accurate
-    near zero and with finite gradients there; q and -q give the same angle.
+    The paper writes ``2 acos(z_s)`` without the absolute value, which runs to ``2 pi`` and gives q and -q
+    (the same rotation) different errors; jaxpose keeps the folded form, the rotation's angle. Computed as
+    ``2 atan2(|z_v|, |z_s|)``, equal to the arccos form but accurate near zero and with finite gradients there.
     """
     z = multiply(normalize(q1), conjugate(normalize(q2)))
     return 2.0 * jnp.arctan2(_safe_norm(z[..., 1:]), jnp.abs(z[..., 0]))
