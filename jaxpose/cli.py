@@ -250,7 +250,13 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     res = reproduce(
-        args.scale, args.out, trunk=args.trunk, trunk_weights=args.trunk_weights, nets=tuple(args.nets or ()) or None
+        args.scale,
+        args.out,
+        trunk=args.trunk,
+        trunk_weights=args.trunk_weights,
+        nets=tuple(args.nets or ()) or None,
+        paper_head=None if args.paper_head is None else tuple(args.paper_head),
+        refine=None if args.refine_nets is None else tuple(args.refine_nets),
     )
     print(f"\nreport: {Path(args.out) / 'report.md'}  ({(time.perf_counter() - t0) / 60:.1f} min)")
     from jaxpose.paper.nets import PAPER
@@ -525,6 +531,18 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--trunk-weights", help="AlexNet weights file, with --trunk alexnet")
     reproduce.add_argument(
         "--nets", nargs="+", choices=list(NETS), help="run only these networks (default: all of the scale's)"
+    )
+    reproduce.add_argument(
+        "--paper-head",
+        nargs="*",
+        choices=list(NETS),
+        help="the nets trained again with the paper's head (default: the scale's; none given: no head comparison)",
+    )
+    reproduce.add_argument(
+        "--refine-nets",
+        nargs="*",
+        choices=list(NETS),
+        help="the nets whose top-k labels are refined (default: net1, net7, net8; none given: no refinement)",
     )
     reproduce.set_defaults(func=_reproduce)
 

@@ -239,10 +239,13 @@ def test_the_flight_rows_and_heads_are_labelled_as_what_they_are(tiny):
 def test_a_subset_of_nets_says_what_did_not_run(tiny):
     """--nets net7 into the same folder: the trained run is reused, the report names the nets left out and
     says nothing of net8's imitation montages."""
-    res = reproduce("tiny", tiny, nets=("net7",), progress=False)
+    res = reproduce("tiny", tiny, nets=("net7",), paper_head=(), refine=(), progress=False)
     report = (tiny / "report.md").read_text()
     assert set(res["runs"]) == {"net7"} and res["skipped"] == [n for n in NETS if n != "net7"]
     assert "**Not run in this report:** net1, net2" in report
+    assert "Not trained with the paper's head in this report: net7." in report and not res["heads"]
+    assert res["commands"][0].endswith("--nets net7 --paper-head --refine-nets")
+    assert "Not refined in this report: net7." in report and not res["refined"]
     assert "net7 argmax" in report and "net8 gave no" not in report and "## Type 1" not in report
     assert "--nets net7" in res["commands"][0]
     with pytest.raises(ValueError, match="unknown network"):

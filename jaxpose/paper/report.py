@@ -324,8 +324,10 @@ def _refined(res: dict) -> list[str]:
                     _f(s["seconds_per_image"]),
                 ]
             )
+    skipped = res.get("refine_skipped") or []
+    note = [f"Not refined in this report: {', '.join(skipped)}.\n"] if skipped else []
     if not rows:
-        return []
+        return ["## Refined poses: the top-k labels into a continuous pose (`jaxpose.refine`)\n", *note] if note else []
     header = [
         "net, top-k refined, on set",
         "images",
@@ -385,14 +387,20 @@ def _refined(res: dict) -> list[str]:
             if "imitation_refined.png" in res["figures"]
             else []
         ),
+        *note,
     ]
 
 
 def _heads(res: dict) -> list[str]:
     """Every net trained with jaxpose's head and with the paper's, on the same features, data and schedule."""
     heads = res.get("heads") or {}
+    skipped = (
+        [f"Not trained with the paper's head in this report: {', '.join(res['heads_skipped'])}.\n"]
+        if res.get("heads_skipped")
+        else []
+    )
     if not heads:
-        return []
+        return ["## Heads compared: jaxpose's default and the paper's\n", *skipped] if skipped else []
 
     def pair(v, key, cell):
         mine = (v["jaxpose"] or {}).get(key)
@@ -420,9 +428,7 @@ def _heads(res: dict) -> list[str]:
         out += ["Accuracy [%], 6 labels:\n", table(["net", *TYPE1_TESTS], rows6), ""]
     if rows:
         out += [table(["net", "test set", "accuracy [%]", "arg-max mean E_R [deg]"], rows), ""]
-    if res.get("heads_skipped"):
-        out.append(f"Not trained with the paper's head at this scale: {', '.join(res['heads_skipped'])}.\n")
-    return out
+    return out + skipped
 
 
 def _discretisation(res: dict) -> list[str]:

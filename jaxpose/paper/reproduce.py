@@ -218,12 +218,14 @@ def _compare_trunks(trunk, scale_cfg: Scale, ds, out: Path, results: dict, comma
 PAPER_HEAD = "paperhead"
 
 
-def _compare_heads(nets, trunk, trunk_weights, scale_cfg: Scale, ds, out: Path, results: dict, commands, progress):
+def _compare_heads(
+    nets, heads, trunk, trunk_weights, scale_cfg: Scale, ds, out: Path, results: dict, commands, progress
+):
     """Stage 6: each net trained again with the paper's head (fc 2048-2048 with dropout 0.5, no LayerNorm) into
     ``runs/<net>-paperhead``, and both heads measured on each of the net's test sets."""
     results["heads"] = {}
-    results["heads_skipped"] = [n for n in nets if n in scale_cfg.paper_head_skip]
-    for name in (n for n in nets if n not in scale_cfg.paper_head_skip):
+    results["heads_skipped"] = [n for n in nets if n not in heads]
+    for name in (n for n in nets if n in heads):
         net = NETS[name]
         run_dir = out / "runs" / f"{name}-{PAPER_HEAD}"
         summ, command = _train_net(net, trunk, trunk_weights, scale_cfg, ds, run_dir, progress, head="paper")
@@ -268,9 +270,13 @@ def reproduce(
     trunk: str | None = None,
     trunk_weights: str | None = None,
     nets: tuple[str, ...] | None = None,
+    paper_head: tuple[str, ...] | None = None,
+    refine: tuple[str, ...] | None = None,
     progress: bool = True,
 ) -> dict:
-    """Run the experiments at ``scale`` (tiny / small / paper) into ``out``; returns the results dictionary."""
+    """Run the experiments at ``scale`` (tiny / small / paper) into ``out``; returns the results dictionary.
+    ``paper_head``: the nets trained again with the paper's head (None: all but the scale's ``paper_head_skip``);
+    ``refine``: the nets whose top-k labels are refined on their :data:`REFINED` sets (None: all of them)."""
     if isinstance(scale, str) and scale not in SCALES:
         raise ValueError(f"unknown scale {scale!r}; choose one of {', '.join(SCALES)}")
     scale_cfg = SCALES[scale] if isinstance(scale, str) else scale
@@ -279,7 +285,9 @@ def reproduce(
     trunk = trunk or scale_cfg.trunk
     chosen = bool(nets)
     nets = nets or tuple(n for n in NETS if n not in scale_cfg.skip)
-    unknown = [n for n in nets if n not in NETS]
+    heads = tuple(n for n in nets if n not in scale_cfg.paper_head_skip) if paper_head is None else paper_head
+    refined = tuple(n for n in REFINED if n in nets) if refine is None else tuple(n for n in refine if n in REFINED)
+    unknown = [n for n in (*nets, *heads, *(refine or ())) if n not in NETS]
     if unknown:
         raise ValueError(f"unknown network(s) {', '.join(unknown)}; choose from {', '.join(NETS)}")
     steps: dict[str, float] = {}
@@ -288,6 +296,8 @@ def reproduce(
         + (f" --trunk {trunk}" if trunk != scale_cfg.trunk else "")
         + (f" --trunk-weights {trunk_weights}" if trunk_weights else "")
         + (f" --nets {' '.join(nets)}" if chosen else "")
+        + ("" if paper_head is None else " --paper-head" + "".join(f" {n}" for n in paper_head))
+        + ("" if refine is None else " --refine-nets" + "".join(f" {n}" for n in refine))
     ]
 
     t0 = time.perf_counter()
@@ -327,11 +337,12 @@ def reproduce(
 
     t0 = time.perf_counter()
     if scale_cfg.paper_head:
-        _compare_heads(nets, trunk, trunk_weights, scale_cfg, ds, out, results, commands, progress)
+        _compare_heads(nets, heads, trunk, trunk_weights, scale_cfg, ds, out, results, commands, progress)
     steps["head comparison"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    _refine_nets(nets, ds, out, results, commands, scale_cfg, progress)
+    _refine_nets(tuple(n for n in refined if n in nets), ds, out, results, commands, scale_cfg, progress)
+    results["refine_skipped"] = [n for n in REFINED if n in nets and n not in refined]
     steps["refinement"] = time.perf_counter() - t0
 
     if results["type1"]:
