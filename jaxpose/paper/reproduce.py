@@ -111,13 +111,11 @@ def _datasets(scale_cfg: Scale, nets, progress: bool, commands: list[str]) -> di
 
 def _evaluate_nets(nets, ds, out: Path, results: dict) -> None:
     """Stage 3: each net on its test sets (Type 1 at 6 labels, Type 2 above), the t-SNE and imitation figures."""
-    loaded = {name: learn.load_run(out / "runs" / name, ds[NETS[name].train[0][0]]) for name in nets}
     for name in nets:
         net = NETS[name]
+        run = learn.load_run(out / "runs" / name, ds[net.train[0][0]])
         for recipe in net.tests:
-            split = "all" if recipe in WHOLE_SETS else "test"
-            probs, ids, feats = loaded[name].predict(ds[recipe], split)
-            r = learn.score_probs(probs, ids, ds[recipe], net.level, split)
+            r, ids, feats = _score_on(run, net, ds[recipe], recipe)
             if net.level == "6":
                 results["type1"].setdefault(name, {})[recipe] = {k: r[k] for k in ("accuracy", "macro_f1")}
             else:
@@ -132,6 +130,14 @@ def _evaluate_nets(nets, ds, out: Path, results: dict) -> None:
                 results["figures"] += _imitation_montages(r, ds[recipe], out)
 
 
+def _score_on(run, net, d: store.Dataset, recipe: str):
+    """``(every metric, ids, penultimate features)`` of a trained ``run`` of ``net`` on its test split of ``d``
+    (flight-like sets: every image)."""
+    split = "all" if recipe in WHOLE_SETS else "test"
+    probs, ids, feats = run.predict(d, split)
+    return learn.score_probs(probs, ids, d, net.level, split), ids, feats
+
+
 def _shared_attitudes(ds: store.Dataset) -> float:
     """The share of ``ds``'s test images whose attitude (q or -q, to 1e-6) is also a training image's: the
     paper's protocol draws the same camera directions on every sphere, so a test view is often seen in training
@@ -140,10 +146,9 @@ def _shared_attitudes(ds: store.Dataset) -> float:
     def keys(ids):
         q = ds.poses["q"][ids].astype(np.float64)
         q = q * np.where(q[:, :1] < 0, -1.0, 1.0)  # one of q, -q
-        return {tuple(k) for k in np.round(q, 6)}, [tuple(k) for k in np.round(q, 6)]
+        return [tuple(k) for k in np.round(q, 6)]
 
-    train, _ = keys(ds.split_ids("train"))
-    _, test = keys(ds.split_ids("test"))
+    train, test = set(keys(ds.split_ids("train"))), keys(ds.split_ids("test"))
     return float(np.mean([k in train for k in test])) if test else float("nan")
 
 
@@ -238,9 +243,7 @@ def _compare_heads(
             "sets": {},
         }
         for recipe in net.tests:
-            split = "all" if recipe in WHOLE_SETS else "test"
-            probs, ids, _ = run.predict(ds[recipe], split)
-            r = learn.score_probs(probs, ids, ds[recipe], net.level, split)
+            r, _, _ = _score_on(run, net, ds[recipe], recipe)
             mine = (results["type1"] if net.level == "6" else results["type2"]).get(name, {}).get(recipe, {})
             row["sets"][recipe] = {"paper": _head_numbers(r, net.level), "jaxpose": _head_numbers(mine, net.level)}
         results["heads"][name] = row
@@ -286,7 +289,7 @@ def reproduce(
     chosen = bool(nets)
     nets = nets or tuple(n for n in NETS if n not in scale_cfg.skip)
     heads = tuple(n for n in nets if n not in scale_cfg.paper_head_skip) if paper_head is None else paper_head
-    refined = tuple(n for n in REFINED if n in nets) if refine is None else tuple(n for n in refine if n in REFINED)
+    refined = tuple(n for n in REFINED if n in nets and (refine is None or n in refine))
     unknown = [n for n in (*nets, *heads, *(refine or ())) if n not in NETS]
     if unknown:
         raise ValueError(f"unknown network(s) {', '.join(unknown)}; choose from {', '.join(NETS)}")
@@ -336,12 +339,11 @@ def reproduce(
     steps["trunk comparison"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    if scale_cfg.paper_head:
-        _compare_heads(nets, heads, trunk, trunk_weights, scale_cfg, ds, out, results, commands, progress)
+    _compare_heads(nets, heads, trunk, trunk_weights, scale_cfg, ds, out, results, commands, progress)
     steps["head comparison"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    _refine_nets(tuple(n for n in refined if n in nets), ds, out, results, commands, scale_cfg, progress)
+    _refine_nets(refined, ds, out, results, commands, scale_cfg, progress)
     results["refine_skipped"] = [n for n in REFINED if n in nets and n not in refined]
     steps["refinement"] = time.perf_counter() - t0
 
