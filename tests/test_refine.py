@@ -235,3 +235,73 @@ def test_the_search_finds_off_centre_targets_from_a_wrong_range_and_attitude(ref
         assert ok or not out.converged, (seed, out)
         found += bool(ok and out.converged)
     assert found >= 3
+
+
+# --- noisy images (the gaussian-* sets: white noise clipped to 0..1 by the sensor) ----------------------------------
+
+
+def test_the_noise_estimate_reads_the_noise_the_sensor_added(refiner, near_set):
+    """noise_sigma against the standard deviation given to jaxpose.render.sensor.gaussian_noise (skimage's
+    random_noise, clipped and rounded to uint8): black space keeps only half of the noise, which biased the
+    old estimate low by about half."""
+    from jaxpose.refine.features import noise_sigma
+    from jaxpose.render import sensor
+
+    _, _, images, _ = near_set
+    assert noise_sigma(images[0] / 255.0) == 0.0  # a render has no noise
+    for variance in (0.001, 0.01, 0.05):
+        noisy = sensor.gaussian_noise(images[:4], variance, seed=3)
+        for im in noisy:
+            assert noise_sigma(im / 255.0) == pytest.approx(np.sqrt(variance), rel=0.08), variance
+
+
+def test_observed_is_the_mean_of_the_clipped_noisy_reading():
+    """observed(x, sigma) against a Monte Carlo mean of clip(x + n, 0, 1), and render_level as its inverse."""
+    from jaxpose.refine.features import observed, render_level
+
+    x = np.array([0.0, 0.03, 0.1, 0.5, 0.97, 1.0])
+    draws = np.clip(x[:, None] + 0.1 * np.random.default_rng(0).standard_normal((len(x), 400_000)), 0.0, 1.0)
+    assert np.allclose(observed(x, 0.1), draws.mean(axis=1), atol=1e-3)
+    assert np.array_equal(observed(x, 0.0), x)
+    for level in (0.05, 0.07, 0.2):
+        assert float(observed(np.array(render_level(level, 0.1)), 0.1)) == pytest.approx(level, abs=1e-6)
+
+
+def test_the_foreground_of_a_noisy_image_is_the_clean_targets(refiner, near_set):
+    """Under noise of variance 0.01 the foreground found in the noisy image is the one found in the noise-free
+    render read as that sensor would on average (observed) and looked at the same way, which is how the refiner
+    compares its hypotheses (the old threshold, below the clipped noise's mean, made most of the image
+    foreground)."""
+    from jaxpose.refine.features import look, observed
+    from jaxpose.render import sensor
+
+    _, _, images, _ = near_set
+    noisy = sensor.gaussian_noise(images[:6], 0.01, seed=5)
+    for clean, im in zip(images[:6], noisy, strict=True):
+        feats = image_edges(im)
+        assert feats.sigma == pytest.approx(0.1, rel=0.05) and feats.mask_smoothing is not None
+        _, truth = look(observed(clean / 255.0, feats.sigma), feats.smoothing, feats.level, feats.mask_smoothing)
+        assert (feats.mask & truth).sum() / (feats.mask | truth).sum() > 0.85
+
+
+def test_under_noise_a_10_degree_seed_converges_near_the_truth(refiner, near_set):
+    """gaussian-1's noise (variance 0.01, a tenth of the intensity range) on the near set at 3-8 m: from 10 deg /
+    5 % range seeds more than half of the images end within 3 deg and 3 % of the range (7 of 12 when this was
+    written; before the noise was read as the sensor clips it, the foreground was most of the image and the
+    gaussian-1 refinement converged on no image). A far target is about 30 px across, its faces at a tenth of
+    the range lie under the noise: that is where the rest fail."""
+    from jaxpose.render import sensor
+
+    q, t, images, _ = near_set
+    rng = np.random.default_rng(11)
+    axes = rng.normal(size=(len(q), 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    q0 = _wxyz(Rotation.from_rotvec(np.radians(10) * axes) * Rotation.from_quat(q[:, [1, 2, 3, 0]]))
+    t0 = t * (1 + rng.choice([-0.05, 0.05], size=(len(q), 1)))
+    noisy = sensor.gaussian_noise(images, 0.01, seed=9)
+    good = 0
+    for i in range(len(q)):
+        out = refiner.refine(noisy[i], q0[i], t0[i])
+        e_r = float(metrics.rotation_error_deg(q[i], out.q))
+        good += e_r < 3.0 and np.linalg.norm(out.t - t[i]) / t[i, 2] < 0.03
+    assert good >= 6, good

@@ -20,7 +20,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["BINS", "ImageEdges", "Ridges", "image_edges", "foreground", "noise_sigma", "ridges", "smoothing_for"]
+__all__ = [
+    "BINS",
+    "ImageEdges",
+    "Ridges",
+    "foreground",
+    "image_edges",
+    "noise_sigma",
+    "observed",
+    "outline_edges",
+    "ridges",
+    "smoothing_for",
+]
 
 #: Direction bins of the nearest-edge maps (gradient directions over 360 degrees, so an edge's polarity, dark to
 #: bright, counts; each edge goes in the two bins nearest its direction).
@@ -29,6 +40,17 @@ BINS = 8
 MARGIN = 24
 #: Sides of the square windows the solver's look-up tables come in (fixed sizes: one compilation each).
 WINDOWS = (64, 96, 128, 192, 256)
+#: Edge pixels an image needs for a target to count as seen.
+MIN_EDGES = 8
+#: On a noisy image the foreground is found after a Gaussian this many times wider than the edges' (at most
+#: MAX_SMOOTHING px): a dim face's region shows where its edges do not.
+MASK_WIDENING = 2.25
+MAX_SMOOTHING = 8.0
+#: The blur (px) of a foreground mask whose outline gives the edges (see :func:`outline_edges`).
+OUTLINE_SMOOTHING = 1.0
+#: A noisy image whose ridge pixels number fewer than this share of its foreground outline's pixels is matched by
+#: its outline (see :func:`look`).
+OUTLINE_SHARE = 0.25
 #: A pixel with no edge of a bin's orientation anywhere maps to this far-away point.
 FAR = 1.0e4
 
@@ -41,7 +63,11 @@ class ImageEdges:
     orientation; ``normal`` (BINS, H, W, 2) its unit gradient direction; ``distance`` (BINS, H, W) pixels to it.
     ``mask`` (H, W) is the target's foreground, ``centroid`` ``(u, v)`` its centre (NaN when no target is
     seen), ``sigma`` the measured noise (0..1 units), ``count`` the number of edge pixels and ``smoothing`` the
-    Gaussian's width (px) they were found with (renders of hypotheses are smoothed alike).
+    Gaussian's width (px) they were found with (renders of hypotheses are smoothed alike), ``level`` the smoothed
+    intensity above which a pixel is the target's (renders of hypotheses are cut at it too). On a noisy image
+    ``mask_smoothing`` is the wider Gaussian the foreground was found after, and ``outline`` says whether the
+    edges are the foreground's outline (a target too dim for its own edges; see :func:`look`: renders of
+    hypotheses are looked at the same way).
     """
 
     point: np.ndarray
@@ -54,6 +80,9 @@ class ImageEdges:
     smoothing: float = 0.7
     box: tuple[int, int, int, int] | None = None  # rows and columns (start, stop) where the maps are filled
     smooth: np.ndarray | None = None  # the smoothed image (0..1) the edges were found in
+    level: float = 0.02  # the foreground's level in ``smooth`` (renders of hypotheses are cut at the same level)
+    mask_smoothing: float | None = None  # noisy images: the wider Gaussian (px) the foreground is found after
+    outline: bool = False  # the edges are the foreground's outline (a target too dim for its own edges)
 
     def table(self) -> tuple[np.ndarray, np.ndarray]:
         """The solver's look-up table: ``origin`` (2,) int32, the (row, column) of a square window of side
@@ -80,16 +109,54 @@ class ImageEdges:
     @property
     def found(self) -> bool:
         """Whether a target was seen: some foreground and some edges."""
-        return bool(np.all(np.isfinite(self.centroid)) and self.count >= 8)
+        return bool(np.all(np.isfinite(self.centroid)) and self.count >= MIN_EDGES)
+
+
+def _immerkaer(f: np.ndarray, live: np.ndarray) -> float:
+    """Immerkaer's noise estimate from the Laplacian-like differences at the ``live`` pixels (interior, (H-2, W-2))."""
+    lap = f[1:-1, 1:-1] * 4 - f[:-2, 1:-1] - f[2:, 1:-1] - f[1:-1, :-2] - f[1:-1, 2:]
+    vals = lap[live]
+    if vals.size == 0:
+        return 0.0
+    return float(np.median(np.abs(vals)) / 0.6745 / math.sqrt(20.0))
+
+
+def _quantile_levels(values: np.ndarray, p: float) -> float:
+    """The ``p`` quantile of intensities (0..1) read on the sensor's 256 levels, interpolated within the level
+    where the distribution crosses ``p`` (each level holds the readings within half a step of it): a plain
+    quantile of uint8 data is off by up to half a step, a tenth of a small sigma."""
+    levels = np.rint(np.asarray(values, np.float64) * 255.0).astype(np.int64)
+    lo = max(int(levels.min()), 0)
+    cdf = np.cumsum(np.bincount(levels - lo)) / levels.size
+    k = int(np.searchsorted(cdf, p))  # first level (from lo) whose cdf reaches p
+    if lo + k == 0:
+        return 0.0  # level 0 also holds all that was clipped below it: nothing to interpolate
+    below = cdf[k - 1] if k > 0 else 0.0
+    frac = (p - below) / max(cdf[k] - below, 1e-12)
+    return max((lo + k - 0.5 + frac) / 255.0, 0.0)
 
 
 def noise_sigma(image: np.ndarray) -> float:
-    """Standard deviation of white noise in an image (0..1 units), from the median absolute Laplacian-like
-    difference (Immerkaer's estimator, robust to the target's edges)."""
+    """Standard deviation of white noise in an image (0..1 units).
+
+    Against black space the sensor clips the noise at 0: a black pixel reads max(0, n), zero half of the time,
+    and its quantiles are the noise's (the 75th is 0.6745 sigma). Where a fifth of the image or more lies in
+    such clipped background (pixels whose 7 x 7 window is at least 40 % exact zeros: a lit target's pixels
+    are seldom zero), sigma is read from those pixels' 75th percentile; a noise-free render's background is all
+    zeros and gives 0. Elsewhere (no black background) it is Immerkaer's estimator: the median absolute
+    Laplacian-like difference over the pixels whose neighbours are all unclipped, robust to the target's edges."""
+    from scipy import ndimage
+
     f = np.asarray(image, np.float64)
+    zeros = ndimage.uniform_filter((f <= 0).astype(np.float64), 7, mode="nearest")
+    background = zeros >= 0.4
+    if background.mean() >= 0.2:
+        return _quantile_levels(f[background], 0.75) / 0.6745
+    unclipped = (f > 0) & (f < 1)
+    live = (
+        unclipped[1:-1, 1:-1] & unclipped[:-2, 1:-1] & unclipped[2:, 1:-1] & unclipped[1:-1, :-2] & unclipped[1:-1, 2:]
+    )
     lap = f[1:-1, 1:-1] * 4 - f[:-2, 1:-1] - f[2:, 1:-1] - f[1:-1, :-2] - f[1:-1, 2:]
-    # pixels clipped at 0 (black space) hide half of the noise: measure where the image is not clipped to 0
-    live = (f[1:-1, 1:-1] > 0) & (f[:-2, 1:-1] > 0) & (f[2:, 1:-1] > 0) & (f[1:-1, :-2] > 0) & (f[1:-1, 2:] > 0)
     vals = lap[live] if live.mean() > 0.2 else lap.reshape(-1)
     if vals.size == 0:
         return 0.0
@@ -208,24 +275,104 @@ def smoothing_for(sigma: float) -> float:
 
 def foreground_threshold(sigma: float, smoothing: float) -> float:
     """The level (0..1) above which a pixel of an image smoothed by ``smoothing`` px, with noise ``sigma``, counts
-    as the target's: 0.02, or four times the noise left after smoothing when that is higher."""
-    return max(0.02, 4.0 * sigma / (2.0 * math.sqrt(math.pi) * smoothing))
+    as the target's: 0.02, or, when that is higher, the level of smoothed black space plus five times the noise
+    left on it. Black space with noise clipped at 0 is not black: its pixels are max(0, n), of mean 0.40 sigma
+    and standard deviation 0.58 sigma, and a Gaussian of ``s`` px leaves 1 / (2 sqrt(pi) s) of that spread."""
+    s = max(float(smoothing), 0.5)
+    sigma = max(float(sigma), 0.0)
+    return max(0.02, 0.40 * sigma + 5.0 * 0.58 * sigma / (2.0 * math.sqrt(math.pi) * s))
 
 
-def foreground(smooth: np.ndarray, sigma: float, smoothing: float) -> np.ndarray:
-    """The target's pixels in a smoothed image: above :func:`foreground_threshold`; the largest pieces only."""
-    return _largest_component(smooth > foreground_threshold(sigma, smoothing))
+def observed(image: np.ndarray, sigma: float) -> np.ndarray:
+    """What a sensor with white noise ``sigma`` clipped to 0..1 reads on average where the noise-free image is
+    ``image`` (0..1): the mean of clip(x + n, 0, 1), n ~ N(0, sigma^2). Renders of hypotheses go through it before
+    they are compared with a noisy image, whose black space reads 0.40 sigma and whose dim faces read brighter
+    than they are. The identity when ``sigma`` is 0."""
+    from scipy.special import ndtr
+
+    x = np.asarray(image, np.float64)
+    if sigma <= 0.0:
+        return x
+    a, b = -x / sigma, (1.0 - x) / sigma
+    pdf = 1.0 / math.sqrt(2.0 * math.pi)
+    phi_a, phi_b = pdf * np.exp(-0.5 * a * a), pdf * np.exp(-0.5 * b * b)
+    return x * (ndtr(b) - ndtr(a)) + sigma * (phi_a - phi_b) + (1.0 - ndtr(b))
+
+
+def render_level(level: float, sigma: float) -> float:
+    """The noise-free intensity whose :func:`observed` reading under noise ``sigma`` is ``level``: where a render
+    is cut to compare with a noisy image's foreground (``level`` itself when ``sigma`` is 0)."""
+    if sigma <= 0.0:
+        return float(level)
+    lo, hi = -1.0, 1.0  # observed() rises monotonically; bisect
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if float(observed(np.array(mid), sigma)) < level else (lo, mid)
+    return max(0.5 * (lo + hi), 0.0)
+
+
+def foreground(smooth: np.ndarray, sigma: float, smoothing: float, level: float | None = None) -> np.ndarray:
+    """The target's pixels in a smoothed image: above ``level`` (default :func:`foreground_threshold`); the largest
+    pieces only."""
+    level = foreground_threshold(sigma, smoothing) if level is None else level
+    return _largest_component(smooth > level)
+
+
+def outline_edges(mask: np.ndarray) -> Ridges:
+    """The edges of a foreground mask's outline (its gradient points into the target, as a lit target's edges
+    do against black space), found in the mask blurred by :data:`OUTLINE_SMOOTHING` px."""
+    return ridges(np.asarray(mask, np.float64), OUTLINE_SMOOTHING, sigma=0.0)
+
+
+def look(
+    image: np.ndarray,
+    smoothing: float,
+    level: float,
+    mask_smoothing: float | None = None,
+    outline: bool = False,
+    sigma: float | None = 0.0,
+) -> tuple[Ridges, np.ndarray]:
+    """An image's edges and foreground, found the one way used for the observed image and for every render of a
+    hypothesis (so that the two compare like with like): the gradient's ridges after a Gaussian of ``smoothing``
+    px, and the foreground above ``level``.
+
+    With ``mask_smoothing`` (noisy images) the foreground is found after that wider Gaussian instead: a dim face
+    under noise breaks into specks at the edges' width, its region is whole when smoothed more. With ``outline``
+    the edges are the foreground's outline instead of the ridges (a target too dim for its own edges to stand out
+    of the noise; its region's boundary does). ``sigma`` is the noise for the ridges' threshold (0: a render;
+    None: measured)."""
+    e = ridges(image, smoothing, sigma=sigma)
+    if mask_smoothing is None:
+        fg = foreground(e.smooth, 0.0, smoothing, level)
+    else:
+        from scipy import ndimage
+
+        f = np.asarray(image, np.float64) / (255.0 if np.asarray(image).dtype == np.uint8 else 1.0)
+        fg = foreground(ndimage.gaussian_filter(f, mask_smoothing), 0.0, mask_smoothing, level)
+    if outline:
+        o = outline_edges(fg)
+        e = Ridges(o.u, o.v, o.angle, o.rows, o.cols, e.smooth, e.sigma)
+    return e, fg
 
 
 def image_edges(image: np.ndarray, smoothing: float | None = None) -> ImageEdges:
     """Edges of one grayscale image ``(H, W)`` (uint8 0..255, or float 0..1); see the module's docstring."""
     from scipy import ndimage
 
-    e = ridges(image, smoothing)
-    g, sigma = e.smooth, e.sigma
+    e = ridges(image, smoothing)  # checks the image, measures its noise
+    sigma, g = e.sigma, e.smooth
     h, w = g.shape
     s = float(smoothing) if smoothing is not None else smoothing_for(sigma)
-    fg = foreground(g, sigma, s)
+    mask_smoothing = min(MASK_WIDENING * s, MAX_SMOOTHING) if sigma > 0 else None
+    level = foreground_threshold(sigma, s if mask_smoothing is None else mask_smoothing)
+    if mask_smoothing is None:
+        fg = foreground(g, sigma, s, level)
+    else:
+        e, fg = look(image, s, level, mask_smoothing, sigma=sigma)
+    # a target too dim for its own edges (fewer ridge pixels than a share of its outline's): the outline instead
+    outline = mask_smoothing is not None and len(e.u) < max(MIN_EDGES, OUTLINE_SHARE * len(outline_edges(fg).u))
+    if outline:
+        e, fg = look(image, s, level, mask_smoothing, outline=True, sigma=sigma)
     if fg.any():
         vv, uu = np.nonzero(fg)
         centroid = np.array([uu.mean(), vv.mean()])
@@ -254,4 +401,4 @@ def image_edges(image: np.ndarray, smoothing: float | None = None) -> ImageEdges
         normal[b, rows, cols, 1] = np.sin(e.angle[j])
         distance[b, rows, cols] = dist
     box = (rows.start, rows.stop, cols.start, cols.stop)
-    return ImageEdges(point, normal, distance, fg, centroid, sigma, len(e.u), s, box, g)
+    return ImageEdges(point, normal, distance, fg, centroid, sigma, len(e.u), s, box, g, level, mask_smoothing, outline)

@@ -30,7 +30,15 @@ import numpy as np
 
 from jaxpose.pose import so3
 from jaxpose.pose.camera import PAPER_CAMERA, Camera
-from jaxpose.refine.features import ImageEdges, _box, foreground, foreground_threshold, image_edges, ridges
+from jaxpose.refine.features import (
+    ImageEdges,
+    _box,
+    foreground_threshold,
+    image_edges,
+    look,
+    observed,
+    render_level,
+)
 from jaxpose.refine.solver import solve_many
 
 __all__ = ["DEFAULT_STAGES", "Refinement", "Refiner", "refine", "starts_from_labels"]
@@ -264,14 +272,15 @@ class Refiner:
         self.close()
 
     # ----------------------------------------------------------------------------------------------------------
-    def edge_points(self, q: np.ndarray, t: np.ndarray, smoothing: float = 0.7):
-        """Render each pose (K, 4), (K, 3) and lift the rendered image's edges (found with a Gaussian of
-        ``smoothing`` px, as in the image) onto the model with the depth pass: body-frame points (K, M, 3), their
-        gradient directions (K, M, 2), weights (K, M), and the rendered foregrounds (K, H, W)."""
+    def edge_points(self, q: np.ndarray, t: np.ndarray, like: ImageEdges | None = None):
+        """Render each pose (K, 4), (K, 3) and lift the rendered image's edges onto the model with the depth pass:
+        body-frame points (K, M, 3), their gradient directions (K, M, 2), weights (K, M), and the rendered
+        (foregrounds, smoothed images) (K, H, W). The renders are looked at as the image ``like`` was (its
+        smoothing, foreground level, noise and edge kind, see :meth:`_views`); a clean image's by default."""
         from scipy.ndimage import minimum_filter
 
         k, m = len(q), self.max_points
-        found, rendered = self._views(q, t, smoothing)
+        found, rendered = self._views(q, t, like)
         depth = minimum_filter(self.renderer.depth(q, t), size=(1, 3, 3))
         R = _quat_matrix(q)
         cam = self.camera
@@ -290,12 +299,23 @@ class Refiner:
             w0[i, : len(ok)] = 1.0
         return P, n0, w0, rendered
 
-    def _views(self, q: np.ndarray, t: np.ndarray, smoothing: float):
-        """Render each pose and find its edges as the image's were: the edges, and (foregrounds, smoothed)."""
+    def _views(self, q: np.ndarray, t: np.ndarray, like: ImageEdges | None = None):
+        """Render each pose and find its edges as the image ``like``'s were: the edges, and (foregrounds,
+        smoothed). Under the image's noise each render is first read as that sensor would on average
+        (:func:`~jaxpose.refine.features.observed`), smoothed by the image's Gaussian and cut at its foreground
+        level; where the image's edges are its foreground's outline, the renders' are theirs."""
+        smoothing, level, sigma, wider, outline = (
+            (0.7, 0.02, 0.0, None, False)
+            if like is None
+            else (like.smoothing, like.level, like.sigma, like.mask_smoothing, like.outline)
+        )
         images = self.renderer.render(q, t)
-        found = [ridges(image, smoothing, sigma=0.0) for image in images]
+        if sigma > 0:
+            images = observed(images / 255.0, sigma)
+        looks = [look(image, smoothing, level, wider, outline) for image in images]
+        found = [e for e, _ in looks]
         smooth = np.stack([e.smooth for e in found])
-        masks = np.stack([foreground(e.smooth, 0.0, smoothing) for e in found])
+        masks = np.stack([m for _, m in looks])
         return found, (masks, smooth)
 
     def refine(self, image, q0, t0, *, recentre: bool = True, features: ImageEdges | None = None) -> Refinement:
@@ -407,14 +427,13 @@ class Refiner:
            that angle about the camera's three axes, both ways, and compared too.
         3. The best :data:`SEARCH_SHORTLIST` distinct attitudes are rendered in full and scored, and the best
            :data:`SEARCH_KEEP` distinct ones by score are refined."""
-        from scipy.ndimage import gaussian_filter
 
         att, area_ref, offset_ref, r_ref = self._search_table()
         k = SEARCH_SHRINK
         c_img = np.asarray(feats.centroid, np.float64)
         mask = feats.mask[k // 2 :: k, k // 2 :: k][: self.camera.height // k, : self.camera.width // k]
         a_img = max(float(mask.sum()) * k * k, 1.0)
-        level = _level(feats.sigma, feats.smoothing)
+        level = np.uint8(min(255, int(255 * render_level(feats.level, feats.sigma))))
 
         def fit_of(q, rng, aim):
             """The IoU of the lit parts (what the image can show) with the image's foreground. (Weighting it by the
@@ -435,11 +454,7 @@ class Refiner:
             aim_all, fit = np.concatenate([aim_all, aim_new]), np.concatenate([fit, fit_of(q_new, r_new, aim_new)])
         pick = _distinct(q_all, fit, SEARCH_SHORTLIST, 4.0)  # the outline alone ranks poorly: shortlist
         q, t = self._aimed(q_all[pick], r_all[pick], aim_all[pick])
-        masks = np.zeros((len(pick), *feats.mask.shape), bool)
-        smooth = np.zeros(masks.shape)
-        for i, view in enumerate(self.renderer.render(q, t)):
-            smooth[i] = gaussian_filter(view / 255.0, feats.smoothing)
-            masks[i] = foreground(smooth[i], 0.0, feats.smoothing)
+        _, (masks, smooth) = self._views(q, t, feats)
         _, _, score = _score((masks, smooth), feats, np.zeros(len(pick)))
         keep = _distinct(q, score, SEARCH_KEEP, 10.0)
         return self._pass(q[keep], t[keep], feats, lookup)
@@ -475,7 +490,7 @@ class Refiner:
         alive = np.arange(len(qs))  # hypotheses still refined: after the first stage, the best `keep` by score
         q, t, out = np.array(qs, np.float64), np.array(ts, np.float64), None
         for stage, (scale, iterations) in enumerate(self.stages):
-            P, n0, w0, rendered = self.edge_points(q[alive], t[alive], feats.smoothing)
+            P, n0, w0, rendered = self.edge_points(q[alive], t[alive], feats)
             if out is not None and stage == 1 and len(alive) > self.keep:
                 chamfer = np.asarray(out[5], np.float64)
                 first = _score(rendered, feats, chamfer)[2]
@@ -491,7 +506,9 @@ class Refiner:
         fine = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(t), axis=1) & (t[:, 2] > 0)
         # render and compare: the silhouette of each result, found as the image's was, against the image's
         _, rendered = self._views(
-            np.where(fine[:, None], q, [1.0, 0, 0, 0]), np.where(fine[:, None], t, [0, 0, 10.0]), feats.smoothing
+            np.where(fine[:, None], q, [1.0, 0, 0, 0]),
+            np.where(fine[:, None], t, [0, 0, 10.0]),
+            feats,
         )
         iou, ncc, score = _score(rendered, feats, chamfer)
         score = np.where(fine & (total > 0), score, 0.0)
