@@ -509,7 +509,10 @@ def _settings(res: dict) -> list[str]:
 def _times(res: dict) -> list[str]:
     out = [
         "\n## Commands\n\n```sh\n" + "\n".join(res["commands"]) + "\n```\n",
-        "## Time per step\n\n" + table(["step", "seconds"], [[k, f"{v:.1f}"] for k, v in res["steps_seconds"].items()]),
+        "## Time per step\n\n"
+        "What each step of this invocation took (a step that resumed what an earlier `reproduce` left, a trained run "
+        "or a finished refinement, costs little here):\n\n"
+        + table(["step", "seconds"], [[k, f"{v:.1f}"] for k, v in res["steps_seconds"].items()]),
     ]
     if res.get("epoch_seconds"):
         rows = [[k, v["epochs"], f"{v['seconds']:.1f}"] for k, v in res["epoch_seconds"].items()]
