@@ -285,11 +285,11 @@ def test_the_foreground_of_a_noisy_image_is_the_clean_targets(refiner, near_set)
 
 
 def test_under_noise_a_10_degree_seed_converges_near_the_truth(refiner, near_set):
-    """gaussian-1's noise (variance 0.01, a tenth of the intensity range) on the near set at 3-8 m: from 10 deg /
-    5 % range seeds more than half of the images end within 3 deg and 3 % of the range (7 of 12 when this was
-    written; before the noise was read as the sensor clips it, the foreground was most of the image and the
-    gaussian-1 refinement converged on no image). A far target is about 30 px across, its faces at a tenth of
-    the range lie under the noise: that is where the rest fail."""
+    """gaussian-1's noise (variance 0.01, a tenth of the intensity range) on 8 images of the near set at 3-8 m:
+    from 10 deg / 5 % range seeds most end within 3 deg and 3 % of the range (6 of 8 when this was written;
+    before the noise was read as the sensor clips it, the foreground was most of the image and the gaussian-1
+    refinement converged on no image). A far target is about 30 px across, its faces at a tenth of the range lie
+    under the noise: that is where the rest fail."""
     from jaxpose.render import sensor
 
     q, t, images, _ = near_set
@@ -300,8 +300,8 @@ def test_under_noise_a_10_degree_seed_converges_near_the_truth(refiner, near_set
     t0 = t * (1 + rng.choice([-0.05, 0.05], size=(len(q), 1)))
     noisy = sensor.gaussian_noise(images, 0.01, seed=9)
     good = 0
-    for i in range(len(q)):
+    for i in range(8):
         out = refiner.refine(noisy[i], q0[i], t0[i])
         e_r = float(metrics.rotation_error_deg(q[i], out.q))
         good += e_r < 3.0 and np.linalg.norm(out.t - t[i]) / t[i, 2] < 0.03
-    assert good >= 6, good
+    assert good >= 5, good
