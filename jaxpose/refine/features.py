@@ -1,9 +1,8 @@
-"""What the refinement matches: edge samples of the model (from its mesh) and sub-pixel edges of the image.
+"""What the refinement matches: sub-pixel edges of the image and of renders of each hypothesis.
 
-Model side (:func:`model_edges`, numpy, once per model): every mesh edge whose two faces meet at an angle is
-sampled every ``spacing`` metres. A *crease* (faces at ``crease_deg`` or more, the box edges) can show in the image
-whenever one of its faces is turned to the camera; a *smooth* edge (a facet of a rod) or a *boundary* edge (one
-face) only where it lies on the outline, that is where one face is turned to the camera and the other away.
+Model side: the model's edges are not sampled from its mesh. Each hypothesis is rendered with the images'
+lighting and its render's edges are found here exactly as the image's are, then lifted onto the model with the
+depth pass (:meth:`jaxpose.refine.Refiner.edge_points`), so only edges that really show are matched.
 
 Image side (:func:`image_edges`, numpy and scipy): the image is smoothed (more when it is noisy: the noise is
 measured, not given), its gradient's ridges are kept (non-maximum suppression), each ridge pixel is moved to
@@ -11,6 +10,12 @@ its sub-pixel peak along the gradient, and for each of ``BINS`` edge orientation
 every pixel, where the nearest edge of roughly that orientation lies and which way it faces. The solver then
 matches a projected model point to the edge line nearest it with a compatible orientation (point-to-line), a
 lookup of constant cost.
+
+Noisy images (the sensor adds white noise and clips to 0..1, so black space reads max(0, n)): the noise is read
+from that clipped background (:func:`noise_sigma`), the foreground is cut above its level after a wider
+Gaussian, and every render of a hypothesis is read as the noisy sensor would on average (:func:`observed`) and
+looked at the same way as the image (:func:`look`); a target too dim for its own edges is matched by its
+foreground's outline.
 """
 
 from __future__ import annotations
@@ -26,9 +31,11 @@ __all__ = [
     "Ridges",
     "foreground",
     "image_edges",
+    "look",
     "noise_sigma",
     "observed",
     "outline_edges",
+    "render_level",
     "ridges",
     "smoothing_for",
 ]
@@ -110,15 +117,6 @@ class ImageEdges:
     def found(self) -> bool:
         """Whether a target was seen: some foreground and some edges."""
         return bool(np.all(np.isfinite(self.centroid)) and self.count >= MIN_EDGES)
-
-
-def _immerkaer(f: np.ndarray, live: np.ndarray) -> float:
-    """Immerkaer's noise estimate from the Laplacian-like differences at the ``live`` pixels (interior, (H-2, W-2))."""
-    lap = f[1:-1, 1:-1] * 4 - f[:-2, 1:-1] - f[2:, 1:-1] - f[1:-1, :-2] - f[1:-1, 2:]
-    vals = lap[live]
-    if vals.size == 0:
-        return 0.0
-    return float(np.median(np.abs(vals)) / 0.6745 / math.sqrt(20.0))
 
 
 def _quantile_levels(values: np.ndarray, p: float) -> float:
