@@ -343,14 +343,21 @@ def look(
     if mask_smoothing is None:
         fg = foreground(e.smooth, 0.0, smoothing, level)
     else:
-        from scipy import ndimage
+        fg = _wide_foreground(image, mask_smoothing, level)
+    return (_edges_of_outline(e, outline_edges(fg)) if outline else e), fg
 
-        f = np.asarray(image, np.float64) / (255.0 if np.asarray(image).dtype == np.uint8 else 1.0)
-        fg = foreground(ndimage.gaussian_filter(f, mask_smoothing), 0.0, mask_smoothing, level)
-    if outline:
-        o = outline_edges(fg)
-        e = Ridges(o.u, o.v, o.angle, o.rows, o.cols, e.smooth, e.sigma)
-    return e, fg
+
+def _wide_foreground(image: np.ndarray, mask_smoothing: float, level: float) -> np.ndarray:
+    """The foreground of an image (uint8 or 0..1) after a Gaussian of ``mask_smoothing`` px, above ``level``."""
+    from scipy import ndimage
+
+    f = np.asarray(image, np.float64) / (255.0 if np.asarray(image).dtype == np.uint8 else 1.0)
+    return foreground(ndimage.gaussian_filter(f, mask_smoothing), 0.0, mask_smoothing, level)
+
+
+def _edges_of_outline(e: Ridges, o: Ridges) -> Ridges:
+    """The outline's edge pixels ``o`` in place of the ridges of ``e`` (keeping ``e``'s smoothed image and noise)."""
+    return Ridges(o.u, o.v, o.angle, o.rows, o.cols, e.smooth, e.sigma)
 
 
 def image_edges(image: np.ndarray, smoothing: float | None = None) -> ImageEdges:
@@ -363,14 +370,17 @@ def image_edges(image: np.ndarray, smoothing: float | None = None) -> ImageEdges
     s = float(smoothing) if smoothing is not None else smoothing_for(sigma)
     mask_smoothing = min(MASK_WIDENING * s, MAX_SMOOTHING) if sigma > 0 else None
     level = foreground_threshold(sigma, s if mask_smoothing is None else mask_smoothing)
+    # the same as look(image, s, level, mask_smoothing, outline, sigma=sigma), reusing the ridges found above
+    outline = False
     if mask_smoothing is None:
         fg = foreground(g, sigma, s, level)
     else:
-        e, fg = look(image, s, level, mask_smoothing, sigma=sigma)
-    # a target too dim for its own edges (fewer ridge pixels than a share of its outline's): the outline instead
-    outline = mask_smoothing is not None and len(e.u) < max(MIN_EDGES, OUTLINE_SHARE * len(outline_edges(fg).u))
-    if outline:
-        e, fg = look(image, s, level, mask_smoothing, outline=True, sigma=sigma)
+        fg = _wide_foreground(image, mask_smoothing, level)
+        o = outline_edges(fg)
+        # a target too dim for its own edges (fewer ridge pixels than a share of its outline's): the outline instead
+        outline = len(e.u) < max(MIN_EDGES, OUTLINE_SHARE * len(o.u))
+        if outline:
+            e = _edges_of_outline(e, o)
     if fg.any():
         vv, uu = np.nonzero(fg)
         centroid = np.array([uu.mean(), vv.mean()])

@@ -178,9 +178,9 @@ def _distinct(q: np.ndarray, value: np.ndarray, n: int, degrees: float) -> np.nd
     return np.array(picked, int)
 
 
-def _level(sigma: float, smoothing: float) -> np.uint8:
-    """:func:`~jaxpose.refine.features.foreground_threshold` on the 0..255 scale of rendered images."""
-    return np.uint8(min(255, int(255 * foreground_threshold(sigma, smoothing))))
+def _level(level: float) -> np.uint8:
+    """A foreground level (0..1) on the 0..255 scale of rendered images."""
+    return np.uint8(min(255, int(255 * level)))
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -433,7 +433,7 @@ class Refiner:
         c_img = np.asarray(feats.centroid, np.float64)
         mask = feats.mask[k // 2 :: k, k // 2 :: k][: self.camera.height // k, : self.camera.width // k]
         a_img = max(float(mask.sum()) * k * k, 1.0)
-        level = np.uint8(min(255, int(255 * render_level(feats.level, feats.sigma))))
+        level = _level(render_level(feats.level, feats.sigma))
 
         def fit_of(q, rng, aim):
             """The IoU of the lit parts (what the image can show) with the image's foreground. (Weighting it by the
@@ -470,7 +470,9 @@ class Refiner:
             att = np.asarray(PoseGrid((1.0,), *SEARCH_GRID).attitudes(), np.float64)
             r_ref = self._reach / (0.5 * (cam.width / 2) / cam.fx)  # the model about half the image wide
             centre = np.broadcast_to([cam.cx, cam.cy], (len(att), 2))
-            lit = self.renderer.preview(*self._aimed(att, np.full(len(att), r_ref), centre), shrink=k) > _level(0, 1)
+            lit = self.renderer.preview(*self._aimed(att, np.full(len(att), r_ref), centre), shrink=k) > _level(
+                foreground_threshold(0.0, 1.0)
+            )
             area, centroid = _mask_moments(lit)
             centroid = (centroid + 0.5) * k - 0.5  # block centres in the camera's pixels
             offset = np.where(area[:, None] > 0, centroid - centre, 0.0)
