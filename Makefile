@@ -27,8 +27,9 @@ lint: $(VENV)/.installed
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
 
+# One worker per core (at most 4), each test module kept on one worker so its module-scoped fixtures run once.
 test: lint $(VENV)/.torch
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --maxprocesses 4 --dist loadscope
 
 bench: $(VENV)/.installed $(VENV)/.torch
 	$(PY) -m pip install --quiet pyrender

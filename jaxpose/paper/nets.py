@@ -78,6 +78,8 @@ class Scale:
     refine_fallbacks: bool = True  # the refiner's flip retry and global search (off: a quick check only)
     paper_head: tuple[int, ...] = (2048, 2048)  # the paper's head's hidden widths at this scale (its fc6, fc7)
     paper_head_skip: tuple[str, ...] = ("net8-15000",)  # nets not trained again with the paper's head here
+    # the discretisation figure's camera locations and labels (the paper's: 10242 and 162)
+    figure_sphere: tuple[int, int] = (10242, 162)
 
     def scale_of(self, recipe: str) -> float:
         return float(self.dataset_scale.get(recipe, self.dataset_scale["default"]))
@@ -98,6 +100,7 @@ SCALES: dict[str, Scale] = {
         refine_k=2,
         refine_fallbacks=False,
         paper_head=(64, 64),
+        figure_sphere=(642, 42),  # 10242 Thomson points take half a minute to relax from nothing
     ),
     # The README's main job (EfficientNet-Lite0 ImageNet features): about 10 min on a 2-core CPU before the
     # refinement stage, which adds about 14 min (README: the main job's time).

@@ -171,7 +171,8 @@ def _discretisation(scale_cfg: Scale, ds, out: Path, results: dict) -> None:
         for level in FLOOR_LEVELS.get(recipe, ("648", "3000", "15000")):
             _, ang = nearest_grid_attitude(q, PoseGrid.preset(level))
             results["floors"].setdefault(recipe, {})[level] = float(np.degrees(np.asarray(ang, np.float64)).mean())
-    figures.discretisation(out / "discretisation.png")
+    locations, labels = scale_cfg.figure_sphere
+    figures.discretisation(out / "discretisation.png", locations=locations, labels=labels)
     results["figures"].append("discretisation.png")
     if "clean-648" in ds:
         results["figures"].append(_label_montage(ds["clean-648"], "clean-648", "648", out / "clean648_labels.png"))
