@@ -9,7 +9,8 @@ by 5 %. Two measurements, in the same run:
 1. ``Refiner.refine`` end to end (image edges, renders, depth passes, the solver, the score): seconds per image
    and the errors it reaches.
 2. The solver alone, on exactly the problems ``refine`` solves (every stage's edge points and image maps,
-   recorded from step 1): jaxpose's LM (jit, vmap over the hypotheses) against scipy's least_squares
+   recorded from step 1, each image's look-up table on the device as ``refine`` holds it, converted once per
+   image): jaxpose's LM (jit, vmap over the hypotheses) against scipy's least_squares
    (trust-region reflective, Cauchy loss of the same scale, the same analytic Jacobian, a numpy port of the
    same point-to-line residuals with the same look-ups, as many evaluations as jaxpose's iterations),
    hypothesis by hypothesis. The ported residuals are checked against jaxpose's before timing.
@@ -110,6 +111,9 @@ def main() -> None:
     )
 
     # 2. the solver alone: the same problems through jaxpose's LM and through scipy's least_squares
+    # jaxpose gets each image's look-up table as refine holds it (on the device, converted once per image); scipy
+    # gets the same table as numpy
+    device_maps = [maps for _, _, _, maps, _, _, _ in calls]
     problems = [(R, tt, pts, tuple(np.asarray(m) for m in maps), cam, s, it) for R, tt, pts, maps, cam, s, it in calls]
     for R, tt, pts, maps, cam, s, it in problems[:3]:  # the ported residuals are jaxpose's
         from jaxpose.refine.solver import residuals
@@ -128,12 +132,12 @@ def main() -> None:
         )
 
     def run_jax():
-        for R, tt, pts, maps, cam, s, it in problems:
+        for (R, tt, pts, _, cam, s, it), maps in zip(problems, device_maps, strict=True):
             out = solve_many(
                 jnp.asarray(R),
                 jnp.asarray(tt),
                 tuple(jnp.asarray(p) for p in pts),
-                tuple(jnp.asarray(m) for m in maps),
+                maps,
                 cam,
                 s,
                 it,

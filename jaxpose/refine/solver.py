@@ -45,8 +45,12 @@ def residuals(R, t, points, lookup, cam):
     they were found and their weights (M,) (0 for padding). ``lookup`` = ``(origin, table)``: a square window's
     (row, column) and, for each direction bin and pixel in it, the nearest edge's sub-pixel ``(u, v)`` and unit
     normal (BINS * S * S, 4) (:meth:`ImageEdges.table`)."""
+    return _residuals(R, t, points, _bin_of(points[1]), lookup, cam)
+
+
+def _residuals(R, t, points, b, lookup, cam):
+    """:func:`residuals` with each point's orientation bin ``b`` (M,) given: constant over a solve."""
     P, n0, w0 = points
-    b = _bin_of(n0)  # constant in the loop: XLA hoists it
     origin, table = lookup
     side = int(round((table.shape[0] // BINS) ** 0.5))
     fx, fy, cx, cy, width, height = cam
@@ -84,12 +88,13 @@ def solve(R0, t0, points, lookup, cam, scale, iterations: int):
     the weight sum, the capped chamfer distance (mean of min(distance, 3 px) / 3 px) and the size of the last
     accepted step (radians plus metres over range)."""
 
+    b = _bin_of(points[1])
+
     def body(_, state):
-        R, t, lam, _, _ = state
-        r, w, J, _ = residuals(R, t, points, lookup, cam)
+        R, t, lam, _, _, r, w, J, dist = state
         rw = w / (1.0 + (r / scale) ** 2)
-        H = jnp.sum((rw[:, None, None] * J[:, :, None]) * J[:, None, :], axis=0)  # J^T W J, fused
-        g = jnp.sum((rw * r)[:, None] * J, axis=0)
+        H = (J * rw[:, None]).T @ J  # J^T W J
+        g = (rw * r) @ J
         cost = _cost(r, w, scale)
         diag = jnp.diag(H)
         A = H + lam * jnp.diag(diag + 1e-9 * (jnp.max(diag) + 1.0))
@@ -97,18 +102,28 @@ def solve(R0, t0, points, lookup, cam, scale, iterations: int):
         step = jnp.where(jnp.all(jnp.isfinite(step)), step, jnp.zeros_like(step))
         R1 = exp_so3(step[:3]) @ R
         t1 = t + step[3:]
-        r1, _, _, _ = residuals(R1, t1, points, lookup, cam)
+        # the candidate's whole linearisation: if the step is kept, the next iteration starts from it
+        r1, w1, J1, dist1 = _residuals(R1, t1, points, b, lookup, cam)
         better = _cost(r1, w, scale) < cost
         size = jnp.linalg.norm(step[:3]) + jnp.linalg.norm(step[3:]) / jnp.maximum(jnp.linalg.norm(t), 1e-6)
-        R = jnp.where(better, R1, R)
-        t = jnp.where(better, t1, t)
+        keep = lambda new, old: jnp.where(better, new, old)  # noqa: E731
         lam = jnp.where(better, jnp.maximum(lam / 3.0, 1e-6), jnp.minimum(lam * 4.0, 1e6))
-        return R, t, lam, jnp.where(better, size, 0.0), better
+        return (
+            keep(R1, R),
+            keep(t1, t),
+            lam,
+            jnp.where(better, size, 0.0),
+            better,
+            keep(r1, r),
+            keep(w1, w),
+            keep(J1, J),
+            keep(dist1, dist),
+        )
 
     dtype = t0.dtype
-    state = (R0, t0, jnp.asarray(1e-2, dtype), jnp.asarray(0.0, dtype), jnp.asarray(False))
-    R, t, _, last, _ = jax.lax.fori_loop(0, iterations, body, state)
-    r, w, _, dist = residuals(R, t, points, lookup, cam)
+    lin = _residuals(R0, t0, points, b, lookup, cam)
+    state = (R0, t0, jnp.asarray(1e-2, dtype), jnp.asarray(0.0, dtype), jnp.asarray(False), *lin)
+    R, t, _, last, _, r, w, _, dist = jax.lax.fori_loop(0, iterations, body, state)
     total = jnp.sum(w)
     inlier = jnp.sum(w * ((jnp.abs(r) < 1.0) & (dist < 2.0))) / jnp.maximum(total, 1e-9)
     chamfer = jnp.sum(w * jnp.minimum(jnp.abs(r), 3.0)) / jnp.maximum(total, 1e-9) / 3.0
