@@ -141,3 +141,30 @@ def test_topk_attitudes_sum_over_ranges_by_brute_force():
         np.testing.assert_allclose(r[b], wr[best] / mass[best], rtol=1e-9)
         np.testing.assert_allclose(q[b], lab.q[best], atol=1e-12)
     assert q.shape == (3, 4, 4) and r.shape == (3, 4)
+
+
+def test_start_coverage_counts_starts_within_the_basin_as_scipy_measures_them():
+    from jaxpose.learn.refined import start_coverage
+
+    rng = np.random.default_rng(3)
+    n, k = 40, 6
+    truth = Rotation.random(n, random_state=3)
+    # each image's starts: the truth turned by angles drawn on either side of 20 deg about random axes
+    angles = rng.uniform(0, 60, size=(n, k))
+    axes = rng.normal(size=(n, k, 3))
+    axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
+    starts = np.empty((n, k, 4))
+    for i in range(n):
+        turned = Rotation.from_rotvec(np.radians(angles[i])[:, None] * axes[i]) * truth[i]
+        xyzw = turned.as_quat()
+        starts[i] = xyzw[:, [3, 0, 1, 2]] * rng.choice([-1.0, 1.0], size=(k, 1))  # q and -q are one attitude
+    nearest = np.array(
+        [[(Rotation.from_quat(s[[1, 2, 3, 0]]) * truth[i].inv()).magnitude() for s in starts[i]] for i in range(n)]
+    )
+    got = start_coverage(truth.as_quat()[:, [3, 0, 1, 2]], starts)
+    assert got["k"] == k and got["within_deg"] == 20.0
+    assert got["top5"] == pytest.approx(np.mean(np.degrees(nearest[:, :5]).min(axis=1) <= 20.0))
+    assert got["topk"] == pytest.approx(np.mean(np.degrees(nearest).min(axis=1) <= 20.0))
+    assert 0.0 < got["top5"] <= got["topk"] < 1.0  # the draw has images on both sides of the threshold
+    with pytest.raises(ValueError, match="q_starts"):
+        start_coverage(truth.as_quat(), starts[:, 0])

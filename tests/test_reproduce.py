@@ -118,6 +118,8 @@ def test_the_refined_table_shows_the_json_numbers(tiny):
         assert _num(r[4]) == pytest.approx(j["E_R_deg"]["median"], abs=0.005)
         assert _num(r[8]) == pytest.approx(j["E_T_m"]["mean"], abs=0.0005)
         assert _num(r[10]) == pytest.approx(j["esa"]["spec2019"]["score"], abs=5e-5)
+        top5, topk = (float(x) for x in r[12].split(" / "))
+        assert (top5, topk) == pytest.approx((100 * j["starts"]["top5"], 100 * j["starts"]["topk"]), abs=0.05)
     assert "What E_T measures here" in report and "Not like-for-like" in report
     assert "imitation_refined.png" in res["figures"] and (tiny / "imitation_refined.png").stat().st_size > 0
 

@@ -27,6 +27,8 @@ __all__ = ["refine_split", "summarise", "dataset_camera", "dataset_lighting", "d
 
 RECORDS = "records.jsonl"
 SUMMARY = "summary.json"
+#: A start within this angle of the true attitude is inside the solver's basin (``bench_refine --seed-deg``).
+START_WITHIN_DEG = 20.0
 
 
 def dataset_camera(ds: store.Dataset):
@@ -231,6 +233,7 @@ def refine_split(
         "E_R_deg": metrics.angle_summary(metrics.rotation_error_deg(ds.poses["q"][ids], q_arg)),
         "E_T_m": metrics.summary(metrics.translation_error_m(ds.poses["t"][ids], t_arg)),
     }
+    summary["starts"] = start_coverage(ds.poses["q"][ids], q_top)
     summary.update(
         {
             "run": str(run),
@@ -245,6 +248,24 @@ def refine_split(
     )
     atomic_write_bytes(out / SUMMARY, json_bytes(summary))
     return summary
+
+
+def start_coverage(q_true, q_starts, within_deg: float = START_WITHIN_DEG) -> dict:
+    """How often the classifier gives the refinement a start in its basin: the share of images whose true attitude
+    ``q_true`` (N, 4) lies within ``within_deg`` of one of the first 5 and of all k start attitudes ``q_starts``
+    (N, k, 4), most probable first (the label attitudes, before they are turned onto the target's centroid)."""
+    q_true, q_starts = np.asarray(q_true, np.float64), np.asarray(q_starts, np.float64)
+    if q_starts.ndim != 3 or q_true.shape != (len(q_starts), 4) or q_starts.shape[-1] != 4:
+        raise ValueError(
+            f"start_coverage needs q_true (N, 4) and q_starts (N, k, 4), got {q_true.shape} and {q_starts.shape}"
+        )
+    nearest = metrics.rotation_error_deg(q_true[:, None, :], q_starts)  # (N, k)
+    return {
+        "within_deg": float(within_deg),
+        "top5": float(np.mean(nearest[:, :5].min(axis=1) <= within_deg)) if len(nearest) else float("nan"),
+        "topk": float(np.mean(nearest.min(axis=1) <= within_deg)) if len(nearest) else float("nan"),
+        "k": int(q_starts.shape[1]),
+    }
 
 
 def _local_init(ds: store.Dataset, model, k: int, fallbacks: bool = True) -> None:

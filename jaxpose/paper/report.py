@@ -7,6 +7,7 @@ import re
 
 import numpy as np
 
+from jaxpose.learn.refined import START_WITHIN_DEG
 from jaxpose.paper.nets import PAPER, PEERS, TYPE1_TESTS, WHOLE_SETS
 
 __all__ = ["render_report", "table", "type1_trends"]
@@ -300,6 +301,12 @@ def _imitation(res: dict) -> list[str]:
     return out
 
 
+def _starts(summary: dict) -> str:
+    """The classifier's share of images with a start in the solver's basin (a summary written before it: '-')."""
+    st = summary.get("starts")
+    return f"{_pct(st['top5'])} / {_pct(st['topk'])}" if st else "-"
+
+
 def _refined(res: dict) -> list[str]:
     """Refined poses next to the arg-max labels they start from, with the ESA score; what E_T means on each set."""
     ref, t2, rows = res.get("refined") or {}, res["type2"], []
@@ -321,6 +328,7 @@ def _refined(res: dict) -> list[str]:
                     _f(100 * s["E_T_relative"]["mean"]),
                     _f(s["esa"]["spec2019"]["score"], 4),
                     f"{_pct(s['converged'])} ({_f(c['mean'])})",
+                    _starts(s),
                     _f(s["seconds_per_image"]),
                 ]
             )
@@ -341,6 +349,7 @@ def _refined(res: dict) -> list[str]:
         "E_T / range [%]",
         "ESA score (spec2019)",
         "converged [%] (its E_R mean)",
+        f"truth within {START_WITHIN_DEG:g} deg of a top-5 / top-k start [%]",
         "s / image",
     ]
     ks = sorted({s["top_k"] for sets in ref.values() for s in sets.values()})
@@ -359,7 +368,10 @@ def _refined(res: dict) -> list[str]:
         + ("" if first.get("fallbacks", True) else " (not at this scale: a quick check only)")
         + ". "
         "'Converged' is a score of "
-        "at least 0.8 with most edges matched (the share, and the mean E_R on those images). "
+        "at least 0.8 with most edges matched (the share, and the mean E_R on those images). 'Truth within "
+        f"{START_WITHIN_DEG:g} deg' is the share of images whose true attitude is within {START_WITHIN_DEG:g} deg of "
+        "one of the 5 (or k) most probable label "
+        "attitudes: the starts the classifier hands the solver, whose basin is a few tens of degrees. "
         + (
             f"At most {limit} images per set: where 'images' is smaller than the set's test split (imitation-25 "
             "and flight-1k: the whole set), a fixed random subset (seed 0). "
