@@ -4,10 +4,11 @@
         ${JAXPOSE_CACHE:-$HOME/.cache/jaxpose}/datasets/clean-3k-s1-seed0 [--worst 8]
 
 For each of the ``--worst`` images with the largest E_R in the folder's records, it refines once more from the
-true pose (one hypothesis, no flip retry, no search) and prints the answer's E_R and score next to the
-truth-seeded fit's. A truth-seeded fit that scores above the answer means the objective knew better and the
-starts or the fallbacks did not reach it (a search problem); one that scores below it, or drifts away from
-the truth, means the objective itself prefers the wrong pose.
+true pose and from the true pose turned by ``--seed-deg`` about a random axis (one hypothesis each, no flip
+retry, no search), and prints the answer's E_R and score next to those fits'. A truth-seeded fit that scores
+above the answer means the score knows better; a turned seed that drifts far from the truth means the
+solver's basin there is smaller than the turn, so the starts, flips and search candidates must land closer
+than that (a basin problem, not a ranking one).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 from jaxpose.datasets import store
 from jaxpose.learn import metrics
 from jaxpose.learn.refined import RECORDS, dataset_camera, dataset_lighting, dataset_model
+from jaxpose.pose import so3
 from jaxpose.refine import Refiner, image_edges
 
 
@@ -29,6 +31,7 @@ def main() -> None:
     ap.add_argument("folder", type=Path, help="a refined folder (jaxpose eval --refine --out FOLDER)")
     ap.add_argument("dataset", type=Path, help="the dataset it refined")
     ap.add_argument("--worst", type=int, default=8)
+    ap.add_argument("--seed-deg", type=float, default=3.0, help="the turned seed's angle from the truth")
     args = ap.parse_args()
     records = [json.loads(line) for line in (args.folder / RECORDS).read_text().splitlines() if line.strip()]
     if not records:
@@ -37,17 +40,26 @@ def main() -> None:
     ids = np.array([r["id"] for r in records])
     q = np.array([r["q"] for r in records])
     err = metrics.rotation_error_deg(ds.poses["q"][ids], q)
-    print("image | E_R answer [deg] | score answer | E_R truth-seeded [deg] | score truth-seeded | range [m]")
+    print(
+        "image | E_R answer [deg] | score answer | from the truth: E_R [deg] / score | "
+        f"from {args.seed_deg:g} deg off: E_R [deg] / score | range [m]"
+    )
+    rng = np.random.default_rng(0)
     with Refiner(
         dataset_model(ds), dataset_camera(ds), lighting=dataset_lighting(ds), retry_below=None, search_below=None
     ) as refiner:
         for i in np.argsort(-err)[: args.worst]:
             image = ds.images(ids[i : i + 1])[0]
+            feats = image_edges(image)
             q_true, t_true = ds.poses["q"][ids[i]], ds.poses["t"][ids[i]]
-            out = refiner.refine(image, q_true[None], t_true[None], recentre=False, features=image_edges(image))
+            axis = rng.normal(size=3)
+            turn = so3.from_rotvec(np.radians(args.seed_deg) * axis / np.linalg.norm(axis))
+            fits = []
+            for q0 in (q_true, np.asarray(so3.multiply(turn, q_true), np.float64)):
+                out = refiner.refine(image, q0[None], t_true[None], recentre=False, features=feats)
+                fits.append(f"{float(metrics.rotation_error_deg(q_true, out.q)):.2f} / {out.score:.3f}")
             print(
-                f"{ids[i]} | {err[i]:.1f} | {records[i]['score']:.3f} | "
-                f"{float(metrics.rotation_error_deg(q_true, out.q)):.2f} | {out.score:.3f} | "
+                f"{ids[i]} | {err[i]:.1f} | {records[i]['score']:.3f} | {fits[0]} | {fits[1]} | "
                 f"{np.linalg.norm(t_true):.1f}"
             )
 
