@@ -106,19 +106,11 @@ def solve(R0, t0, points, lookup, cam, scale, iterations: int):
         r1, w1, J1, dist1 = _residuals(R1, t1, points, b, lookup, cam)
         better = _cost(r1, w, scale) < cost
         size = jnp.linalg.norm(step[:3]) + jnp.linalg.norm(step[3:]) / jnp.maximum(jnp.linalg.norm(t), 1e-6)
-        keep = lambda new, old: jnp.where(better, new, old)  # noqa: E731
         lam = jnp.where(better, jnp.maximum(lam / 3.0, 1e-6), jnp.minimum(lam * 4.0, 1e6))
-        return (
-            keep(R1, R),
-            keep(t1, t),
-            lam,
-            jnp.where(better, size, 0.0),
-            better,
-            keep(r1, r),
-            keep(w1, w),
-            keep(J1, J),
-            keep(dist1, dist),
+        R, t, r, w, J, dist = jax.tree.map(
+            lambda new, old: jnp.where(better, new, old), (R1, t1, r1, w1, J1, dist1), (R, t, r, w, J, dist)
         )
+        return R, t, lam, jnp.where(better, size, 0.0), better, r, w, J, dist
 
     dtype = t0.dtype
     lin = _residuals(R0, t0, points, b, lookup, cam)
