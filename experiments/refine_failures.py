@@ -14,14 +14,13 @@ than that (a basin problem, not a ranking one).
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
 from jaxpose.datasets import store
 from jaxpose.learn import metrics
-from jaxpose.learn.refined import RECORDS, dataset_camera, dataset_lighting, dataset_model
+from jaxpose.learn.refined import RECORDS, _read_records, dataset_camera, dataset_lighting, dataset_model
 from jaxpose.pose import so3
 from jaxpose.refine import Refiner, image_edges
 
@@ -33,7 +32,7 @@ def main() -> None:
     ap.add_argument("--worst", type=int, default=8)
     ap.add_argument("--seed-deg", type=float, default=3.0, help="the turned seed's angle from the truth")
     args = ap.parse_args()
-    records = [json.loads(line) for line in (args.folder / RECORDS).read_text().splitlines() if line.strip()]
+    records = list(_read_records(args.folder / RECORDS).values())  # the resume's reader: a torn line is skipped
     if not records:
         raise SystemExit(f"{args.folder / RECORDS}: no records")
     ds = store.Dataset(args.dataset)
