@@ -35,7 +35,10 @@ def main() -> None:
     records = list(_read_records(args.folder / RECORDS).values())  # the resume's reader: a torn line is skipped
     if not records:
         raise SystemExit(f"{args.folder / RECORDS}: no records")
-    ds = store.Dataset(args.dataset)
+    try:
+        ds = store.Dataset(args.dataset)
+    except store.StoreError as e:
+        raise SystemExit(f"refine_failures: error: {e}") from None
     ids = np.array([r["id"] for r in records])
     q = np.array([r["q"] for r in records])
     err = metrics.rotation_error_deg(ds.poses["q"][ids], q)
