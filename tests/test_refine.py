@@ -188,6 +188,30 @@ def test_a_start_facing_the_wrong_way_is_caught_by_the_flip_retry(refiner, axis,
     assert metrics.rotation_error_deg(q, out.q) < 0.5 and out.converged and out.best == -1
 
 
+def test_a_stage_that_pulls_the_fit_off_the_target_does_not_become_the_answer(refiner, near_set, monkeypatch):
+    """The score guard: the real solver, but its last stage's answers turned 25 degrees (as the edge objective
+    does on a narrow basin). The answer is the best-scoring stage's pose, near the truth, not the turned one."""
+    from jaxpose.refine import refiner as module
+
+    q, t, images, _ = near_set
+    solve, last = module.solve_many, refiner.stages[-1][0]
+    turn = Rotation.from_euler("y", 25, degrees=True).as_matrix()
+
+    def drifting(R0, t0, points, lookup, cam, scale, iterations):
+        out = solve(R0, t0, points, lookup, cam, scale, iterations)
+        return (turn @ out[0], *out[1:]) if scale == last else out
+
+    monkeypatch.setattr(module, "solve_many", drifting)
+    monkeypatch.setattr(refiner, "retry_below", None)
+    monkeypatch.setattr(refiner, "search_below", None)
+    for i in range(3):
+        out = refiner.refine(images[i], q[i], t[i])
+        assert metrics.rotation_error_deg(q[i], out.q) < 1.0 and out.score > 0.8, (i, out.score)
+    monkeypatch.setattr(module, "SWITCH_MARGIN", np.inf)  # never switch back: the turned answers stand
+    out = refiner.refine(images[0], q[0], t[0])
+    assert metrics.rotation_error_deg(q[0], out.q) > 20 and out.score < 0.5
+
+
 def test_refine_many_is_refine_image_by_image(refiner, near_set):
     q, t, images, _ = near_set
     many = refiner.refine_many(images[:2], q[:2, None], t[:2, None])

@@ -155,6 +155,13 @@ def _score(rendered, feats: ImageEdges, chamfer: np.ndarray) -> tuple[np.ndarray
     return iou, ncc, iou * (1.0 - np.clip(chamfer, 0, 1)) * np.maximum(ncc, 0.0)
 
 
+def _better(a: dict, b: dict, margin: float = 0.0) -> dict:
+    """Per hypothesis, ``a``'s result or ``b``'s where ``b`` scores more than ``margin`` higher (same keys, (K, ...)
+    arrays)."""
+    take = b["score"] > a["score"] + margin
+    return {key: np.where(take.reshape((-1,) + (1,) * (a[key].ndim - 1)), b[key], a[key]) for key in a}
+
+
 def _mask_moments(masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Areas (K,) in pixels and centroids (K, 2) ``(u, v)`` of masks (K, H, W) (NaN for an empty mask)."""
     area = masks.sum(axis=(1, 2)).astype(np.float64)
@@ -488,36 +495,49 @@ class Refiner:
         return q, ray - np.einsum("kij,j->ki", _quat_matrix(q), self.centre)
 
     def _pass(self, qs: np.ndarray, ts: np.ndarray, feats: ImageEdges, lookup) -> dict:
-        """The staged solve of starts ``qs``, ``ts`` and the render-and-compare score of what survives."""
+        """The staged solve of starts ``qs``, ``ts`` and the render-and-compare score of what survives.
+
+        Guarded by the score: each stage's result is rendered anyway (the next stage lifts its edges from that
+        render), so it is scored too, and a hypothesis whose final score falls :data:`SWITCH_MARGIN` or more below
+        its best stage's answers with that stage's pose. On a narrow basin the edge objective can pull a fit off
+        the target in a late stage (scores such as 0.89, then 0.00, then 0.71 from one stage to the next)."""
         alive = np.arange(len(qs))  # hypotheses still refined: after the first stage, the best `keep` by score
-        q, t, out = np.array(qs, np.float64), np.array(ts, np.float64), None
+        q, t, out, kept = np.array(qs, np.float64), np.array(ts, np.float64), None, None
         for stage, (scale, iterations) in enumerate(self.stages):
             P, n0, w0, rendered = self.edge_points(q[alive], t[alive], feats)
-            if out is not None and stage == 1 and len(alive) > self.keep:
-                chamfer = np.asarray(out[5], np.float64)
-                first = _score(rendered, feats, chamfer)[2]
-                pick = np.sort(np.argsort(-first, kind="stable")[: self.keep])
-                alive, P, n0, w0 = alive[pick], P[pick], n0[pick], w0[pick]
+            if out is not None:
+                scored = self._result(q[alive], t[alive], out, rendered, feats)
+                kept = scored if kept is None else _better(kept, scored)
+                if stage == 1 and len(alive) > self.keep:
+                    pick = np.sort(np.argsort(-scored["score"], kind="stable")[: self.keep])
+                    alive, P, n0, w0 = alive[pick], P[pick], n0[pick], w0[pick]
+                    kept = {key: value[pick] for key, value in kept.items()}
             pts = (jnp.asarray(P), jnp.asarray(n0), jnp.asarray(w0))
             R = jnp.asarray(_quat_matrix(q[alive]))
             out = solve_many(R, jnp.asarray(t[alive]), pts, lookup, self._cam, scale, iterations)
             q[alive] = _matrix_quat(np.asarray(out[0], np.float64))
             t[alive] = np.asarray(out[1], np.float64)
-        _, _, cost, inliers, total, chamfer, last = (np.asarray(x, np.float64) for x in out)
-        q, t = q[alive], t[alive]
-        fine = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(t), axis=1) & (t[:, 2] > 0)
+        fine = np.all(np.isfinite(q[alive]), axis=1) & np.all(np.isfinite(t[alive]), axis=1) & (t[alive, 2] > 0)
         # render and compare: the silhouette of each result, found as the image's was, against the image's
         _, rendered = self._views(
-            np.where(fine[:, None], q, [1.0, 0, 0, 0]),
-            np.where(fine[:, None], t, [0, 0, 10.0]),
+            np.where(fine[:, None], q[alive], [1.0, 0, 0, 0]),
+            np.where(fine[:, None], t[alive], [0, 0, 10.0]),
             feats,
         )
+        final = self._result(q[alive], t[alive], out, rendered, feats, fine)
+        return {"alive": alive, **(final if kept is None else _better(final, kept, SWITCH_MARGIN))}
+
+    @staticmethod
+    def _result(q, t, out, rendered, feats: ImageEdges, fine=None) -> dict:
+        """One stage's poses ``q``, ``t`` (K, ...) with the solver's statistics ``out`` and their render's score."""
+        _, _, cost, inliers, total, chamfer, last = (np.asarray(x, np.float64) for x in out)
+        if fine is None:
+            fine = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(t), axis=1) & (t[:, 2] > 0)
         iou, ncc, score = _score(rendered, feats, chamfer)
         score = np.where(fine & (total > 0), score, 0.0)
         return {
-            "alive": alive,
-            "q": q,
-            "t": t,
+            "q": np.array(q),
+            "t": np.array(t),
             "score": score,
             "iou": iou,
             "chamfer": chamfer,
@@ -526,7 +546,6 @@ class Refiner:
             "ncc": ncc,
             "last": last,
         }
-
 
 def refine(image, model, camera: Camera = PAPER_CAMERA, q0=None, t0=None, **kwargs) -> Refinement:
     """One-shot :meth:`Refiner.refine` (builds and closes a :class:`Refiner`; keep one for many images)."""
