@@ -547,6 +547,7 @@ class Refiner:
             "last": last,
         }
 
+
 def refine(image, model, camera: Camera = PAPER_CAMERA, q0=None, t0=None, **kwargs) -> Refinement:
     """One-shot :meth:`Refiner.refine` (builds and closes a :class:`Refiner`; keep one for many images)."""
     with Refiner(model, camera) as r:
