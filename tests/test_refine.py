@@ -329,3 +329,19 @@ def test_under_noise_a_10_degree_seed_converges_near_the_truth(refiner, near_set
         e_r = float(metrics.rotation_error_deg(q[i], out.q))
         good += e_r < 3.0 and np.linalg.norm(out.t - t[i]) / t[i, 2] < 0.03
     assert good >= 5, good
+
+
+def test_a_look_without_edges_has_the_same_smoothed_image_and_foreground(near_set):
+    """The score's shortcut (``edges=False``: no ridges found) smooths and cuts a render exactly as the full look
+    does, on a clean render (cropped to its box) and on one read through the noise of variance 0.01."""
+    from jaxpose.refine.features import look, observed
+
+    _, _, images, _ = near_set
+    for image, args in (
+        (images[0], (0.7, 0.02, None, False)),
+        (observed(images[1] / 255.0, 0.1), (2.5, 0.09, 3.0, True)),
+    ):
+        (full, fg), (short, fg_short) = look(image, *args), look(image, *args, edges=False)
+        assert len(full.u) > 50 and len(short.u) == 0
+        np.testing.assert_array_equal(short.smooth, full.smooth)
+        np.testing.assert_array_equal(fg_short, fg)

@@ -199,12 +199,17 @@ def _box(mask: np.ndarray, margin: int) -> tuple[slice, slice]:
 
 
 def ridges(
-    image: np.ndarray, smoothing: float | None = None, threshold: float | None = None, sigma: float | None = None
+    image: np.ndarray,
+    smoothing: float | None = None,
+    threshold: float | None = None,
+    sigma: float | None = None,
+    edges: bool = True,
 ) -> Ridges:
     """The gradient's ridges (non-maximum suppressed, moved to their sub-pixel peak) of a grayscale image.
 
     ``sigma`` is the image's noise if known (a render's is 0); measured otherwise. On a noise-free image the work
-    is confined to the box around the non-black pixels."""
+    is confined to the box around the non-black pixels. Without ``edges`` only the smoothed image is made (no
+    edge pixels: what a render-and-compare score needs)."""
     from scipy import ndimage
 
     img = np.asarray(image)
@@ -218,7 +223,7 @@ def ridges(
     if sigma == 0.0:
         rows, cols = _box(f > 0, 6)
         inner = (
-            ridges(f[rows, cols], smoothing, threshold, sigma=-1.0)
+            ridges(f[rows, cols], smoothing, threshold, sigma=-1.0, edges=edges)
             if (rows.stop - rows.start) >= 8
             and (cols.stop - cols.start) >= 8
             and (rows.stop - rows.start, cols.stop - cols.start) != f.shape
@@ -239,6 +244,9 @@ def ridges(
     sigma = max(sigma, 0.0)
     s = float(smoothing) if smoothing is not None else smoothing_for(sigma)
     g = ndimage.gaussian_filter(f, s)
+    if not edges:
+        none = np.zeros(0)
+        return Ridges(none, none, none, none.astype(np.intp), none.astype(np.intp), g, sigma)
     gx = ndimage.sobel(g, axis=1) / 8.0
     gy = ndimage.sobel(g, axis=0) / 8.0
     mag = np.hypot(gx, gy)
@@ -329,6 +337,7 @@ def look(
     mask_smoothing: float | None = None,
     outline: bool = False,
     sigma: float | None = 0.0,
+    edges: bool = True,
 ) -> tuple[Ridges, np.ndarray]:
     """An image's edges and foreground, found the one way used for the observed image and for every render of a
     hypothesis (so that the two compare like with like): the gradient's ridges after a Gaussian of ``smoothing``
@@ -338,13 +347,13 @@ def look(
     under noise breaks into specks at the edges' width, its region is whole when smoothed more. With ``outline``
     the edges are the foreground's outline instead of the ridges (a target too dim for its own edges to stand out
     of the noise; its region's boundary does). ``sigma`` is the noise for the ridges' threshold (0: a render;
-    None: measured)."""
-    e = ridges(image, smoothing, sigma=sigma)
+    None: measured). Without ``edges`` the edges are left empty (the smoothed image and the foreground only)."""
+    e = ridges(image, smoothing, sigma=sigma, edges=edges)
     if mask_smoothing is None:
         fg = foreground(e.smooth, 0.0, smoothing, level)
     else:
         fg = _wide_foreground(image, mask_smoothing, level)
-    return (_edges_of_outline(e, outline_edges(fg)) if outline else e), fg
+    return (_edges_of_outline(e, outline_edges(fg)) if outline and edges else e), fg
 
 
 def _wide_foreground(image: np.ndarray, mask_smoothing: float, level: float) -> np.ndarray:

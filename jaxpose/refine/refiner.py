@@ -306,11 +306,12 @@ class Refiner:
             w0[i, : len(ok)] = 1.0
         return P, n0, w0, rendered
 
-    def _views(self, q: np.ndarray, t: np.ndarray, like: ImageEdges | None = None):
+    def _views(self, q: np.ndarray, t: np.ndarray, like: ImageEdges | None = None, edges: bool = True):
         """Render each pose and find its edges as the image ``like``'s were: the edges, and (foregrounds,
         smoothed). Under the image's noise each render is first read as that sensor would on average
         (:func:`~jaxpose.refine.features.observed`), smoothed by the image's Gaussian and cut at its foreground
-        level; where the image's edges are its foreground's outline, the renders' are theirs."""
+        level; where the image's edges are its foreground's outline, the renders' are theirs. Without ``edges``
+        the edges are left empty (all that a score needs is the rest)."""
         smoothing, level, sigma, wider, outline = (
             (0.7, 0.02, 0.0, None, False)
             if like is None
@@ -319,7 +320,7 @@ class Refiner:
         images = self.renderer.render(q, t)
         if sigma > 0:
             images = observed(images / 255.0, sigma)
-        looks = [look(image, smoothing, level, wider, outline) for image in images]
+        looks = [look(image, smoothing, level, wider, outline, edges=edges) for image in images]
         found = [e for e, _ in looks]
         smooth = np.stack([e.smooth for e in found])
         masks = np.stack([m for _, m in looks])
@@ -461,7 +462,7 @@ class Refiner:
             aim_all, fit = np.concatenate([aim_all, aim_new]), np.concatenate([fit, fit_of(q_new, r_new, aim_new)])
         pick = _distinct(q_all, fit, SEARCH_SHORTLIST, 4.0)  # the outline alone ranks poorly: shortlist
         q, t = self._aimed(q_all[pick], r_all[pick], aim_all[pick])
-        _, (masks, smooth) = self._views(q, t, feats)
+        _, (masks, smooth) = self._views(q, t, feats, edges=False)
         _, _, score = _score((masks, smooth), feats, np.zeros(len(pick)))
         keep = _distinct(q, score, SEARCH_KEEP, 10.0)
         return self._pass(q[keep], t[keep], feats, lookup)
@@ -523,6 +524,7 @@ class Refiner:
             np.where(fine[:, None], q[alive], [1.0, 0, 0, 0]),
             np.where(fine[:, None], t[alive], [0, 0, 10.0]),
             feats,
+            edges=False,
         )
         final = self._result(q[alive], t[alive], out, rendered, feats, fine)
         return {"alive": alive, **(final if kept is None else _better(final, kept, SWITCH_MARGIN))}
