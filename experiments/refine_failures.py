@@ -25,6 +25,22 @@ from jaxpose.pose import so3
 from jaxpose.refine import Refiner, image_edges
 
 
+def worst(folder: Path, dataset: Path, n: int, prog: str = "refine_failures"):
+    """The dataset, the ``n`` image ids of a refined folder with the largest E_R (worst first), their E_R (deg) and
+    their records; a folder without records or a path that is not a dataset ends the script with one line."""
+    records = list(_read_records(folder / RECORDS).values())  # the resume's reader: a torn line is skipped
+    if not records:
+        raise SystemExit(f"{folder / RECORDS}: no records")
+    try:
+        ds = store.Dataset(dataset)
+    except store.StoreError as e:
+        raise SystemExit(f"{prog}: error: {e}") from None
+    ids = np.array([r["id"] for r in records])
+    err = metrics.rotation_error_deg(ds.poses["q"][ids], np.array([r["q"] for r in records]))
+    order = np.argsort(-err)[:n]
+    return ds, ids[order], err[order], [records[i] for i in order]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("folder", type=Path, help="a refined folder (jaxpose eval --refine --out FOLDER)")
@@ -32,16 +48,7 @@ def main() -> None:
     ap.add_argument("--worst", type=int, default=8)
     ap.add_argument("--seed-deg", type=float, default=3.0, help="the turned seed's angle from the truth")
     args = ap.parse_args()
-    records = list(_read_records(args.folder / RECORDS).values())  # the resume's reader: a torn line is skipped
-    if not records:
-        raise SystemExit(f"{args.folder / RECORDS}: no records")
-    try:
-        ds = store.Dataset(args.dataset)
-    except store.StoreError as e:
-        raise SystemExit(f"refine_failures: error: {e}") from None
-    ids = np.array([r["id"] for r in records])
-    q = np.array([r["q"] for r in records])
-    err = metrics.rotation_error_deg(ds.poses["q"][ids], q)
+    ds, ids, err, records = worst(args.folder, args.dataset, args.worst)
     print(
         "image | E_R answer [deg] | score answer | from the truth: E_R [deg] / score | "
         f"from {args.seed_deg:g} deg off: E_R [deg] / score | range [m]"
@@ -50,7 +57,7 @@ def main() -> None:
     with Refiner(
         dataset_model(ds), dataset_camera(ds), lighting=dataset_lighting(ds), retry_below=None, search_below=None
     ) as refiner:
-        for i in np.argsort(-err)[: args.worst]:
+        for i in range(len(ids)):
             image = ds.images(ids[i : i + 1])[0]
             feats = image_edges(image)
             q_true, t_true = ds.poses["q"][ids[i]], ds.poses["t"][ids[i]]

@@ -16,8 +16,9 @@
    forward, for a box-like target) and kept if it scores :data:`SWITCH_MARGIN` higher;
 6. when the best score is still weak (below ``search_below``: the starts missed the target's attitude), a
    classifier-free search (:meth:`Refiner._search`): the lit silhouettes of 4800 attitudes, each at the range
-   and on the ray that match the image's area and centroid, two local steps about the best, the best 64
-   rendered and scored, and the best eight refined; kept on the same margin;
+   and on the ray that match the image's area and centroid, two local steps about the best 192, the best 192
+   rendered and scored, and the best 48 refined (the best three of them by score after the first stage); kept
+   on the same margin;
 7. a fallback's answer is refined once more from where it ended.
 """
 
@@ -47,13 +48,16 @@ __all__ = ["DEFAULT_STAGES", "Refinement", "Refiner", "refine", "starts_from_lab
 DEFAULT_STAGES = ((3.0, 6), (2.0, 5), (1.0, 5), (0.7, 5), (0.5, 5))
 #: The global search's attitudes (300 Thomson directions x 16 rolls: 4800, about 12 deg apart), the factor by
 #: which its silhouettes' resolution is divided, how many it renders in full (shortlist) and refines (keep).
+#: The truth's nearest grid attitude ranks 30-300th by silhouette alone on paper-scale flight-1k's failures:
+#: hence wide local steps and a long shortlist. On those 60 images (a throwaway script run from the search
+#: alone), 24 seeds / 64 / 8 found 4 within 2 deg, 96 / 64 / 64 22, 192 / 192 / 48 32, 192 / 256 / 64 32.
 SEARCH_GRID = (300, 16)
 SEARCH_SHRINK = 3
-SEARCH_KEEP = 8
-SEARCH_SHORTLIST = 64
+SEARCH_KEEP = 48
+SEARCH_SHORTLIST = 192
 #: The search's local steps (deg) about the best silhouettes' attitudes, and how many distinct ones each turns.
 SEARCH_STEPS = (10.0, 5.0)
-SEARCH_SEEDS = 24
+SEARCH_SEEDS = 192
 #: A fallback's answer replaces the one before only when it scores higher by this much (scores of good fits
 #: vary by a few hundredths; a near-symmetric view's wrong twin must not win on that).
 SWITCH_MARGIN = 0.02
