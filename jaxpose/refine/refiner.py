@@ -49,7 +49,7 @@ DEFAULT_STAGES = ((3.0, 6), (2.0, 5), (1.0, 5), (0.7, 5), (0.5, 5))
 #: The global search's attitudes (300 Thomson directions x 16 rolls: 4800, about 12 deg apart), the factor by
 #: which its silhouettes' resolution is divided, how many it renders in full (shortlist) and refines (keep).
 #: The truth's nearest grid attitude ranks 30-300th by silhouette alone on paper-scale flight-1k's failures:
-#: hence wide local steps and a long shortlist. On those 60 images (a throwaway script run from the search
+#: hence wide local steps and a long shortlist. On those 60 images (experiments/search_sweep.py, the search
 #: alone), 24 seeds / 64 / 8 found 4 within 2 deg, 96 / 64 / 64 22, 192 / 192 / 48 32, 192 / 256 / 64 32.
 SEARCH_GRID = (300, 16)
 SEARCH_SHRINK = 3
@@ -530,15 +530,15 @@ class Refiner:
             feats,
             edges=False,
         )
-        final = self._result(q[alive], t[alive], out, rendered, feats, fine)
+        final = self._result(q[alive], t[alive], out, rendered, feats)
         return {"alive": alive, **(final if kept is None else _better(final, kept, SWITCH_MARGIN))}
 
     @staticmethod
-    def _result(q, t, out, rendered, feats: ImageEdges, fine=None) -> dict:
-        """One stage's poses ``q``, ``t`` (K, ...) with the solver's statistics ``out`` and their render's score."""
+    def _result(q, t, out, rendered, feats: ImageEdges) -> dict:
+        """One stage's poses ``q``, ``t`` (K, ...) with the solver's statistics ``out`` and their render's score
+        (0 for a pose with NaN or behind the camera)."""
         _, _, cost, inliers, total, chamfer, last = (np.asarray(x, np.float64) for x in out)
-        if fine is None:
-            fine = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(t), axis=1) & (t[:, 2] > 0)
+        fine = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(t), axis=1) & (t[:, 2] > 0)
         iou, ncc, score = _score(rendered, feats, chamfer)
         score = np.where(fine & (total > 0), score, 0.0)
         return {
