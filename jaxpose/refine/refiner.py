@@ -323,9 +323,8 @@ class Refiner:
         )
         images = self.renderer.render(q, t)
         if sigma > 0:
-            # a pixel's reading depends on its level alone: a render's 256 levels are read once, then looked up
-            levels = np.arange(256) / 255.0
-            images = observed(levels, sigma)[images] if images.dtype == np.uint8 else observed(images / 255.0, sigma)
+            # a pixel's reading depends on its level alone: a render's 256 levels (uint8) are read once, looked up
+            images = observed(np.arange(256) / 255.0, sigma)[images]
         looks = [look(image, smoothing, level, wider, outline, edges=edges) for image in images]
         found = [e for e, _ in looks]
         smooth = np.stack([e.smooth for e in found])
