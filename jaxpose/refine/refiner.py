@@ -159,6 +159,11 @@ def _score(rendered, feats: ImageEdges, chamfer: np.ndarray) -> tuple[np.ndarray
     return iou, ncc, iou * (1.0 - np.clip(chamfer, 0, 1)) * np.maximum(ncc, 0.0)
 
 
+def _in_view(q: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Which poses ``q`` (K, 4), ``t`` (K, 3) are finite with the target in front of the camera (K,)."""
+    return np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(t), axis=1) & (t[:, 2] > 0)
+
+
 def _better(a: dict, b: dict, margin: float = 0.0) -> dict:
     """Per hypothesis, ``a``'s result or ``b``'s where ``b`` scores more than ``margin`` higher (same keys, (K, ...)
     arrays)."""
@@ -345,8 +350,7 @@ class Refiner:
             raise ValueError(f"q0 and t0 must hold the same number of hypotheses, got {len(q0)} and {len(t0)}")
         if len(q0) == 0:
             raise ValueError("refine needs at least one hypothesis (q0 (K, 4), t0 (K, 3) with K >= 1), got none")
-        ok = np.all(np.isfinite(q0), axis=1) & np.all(np.isfinite(t0), axis=1)
-        ok &= (np.linalg.norm(q0, axis=1) > 1e-9) & (t0[:, 2] > 0)
+        ok = _in_view(q0, t0) & (np.linalg.norm(q0, axis=1) > 1e-9)
         if not ok.any():
             return _failed(
                 "no usable hypothesis: every start has NaN, a zero quaternion or the target behind the camera", len(q0)
@@ -523,7 +527,7 @@ class Refiner:
             out = solve_many(R, jnp.asarray(t[alive]), pts, lookup, self._cam, scale, iterations)
             q[alive] = _matrix_quat(np.asarray(out[0], np.float64))
             t[alive] = np.asarray(out[1], np.float64)
-        fine = np.all(np.isfinite(q[alive]), axis=1) & np.all(np.isfinite(t[alive]), axis=1) & (t[alive, 2] > 0)
+        fine = _in_view(q[alive], t[alive])
         # render and compare: the silhouette of each result, found as the image's was, against the image's
         _, rendered = self._views(
             np.where(fine[:, None], q[alive], [1.0, 0, 0, 0]),
@@ -539,12 +543,11 @@ class Refiner:
         """One stage's poses ``q``, ``t`` (K, ...) with the solver's statistics ``out`` and their render's score
         (0 for a pose with NaN or behind the camera)."""
         _, _, cost, inliers, total, chamfer, last = (np.asarray(x, np.float64) for x in out)
-        fine = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(t), axis=1) & (t[:, 2] > 0)
         iou, ncc, score = _score(rendered, feats, chamfer)
-        score = np.where(fine & (total > 0), score, 0.0)
+        score = np.where(_in_view(q, t) & (total > 0), score, 0.0)
         return {
-            "q": np.array(q),
-            "t": np.array(t),
+            "q": q,
+            "t": t,
             "score": score,
             "iou": iou,
             "chamfer": chamfer,
