@@ -49,8 +49,9 @@ DEFAULT_STAGES = ((3.0, 6), (2.0, 5), (1.0, 5), (0.7, 5), (0.5, 5))
 #: The global search's attitudes (300 Thomson directions x 16 rolls: 4800, about 12 deg apart), the factor by
 #: which its silhouettes' resolution is divided, how many it renders in full (shortlist) and refines (keep).
 #: The truth's nearest grid attitude ranks 30-300th by silhouette alone on paper-scale flight-1k's failures:
-#: hence wide local steps and a long shortlist. On those 60 images (experiments/search_sweep.py, the search
-#: alone), 24 seeds / 64 / 8 found 4 within 2 deg, 96 / 64 / 64 22, 192 / 192 / 48 32, 192 / 256 / 64 32.
+#: hence wide local steps and a long shortlist. On those 60 images (experiments/search_sweep.py on commit
+#: 4f3009f's records, the search alone), 24 seeds / 64 / 8 found 4 within 2 deg, 96 / 64 / 64 22,
+#: 192 / 192 / 48 32, 192 / 256 / 64 32.
 SEARCH_GRID = (300, 16)
 SEARCH_SHRINK = 3
 SEARCH_KEEP = 48
