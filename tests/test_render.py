@@ -181,6 +181,30 @@ def test_the_preview_is_the_render_without_shadows_or_msaa(name, tango):
     assert np.mean((small > 5) != (centres > 5)) < 1e-3  # rasterisation ties at triangle edges only
 
 
+def test_depth_at_reads_the_minimum_filtered_depth_pass_at_the_pixels_asked(tango):
+    """depth_at(..., reach=1) equals scipy's 3 x 3 minimum filter of the full depth pass sampled at the pixels, on
+    the target, off it and on the image's rim; pixel lists of different lengths per pose."""
+    from scipy.ndimage import minimum_filter
+
+    q, t = _poses(5, seed=3, t=(0.1, 0.0, 6.0))
+    rng = np.random.default_rng(0)
+    h, w = PAPER_CAMERA.height, PAPER_CAMERA.width
+    n = [40 + 7 * i for i in range(5)]  # rows across the target's middle, columns across the whole image
+    pixels = [(rng.integers(h // 2 - 40, h // 2 + 40, k), rng.integers(0, w, k)) for k in n]
+    pixels[0] = (np.array([0, h - 1, 0, h // 2]), np.array([0, w - 1, w // 2, 0]))  # the rim
+    with Renderer(tango) as r:
+        full = minimum_filter(r.depth(q, t), size=(1, 3, 3))
+        near = r.depth_at(q, t, pixels, reach=1)
+        exact = r.depth_at(q, t, pixels, reach=0)
+        plain = r.depth(q, t)
+        with pytest.raises(ValueError, match="one \\(rows, columns\\) pair per pose"):
+            r.depth_at(q, t, pixels[:2])
+    assert sum(np.isfinite(z).sum() for z in near) > 20  # some pixels land on the target
+    for i, (rows, cols) in enumerate(pixels):
+        np.testing.assert_array_equal(near[i], full[i, rows, cols])
+        np.testing.assert_array_equal(exact[i], plain[i, rows, cols])
+
+
 def test_the_tiled_depth_pass_is_the_one_pose_pass(tango):
     """The depth pass drawn 64 poses per readback equals it drawn one pose at a time, and where it is finite
     covers the pinhole projection of the model's vertices' hull."""

@@ -167,9 +167,9 @@ def _largest_component(mask: np.ndarray) -> np.ndarray:
     lab, n = ndimage.label(mask)
     if n <= 1:
         return mask
-    sizes = ndimage.sum(mask, lab, index=np.arange(1, n + 1))
-    keep = np.flatnonzero(sizes >= 0.05 * sizes.max()) + 1  # the target may fall apart in shadow: keep big pieces
-    return np.isin(lab, keep)
+    sizes = np.bincount(lab.reshape(-1), minlength=n + 1)
+    sizes[0] = 0  # the background
+    return (sizes >= 0.05 * sizes.max())[lab]  # the target may fall apart in shadow: keep big pieces
 
 
 @dataclass(frozen=True, eq=False)

@@ -294,18 +294,17 @@ class Refiner:
         body-frame points (K, M, 3), their gradient directions (K, M, 2), weights (K, M), and the rendered
         (foregrounds, smoothed images) (K, H, W). The renders are looked at as the image ``like`` was (its
         smoothing, foreground level, noise and edge kind, see :meth:`_views`); a clean image's by default."""
-        from scipy.ndimage import minimum_filter
-
         k, m = len(q), self.max_points
         found, rendered = self._views(q, t, like)
-        depth = minimum_filter(self.renderer.depth(q, t), size=(1, 3, 3))
+        # each edge pixel's nearest surface within a pixel: an outline's pixel may fall just off its own surface
+        depth = self.renderer.depth_at(q, t, [(e.rows, e.cols) for e in found], reach=1)
         R = _quat_matrix(q)
         cam = self.camera
         P = np.zeros((k, m, 3))
         n0 = np.zeros((k, m, 2))
         w0 = np.zeros((k, m))
         for i, e in enumerate(found):
-            z = depth[i, e.rows, e.cols]
+            z = depth[i]
             ok = np.flatnonzero(np.isfinite(z))
             if len(ok) > m:
                 ok = ok[np.linspace(0, len(ok) - 1, m).round().astype(int)]
@@ -331,10 +330,11 @@ class Refiner:
         if sigma > 0:
             # a pixel's reading depends on its level alone: a render's 256 levels (uint8) are read once, looked up
             images = observed(np.arange(256) / 255.0, sigma)[images]
-        looks = [look(image, smoothing, level, wider, outline, edges=edges) for image in images]
-        found = [e for e, _ in looks]
-        smooth = np.stack([e.smooth for e in found])
-        masks = np.stack([m for _, m in looks])
+        smooth, masks, found = np.empty(images.shape), np.empty(images.shape, bool), []
+        for i, image in enumerate(images):
+            e, masks[i] = look(image, smoothing, level, wider, outline, edges=edges)
+            smooth[i] = e.smooth
+            found.append(e)
         return found, (masks, smooth)
 
     def refine(self, image, q0, t0, *, recentre: bool = True, features: ImageEdges | None = None) -> Refinement:

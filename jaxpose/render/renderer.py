@@ -487,22 +487,52 @@ class Renderer:
             out[start : start + len(raw)] = raw
         return out
 
+    def _depth_range(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The projection's ``a``, ``b`` (N,) of poses at ``t`` (N, 3): window depth d in 0..1 is camera depth
+        ``z = b / (2 d - 1 - a)``."""
+        dist = np.linalg.norm(t, axis=1)
+        near = np.maximum(dist - 1.05 * self._radius, 1e-3 * np.maximum(dist, 1.0))
+        far = dist + 1.05 * self._radius
+        return (far + near) / (far - near), -2.0 * far * near / (far - near)
+
     def depth(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Camera-frame depth ``z`` (N, H, W) float32 in metres of poses ``q`` (N, 4), ``t`` (N, 3); ``inf`` where
         no surface is seen. One sample per pixel centre at the camera's resolution (no MSAA, no supersampling):
         what visibility tests and silhouette masks need."""
         q, t = self._poses(q, t, "depth")
         cam = self.camera
-        dist = np.linalg.norm(t, axis=1)
-        near = np.maximum(dist - 1.05 * self._radius, 1e-3 * np.maximum(dist, 1.0))
-        far = dist + 1.05 * self._radius
         out = np.empty((len(q), cam.height, cam.width), np.float32)
-        a, b = (far + near) / (far - near), -2.0 * far * near / (far - near)
+        a, b = self._depth_range(t)
         for start, raw in self._tiles(q, t, lit=False):
             i = slice(start, start + len(raw))
             with np.errstate(divide="ignore"):
                 z = b[i, None, None] / (2.0 * raw.astype(np.float64) - 1.0 - a[i, None, None])
             out[i] = np.where(raw < 1.0, z, np.inf)
+        return out
+
+    def depth_at(self, q: np.ndarray, t: np.ndarray, pixels, reach: int = 0) -> list[np.ndarray]:
+        """:meth:`depth` read only at some pixels: for each pose ``q[i]``, ``t[i]`` and its pixels ``pixels[i]``
+        (rows, columns), the depth (float32, m) of the nearest surface within ``reach`` pixels of each (the
+        minimum over its (2 reach + 1)^2 window, clamped at the image's rim), ``inf`` where none is. The same
+        numbers as a minimum filter of :meth:`depth` sampled there, without converting the whole image."""
+        q, t = self._poses(q, t, "depth")
+        if len(pixels) != len(q):
+            raise ValueError(f"depth_at needs one (rows, columns) pair per pose, got {len(pixels)} for {len(q)}")
+        h, w = self.camera.height, self.camera.width
+        a, b = self._depth_range(t)
+        out = []
+        for start, raw in self._tiles(q, t, lit=False):
+            for j in range(len(raw)):
+                i = start + j
+                rows, cols = (np.asarray(x, np.intp) for x in pixels[i])
+                d = np.full(rows.shape, np.inf, np.float32)
+                for dr in range(-reach, reach + 1):
+                    rr = np.clip(rows + dr, 0, h - 1)
+                    for dc in range(-reach, reach + 1):
+                        np.minimum(d, raw[j, rr, np.clip(cols + dc, 0, w - 1)], out=d)
+                with np.errstate(divide="ignore"):
+                    z = b[i] / (2.0 * d.astype(np.float64) - 1.0 - a[i])
+                out.append(np.where(d < 1.0, z, np.inf).astype(np.float32))
         return out
 
 
