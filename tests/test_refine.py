@@ -186,6 +186,13 @@ def test_a_start_facing_the_wrong_way_is_caught_by_the_flip_retry(refiner, axis,
         refiner.retry_below, refiner.search_below = defaults
     assert metrics.rotation_error_deg(q, plain.q) > 90 and not plain.converged and plain.score < 0.85
     assert metrics.rotation_error_deg(q, out.q) < 0.5 and out.converged and out.best == -1
+    # the records say which fallbacks ran and where the answer came from, and what its score is made of
+    assert (plain.tried, plain.source, out.tried, out.source) == ((), "starts", ("flips",), "flips")
+    for o in (plain, out):
+        rec = o.as_record()
+        assert rec["tried"] == list(o.tried) and rec["source"] == o.source
+        expected = rec["iou"] * (1 - min(max(rec["chamfer"], 0), 1)) * max(rec["ncc"], 0)
+        assert rec["score"] == pytest.approx(expected) and 0 <= rec["inliers"] <= 1
 
 
 def test_a_stage_that_pulls_the_fit_off_the_target_does_not_become_the_answer(refiner, near_set, monkeypatch):

@@ -76,7 +76,10 @@ class Refinement:
 
     ``hypotheses`` holds every start's result: ``q`` (K, 4), ``t`` (K, 3), ``score``, ``iou``, ``ncc``, ``chamfer``,
     ``inliers`` (K,) (NaN for starts that were skipped or dropped after the first stage); ``best`` is the index of
-    the answer among them, -1 when there is none or when it came from the flip retry."""
+    the answer among them, -1 when there is none or when it came from a fallback. ``fit`` holds the answer's own
+    ``iou``, ``ncc``, ``chamfer`` and ``inliers`` (what its score is made of), ``tried`` the fallbacks that ran
+    (``"flips"``, ``"search"``, in order) and ``source`` where the answer came from (``"starts"`` or one of
+    them)."""
 
     q: np.ndarray
     t: np.ndarray
@@ -85,9 +88,12 @@ class Refinement:
     reason: str = ""
     best: int = -1
     hypotheses: dict = field(default_factory=dict, repr=False)
+    fit: dict = field(default_factory=dict)
+    tried: tuple = ()
+    source: str = ""
 
     def as_record(self) -> dict:
-        """A JSON-ready summary: the pose, score, flag and reason."""
+        """A JSON-ready summary: the pose, score, flag and reason, the score's parts and the fallbacks."""
         return {
             "q": [float(x) for x in self.q],
             "t": [float(x) for x in self.t],
@@ -95,6 +101,9 @@ class Refinement:
             "converged": bool(self.converged),
             "reason": self.reason,
             "best": int(self.best),
+            **{name: float(value) for name, value in self.fit.items()},
+            "tried": list(self.tried),
+            "source": self.source,
         }
 
 
@@ -373,6 +382,7 @@ class Refiner:
         lookup = (jnp.asarray(origin), jnp.asarray(table))
         res = self._pass(qs, ts, feats, lookup)
         index = np.flatnonzero(ok)[res["alive"]]
+        tried, source = [], "starts"
         if self.retry_below is not None and np.max(res["score"]) < self.retry_below:
             # a weak best fit is often the right outline with the wrong face forward: try the best fit turned by
             # each of the cube's 23 rotations in the body frame (flips by 90 and 180 degrees about its axes)
@@ -382,12 +392,14 @@ class Refiner:
             centre_cam = _quat_matrix(res["q"][j : j + 1])[0] @ self.centre + res["t"][j]
             t_flip = centre_cam - np.einsum("kij,j->ki", _quat_matrix(flips), self.centre)  # same model centre
             more = self._pass(flips, t_flip, feats, lookup)
+            tried.append("flips")
             if np.max(more["score"]) > np.max(res["score"]) + SWITCH_MARGIN:
-                res, index = more, np.full(len(more["score"]), -1)
+                res, index, source = more, np.full(len(more["score"]), -1), "flips"
         if self.search_below is not None and np.max(res["score"]) < self.search_below:
             more = self._search(res, feats, lookup)
+            tried.append("search")
             if np.max(more["score"]) > np.max(res["score"]) + SWITCH_MARGIN:
-                res, index = more, np.full(len(more["score"]), -1)
+                res, index, source = more, np.full(len(more["score"]), -1), "search"
         if index[0] < 0:
             # a fallback's answer started far from where it ended: refined once more from there, its edges are
             # lifted at the right pose from the first stage on
@@ -410,8 +422,18 @@ class Refiner:
         if index[0] >= 0:  # the answer is one of the given starts' results (not a flip of one)
             for name in ("score", "iou", "ncc", "chamfer", "inliers", "cost", "q", "t"):
                 hyp[name][index] = res[name]
+        fit = {name: float(res[name][best]) for name in ("iou", "ncc", "chamfer", "inliers")}
         return Refinement(
-            res["q"][best], res["t"][best], float(score[best]), bool(converged), reason, int(index[best]), hyp
+            res["q"][best],
+            res["t"][best],
+            float(score[best]),
+            bool(converged),
+            reason,
+            int(index[best]),
+            hyp,
+            fit,
+            tuple(tried),
+            source,
         )
 
     def refine_many(self, images, q0, t0, *, recentre: bool = True, progress: bool = False) -> list[Refinement]:
