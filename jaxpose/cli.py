@@ -191,6 +191,7 @@ def _train(args: argparse.Namespace) -> int:
 def _eval_refined(args: argparse.Namespace) -> int:
     from jaxpose.datasets import store
     from jaxpose.learn.refined import refine_split
+    from jaxpose.refine.features import CENTRE_BEYOND
 
     ds = store.Dataset(args.dataset)
     out = Path(args.out) if args.out else Path(args.run) / f"refine-{ds.path.name}-{args.split}"
@@ -205,6 +206,7 @@ def _eval_refined(args: argparse.Namespace) -> int:
         model=args.model,
         processes=args.processes,
         fallbacks=not args.no_fallbacks,
+        centre=None if args.no_centre else CENTRE_BEYOND,
     )
     e, esa = s["E_R_deg"], s["esa"]
     print(f"{args.dataset} [{args.split}, {s['images']} images, top-{s['top_k']} starts refined]:")
@@ -515,6 +517,12 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--model", help="with --refine: the model file the dataset was rendered from (default Tango)")
     evaluate.add_argument(
         "--no-fallbacks", action="store_true", help="with --refine: no flip retry or global search (quick checks)"
+    )
+    evaluate.add_argument(
+        "--no-centre",
+        action="store_true",
+        help="with --refine: the classifier sees the images as they are (default: an off-centre target is moved "
+        "onto the image's centre first, as its boresight-centred training images showed it)",
     )
     evaluate.add_argument("--processes", type=_int_at_least(1), help="with --refine: worker processes (default: cores)")
     evaluate.add_argument(

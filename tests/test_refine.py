@@ -352,3 +352,39 @@ def test_a_look_without_edges_has_the_same_smoothed_image_and_foreground(near_se
         assert len(full.u) > 50 and len(short.u) == 0
         np.testing.assert_array_equal(short.smooth, full.smooth)
         np.testing.assert_array_equal(fg_short, fg)
+
+
+def test_centred_moves_an_off_centre_target_onto_the_centre_and_leaves_a_near_one_alone(refiner):
+    """The same pixels, moved by whole pixels, black filled in; the shifted target's centroid lies on the centre
+    and it looks as the same attitude does on the boresight (the camera turned onto it: foreground IoU > 0.9). A
+    target within CENTRE_BEYOND of the centre and an empty image are left as they are."""
+    from jaxpose.refine import CENTRE_BEYOND, centred
+
+    q_true = _wxyz(Rotation.from_euler("xyz", [30, -20, 50], degrees=True))
+    t_true = np.array([0.55, -0.4, 6.0])
+    image = refiner.renderer.render(q_true[None], t_true[None])[0]
+    out, (du, dv) = centred(image)
+    assert abs(du) > 10 and abs(dv) > 10
+    h, w = image.shape
+    moved = np.zeros_like(image)
+    rows, cols = np.nonzero(image)
+    keep = (rows + dv >= 0) & (rows + dv < h) & (cols + du >= 0) & (cols + du < w)
+    moved[rows[keep] + dv, cols[keep] + du] = image[rows[keep], cols[keep]]
+    np.testing.assert_array_equal(out, moved)
+    c = image_edges(out).centroid
+    assert np.hypot(c[0] - (w - 1) / 2, c[1] - (h - 1) / 2) < 1.0
+    # the boresight view of the same attitude: the camera turned onto the target
+    turn = Rotation.align_vectors([t_true / np.linalg.norm(t_true)], [[0.0, 0.0, 1.0]])[0]
+    q_seen = _wxyz(turn.inv() * Rotation.from_quat(q_true[[1, 2, 3, 0]]))
+    centre_cam = Rotation.from_quat(q_seen[[1, 2, 3, 0]]).apply(refiner.centre)
+    boresight = refiner.renderer.render(q_seen[None], (np.array([0, 0, np.linalg.norm(t_true)]) - centre_cam)[None])
+    a, b = out > 5, centred(boresight[0], beyond=0.0)[0] > 5  # both with their lit centroid on the centre
+    assert (a & b).sum() / (a | b).sum() > 0.9
+    near = refiner.renderer.render(q_true[None], np.array([[0.0, 0.0, 6.0]]))[0]
+    assert np.hypot(*(image_edges(near).centroid - (w - 1) / 2)) < CENTRE_BEYOND * w  # this view is near centre
+    same, shift0 = centred(near)
+    assert shift0 == (0, 0) and np.array_equal(same, near)
+    blank = np.zeros_like(image)
+    assert centred(blank)[1] == (0, 0)
+    with pytest.raises(ValueError, match="beyond must be"):
+        centred(image, beyond=-1)

@@ -124,6 +124,27 @@ def test_the_refined_table_shows_the_json_numbers(tiny):
     assert "imitation_refined.png" in res["figures"] and (tiny / "imitation_refined.png").stat().st_size > 0
 
 
+def test_the_refined_records_say_how_the_classifier_saw_each_image(tiny):
+    """By default the classifier is shown each target that lies more than CENTRE_BEYOND off centre moved onto the
+    centre: every record carries that shift, recomputed here from the dataset's image, and the summary counts them."""
+    from jaxpose.datasets import store
+    from jaxpose.refine import CENTRE_BEYOND, centred
+
+    res = json.loads((tiny / "results.json").read_text())
+    moved = 0
+    for name, sets in REFINED.items():
+        for recipe in sets:
+            s = res["refined"][name][recipe]
+            ds = store.Dataset(s["dataset"])
+            records = [json.loads(x) for x in Path(s["records"]).read_text().splitlines()]
+            assert s["centre"] == CENTRE_BEYOND and s["records_without_view"] == 0
+            for rec in records:
+                assert tuple(rec["view_shift"]) == centred(ds.images([rec["id"]])[0])[1]
+            assert s["centred_images"] == sum(any(r["view_shift"]) for r in records)
+            moved += s["centred_images"]
+    assert moved > 0  # the flight-like sets' targets lie off centre
+
+
 def test_each_refine_command_of_the_report_resumes_its_records(tiny, capsys):
     """The report's ``jaxpose eval ... --refine`` lines rerun on this machine (the cache written as a shell
     variable) and find every image done; an interrupted file (a torn last line, a lost record) is finished by

@@ -22,6 +22,7 @@ from jaxpose._progress import progress_bar
 from jaxpose.datasets import store
 from jaxpose.learn import metrics
 from jaxpose.pose import estimate
+from jaxpose.refine.features import CENTRE_BEYOND
 
 __all__ = ["refine_split", "summarise", "dataset_camera", "dataset_lighting", "dataset_model"]
 
@@ -77,28 +78,33 @@ def _refiner(ds: store.Dataset, model, fallbacks: bool):
     return Refiner(model, dataset_camera(ds), lighting=dataset_lighting(ds), **off)
 
 
-def _worker_init(ds_path: str, model_path: str | None, k: int, fallbacks: bool = True) -> None:
+def _worker_init(
+    ds_path: str, model_path: str | None, k: int, fallbacks: bool = True, centre: float | None = None
+) -> None:
     import jax
 
     jax.config.update("jax_platforms", "cpu")
     ds = store.Dataset(ds_path)
-    _local_init(ds, dataset_model(ds, model_path), k, fallbacks)
+    _local_init(ds, dataset_model(ds, model_path), k, fallbacks, centre)
 
 
 def _refine_one(job) -> dict:
-    from jaxpose.refine import image_edges, starts_from_labels
+    from jaxpose.refine import centred, image_edges, starts_from_labels
 
     image_id, q_label, r_label = job
     ds, refiner = _WORKER["ds"], _WORKER["refiner"]
     t0 = time.perf_counter()
     image = ds.images(np.array([image_id]))[0]
     feats = image_edges(image)
+    centre = _WORKER["centre"]
+    # the shift of the view the classifier saw (the same rule, on the same centroid, as Run.inputs applied)
+    shift = None if centre is None else list(centred(image, centre, feats.centroid)[1])
     if feats.found:
         q0, t0_ = starts_from_labels(q_label, r_label, feats.centroid, refiner.camera, refiner.centre)
         out = refiner.refine(image, q0, t0_, recentre=False, features=feats)
     else:
         out = refiner.refine(image, q_label, np.stack([np.zeros_like(r_label)] * 2 + [r_label], 1), features=feats)
-    rec = {"id": int(image_id), **out.as_record(), "seconds": time.perf_counter() - t0}
+    rec = {"id": int(image_id), **out.as_record(), "view_shift": shift, "seconds": time.perf_counter() - t0}
     return rec
 
 
@@ -168,10 +174,13 @@ def refine_split(
     processes: int | None = None,
     progress: bool = True,
     fallbacks: bool = True,
+    centre: float | None = CENTRE_BEYOND,
 ) -> dict:
     """Refine the top-``k`` labels of run ``run`` on ``split`` of ``ds`` (a fixed random ``limit`` of its images
     when given, drawn with ``seed``) into folder ``out``; returns :func:`summarise` of every image done.
-    ``fallbacks=False`` turns off the refiner's flip retry and global search (quick checks only)."""
+    ``fallbacks=False`` turns off the refiner's flip retry and global search (quick checks only). ``centre``: the
+    classifier sees each target that lies further than this share of the width off centre moved onto the centre
+    (:func:`jaxpose.refine.centred`; None: the images as they are, as the Type 2 tables see them)."""
     from jaxpose.learn.run import load_run
     from jaxpose.pose.posegrid import PoseGrid
 
@@ -182,10 +191,10 @@ def refine_split(
     out.mkdir(parents=True, exist_ok=True)
     dataset_model(ds, model)  # a wrong model stops here, before any prediction
     r = load_run(run, ds)
-    probs, ids, _ = r.predict(ds, split)
+    ids = ds.split_ids(split)
     if limit is not None and limit < len(ids):
-        pick = np.sort(np.random.default_rng(seed).choice(len(ids), size=limit, replace=False))
-        probs, ids = probs[pick], ids[pick]
+        ids = ids[np.sort(np.random.default_rng(seed).choice(len(ids), size=limit, replace=False))]
+    probs, ids, _ = r.predict(ds, ids=ids, centre=centre, progress=progress and centre is not None)
     grid = PoseGrid.preset(r.config.level)
     k = min(k, grid.attitudes_per_range)
     q_top, r_top, _ = (np.asarray(x, np.float64) for x in estimate.topk_attitudes(probs, grid, k))
@@ -201,13 +210,13 @@ def refine_split(
     bar = progress_bar(progress, total=len(ids), initial=len(ids) - len(jobs), unit="img", desc="refine")
     with open(path, "a") as f:
         if workers == 1 or len(jobs) < 8:
-            _local_init(ds, dataset_model(ds, model), k, fallbacks)
+            _local_init(ds, dataset_model(ds, model), k, fallbacks, centre)
             results = map(_refine_one, jobs)
             pool = None
         else:
             import multiprocessing as mp
 
-            pool = mp.get_context("spawn").Pool(workers, _worker_init, (str(ds.path), model_path, k, fallbacks))
+            pool = mp.get_context("spawn").Pool(workers, _worker_init, (str(ds.path), model_path, k, fallbacks, centre))
             results = pool.imap_unordered(_refine_one, jobs, chunksize=4)
         try:
             for rec in results:
@@ -244,6 +253,10 @@ def refine_split(
             "seed": seed,
             "records": str(path),
             "fallbacks": fallbacks,
+            "centre": centre,
+            # records say how the classifier's view was made; ones without the key predate the centred view
+            "centred_images": sum(1 for r in wanted if any(r.get("view_shift") or ())),
+            "records_without_view": sum(1 for r in wanted if "view_shift" not in r),
         }
     )
     atomic_write_bytes(out / SUMMARY, json_bytes(summary))
@@ -268,5 +281,5 @@ def start_coverage(q_true, q_starts, within_deg: float = START_WITHIN_DEG) -> di
     }
 
 
-def _local_init(ds: store.Dataset, model, k: int, fallbacks: bool = True) -> None:
-    _WORKER.update(ds=ds, refiner=_refiner(ds, model, fallbacks), k=k)
+def _local_init(ds: store.Dataset, model, k: int, fallbacks: bool = True, centre: float | None = None) -> None:
+    _WORKER.update(ds=ds, refiner=_refiner(ds, model, fallbacks), k=k, centre=centre)

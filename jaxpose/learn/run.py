@@ -19,6 +19,7 @@ import orbax.checkpoint as ocp
 from flax import nnx
 
 from jaxpose._files import atomic_write_bytes, json_bytes, read_json
+from jaxpose._progress import progress_bar
 from jaxpose.datasets import store
 from jaxpose.learn import checkpoints
 from jaxpose.learn._compile import conv_jit
@@ -132,16 +133,47 @@ class Run:
         probs = np.asarray(jax.nn.softmax(logits))
         return (probs, np.asarray(h)) if hidden else probs
 
-    def inputs(self, ds: store.Dataset, ids: np.ndarray, progress: bool = False) -> np.ndarray:
-        """What the model reads for images ``ids`` of ``ds``: cached trunk features, or the images (end to end)."""
-        if self.config.train_trunk:
-            return ds.check().images(ids)
-        return np.asarray(cached_features(ds, self.trunk, progress=progress)[ids])
+    def inputs(
+        self, ds: store.Dataset, ids: np.ndarray, progress: bool = False, centre: float | None = None
+    ) -> np.ndarray:
+        """What the model reads for images ``ids`` of ``ds``: cached trunk features, or the images (end to end).
 
-    def predict(self, ds: store.Dataset, split: str = "test", batch_size: int = 64, progress: bool = False):
-        """Probabilities (N, L), ids and penultimate activations (N, H) of a split of ``ds``."""
-        ids = ds.split_ids(split)
-        probs, feats = in_batches(lambda xb: self.probs(xb, hidden=True), self.inputs(ds, ids, progress), batch_size, 2)
+        With ``centre`` (a share of the image's width, such as :data:`jaxpose.refine.CENTRE_BEYOND`) each target
+        lying further than that from the image's centre is first moved onto it (:func:`jaxpose.refine.centred`):
+        the view a classifier trained on boresight-centred images knows. Those inputs are computed, not cached."""
+        if centre is None:
+            if self.config.train_trunk:
+                return ds.check().images(ids)
+            return np.asarray(cached_features(ds, self.trunk, progress=progress)[ids])
+        from jaxpose.refine.features import centred
+
+        ds.check()
+        parts, chunk = [], 256
+        bar = progress_bar(progress, total=len(ids), unit="img", desc="centred views")
+        for s in range(0, len(ids), chunk):
+            images = np.stack([centred(im, centre)[0] for im in ds.images(ids[s : s + chunk])])
+            if not self.config.train_trunk:
+                images = in_batches(lambda x: (self.trunk.apply(x),), images, 16, 1)[0]
+            parts.append(images)
+            bar.update(len(images))
+        bar.close()
+        return np.concatenate(parts) if parts else np.zeros((0, *ds.image_shape), np.uint8)
+
+    def predict(
+        self,
+        ds: store.Dataset,
+        split: str = "test",
+        batch_size: int = 64,
+        progress: bool = False,
+        *,
+        ids: np.ndarray | None = None,
+        centre: float | None = None,
+    ):
+        """Probabilities (N, L), ids and penultimate activations (N, H) of a split of ``ds`` (or of images ``ids``);
+        ``centre``: see :meth:`inputs`."""
+        ids = ds.split_ids(split) if ids is None else np.asarray(ids, np.int64)
+        x = self.inputs(ds, ids, progress, centre)
+        probs, feats = in_batches(lambda xb: self.probs(xb, hidden=True), x, batch_size, 2)
         return probs, ids, feats
 
 

@@ -5,15 +5,17 @@ in JAX (jit, vmap over hypotheses); a depth render of each estimate (the moderng
 hidden. Needs ``pip install 'jaxpose[render]'``. See ``docs/refinement.md``.
 """
 
-from jaxpose.refine.features import ImageEdges, Ridges, image_edges, ridges
+from jaxpose.refine.features import CENTRE_BEYOND, ImageEdges, Ridges, centred, image_edges, ridges
 from jaxpose.refine.refiner import DEFAULT_STAGES, Refinement, Refiner, refine, starts_from_labels
 
 __all__ = [
+    "CENTRE_BEYOND",
     "DEFAULT_STAGES",
     "ImageEdges",
     "Ridges",
     "Refinement",
     "Refiner",
+    "centred",
     "image_edges",
     "refine",
     "ridges",

@@ -27,6 +27,8 @@ import numpy as np
 
 __all__ = [
     "BINS",
+    "CENTRE_BEYOND",
+    "centred",
     "ImageEdges",
     "Ridges",
     "foreground",
@@ -49,6 +51,11 @@ MARGIN = 24
 WINDOWS = (64, 96, 128, 192, 256)
 #: Edge pixels an image needs for a target to count as seen.
 MIN_EDGES = 8
+#: :func:`centred` moves a target whose centroid lies further than this share of the image's width from its centre
+#: (10 px of 227). Boresight-centred training images (clean-3k) put the lit centroid up to 9.6 px off centre (400
+#: of them), the attitude's doing: a classifier trained on them reads that offset as part of the view, so a target
+#: within it is left where it is.
+CENTRE_BEYOND = 10.0 / 227.0
 #: On a noisy image the foreground is found after a Gaussian this many times wider than the edges' (at most
 #: MAX_SMOOTHING px): a dim face's region shows where its edges do not.
 MASK_WIDENING = 2.25
@@ -419,3 +426,28 @@ def image_edges(image: np.ndarray, smoothing: float | None = None) -> ImageEdges
         distance[b, rows, cols] = dist
     box = (rows.start, rows.stop, cols.start, cols.stop)
     return ImageEdges(point, normal, distance, fg, centroid, sigma, len(e.u), s, box, g, level, mask_smoothing, outline)
+
+
+def centred(image: np.ndarray, beyond: float = CENTRE_BEYOND, centroid=None) -> tuple[np.ndarray, tuple[int, int]]:
+    """The image shifted by whole pixels (black filled in) so that the target's foreground centroid lies on the
+    image's centre, when it lies further than ``beyond`` (a share of the width) from it; unchanged otherwise or
+    when no target is seen. Returns the image and the shift ``(du, dv)`` in pixels (0, 0 when unchanged).
+
+    What a classifier trained on boresight-centred views is shown of an off-centre target: the view of its
+    attitude on the boresight, nearly (a shift stands in for turning the camera by a few degrees). ``centroid``
+    ``(u, v)``: the foreground centroid when already known (:func:`image_edges`'s), found here otherwise."""
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise ValueError(f"centred needs one grayscale image (H, W), got shape {img.shape}")
+    if not (isinstance(beyond, int | float) and beyond >= 0):
+        raise ValueError(f"beyond must be a share of the image's width >= 0, got {beyond!r}")
+    u, v = image_edges(img).centroid if centroid is None else np.asarray(centroid, np.float64)
+    h, w = img.shape
+    du, dv = (w - 1) / 2 - u, (h - 1) / 2 - v
+    if not (np.isfinite(du) and np.isfinite(dv)) or math.hypot(du, dv) <= beyond * w:
+        return img, (0, 0)
+    du, dv = int(round(du)), int(round(dv))
+    out = np.zeros_like(img)
+    src = img[max(0, -dv) : h - max(0, dv), max(0, -du) : w - max(0, du)]
+    out[max(0, dv) : max(0, dv) + src.shape[0], max(0, du) : max(0, du) + src.shape[1]] = src
+    return out, (du, dv)
