@@ -174,6 +174,7 @@ def _train(args: argparse.Namespace) -> int:
         learning_rate=args.lr,
         weight_decay=args.weight_decay,
         flip=flip,
+        soft_deg=args.soft_deg,
         train_trunk=args.train_trunk,
         seed=args.seed,
     )
@@ -489,6 +490,13 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--lr", type=_POSITIVE, default=train_defaults["learning_rate"])
     train.add_argument("--weight-decay", type=_number(0.0, low_open=False), default=train_defaults["weight_decay"])
     train.add_argument("--flip", action="store_true", help="horizontal-flip augmentation")
+    train.add_argument(
+        "--soft-deg",
+        type=_number(0.0, low_open=False),
+        default=train_defaults["soft_deg"],
+        help="soft pose labels: each image's target spread over its 5 nearest label attitudes, Gaussian of this "
+        "width in degrees (default 0: one-hot, the paper's)",
+    )
     train.add_argument(
         "--max-train", type=_count, nargs="*", help="at most this many training images per dataset ('all': no limit)"
     )

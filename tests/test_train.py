@@ -389,3 +389,79 @@ def test_a_damaged_feature_cache_entry_is_recomputed(tiny, tmp_path):
     again = learn.cached_features(tiny, trunk, batch_size=8, progress=False)
     assert calls  # computed again
     np.testing.assert_array_equal(again, good)
+
+
+def test_soft_targets_are_the_nearest_label_attitudes_of_the_images_range_by_scipy():
+    """Each image's soft target: its own label first, then the 4 label attitudes of its range nearest its true
+    attitude (scipy's rotation angles), weighted exp(-angle^2 / 2 sigma^2), summing to 1."""
+    from scipy.spatial.transform import Rotation
+
+    from jaxpose.pose.posegrid import PoseGrid, assign_labels
+
+    grid = PoseGrid.preset("648")
+    rng = np.random.default_rng(4)
+    q = Rotation.random(40, random_state=4).as_quat()[:, [3, 0, 1, 2]]
+    q[::3] *= -1  # q and -q are one attitude
+    ranges = rng.choice(grid.radii, 40)
+    labels = np.asarray(assign_labels(q, ranges, grid))
+    got_l, got_w = loop.soft_targets(q, labels, "648", 8.0)
+    att = Rotation.from_quat(grid.attitudes()[:, [1, 2, 3, 0]])
+    per = grid.attitudes_per_range
+    for i in range(40):
+        angle = (Rotation.from_quat(q[i, [1, 2, 3, 0]]).inv() * att).magnitude() * 180 / np.pi
+        own = labels[i] % per
+        others = [j for j in np.argsort(angle, kind="stable") if j != own][:4]
+        np.testing.assert_array_equal(got_l[i], (labels[i] // per) * per + np.array([own, *others]))
+        w = np.exp(-0.5 * (angle[[own, *others]] / 8.0) ** 2)
+        np.testing.assert_allclose(got_w[i], w / w.sum(), rtol=1e-4)
+    tight_l, tight_w = loop.soft_targets(q, labels, "648", 1e-3)  # a narrow kernel: no 0 / 0, one label left
+    assert np.all(np.isfinite(tight_w)) and np.allclose(tight_w.max(axis=1), 1.0)
+
+
+def test_the_soft_label_loss_is_the_cross_entropy_with_the_soft_target(tiny):
+    """One train step's loss on soft targets is -sum_k w_k log softmax(logits)_k averaged over the batch (numpy,
+    from the model's logits before the step); with one label of weight 1 it is the integer-label loss."""
+    import jax
+    import optax
+    from flax import nnx
+
+    from jaxpose.learn.heads import build_model
+
+    config = learn.TrainConfig(level="18", trunk="pixels", batch_size=8, dropout=0.0, soft_deg=10.0)
+    _, _, model = build_model(config, tiny)
+    x = np.asarray(loop.cached_features(tiny, learn.make_trunk("pixels"), progress=False)[:8])
+    labels, weights = loop.soft_targets(tiny.poses["q"][:8], tiny.labels("18")[:8], "18", 10.0)
+    graphdef, params, other = nnx.split(model, nnx.Param, ...)
+    tx = optax.sgd(0.0)
+    step, logits_fn = loop.make_steps(graphdef, tx, other)
+    logits = np.asarray(logits_fn(params, x), np.float64)
+    logp = logits - np.log(np.exp(logits - logits.max(1, keepdims=True)).sum(1, keepdims=True)) - logits.max(1)[:, None]
+    expected = -np.mean(np.sum(weights * np.take_along_axis(logp, labels, 1), 1))
+    w, key = np.ones(8, np.float32), jax.random.key(0)
+    params2 = jax.tree.map(lambda a: a.copy(), params)
+    _, _, loss, _ = step(params2, tx.init(params2), x, (labels, weights), w, key)
+    assert float(loss) == pytest.approx(expected, rel=1e-5)
+    params3 = jax.tree.map(lambda a: a.copy(), params)
+    one = (labels[:, :1], np.ones((8, 1), np.float32))
+    _, _, hard, _ = step(params3, tx.init(params3), x, one, w, key)
+    params4 = jax.tree.map(lambda a: a.copy(), params)
+    _, _, plain, _ = step(params4, tx.init(params4), x, labels[:, 0], w, key)
+    assert float(hard) == pytest.approx(float(plain), rel=1e-6)
+    assert float(plain) == pytest.approx(-np.mean(logp[np.arange(8), labels[:, 0]]), rel=1e-5)
+
+
+def test_training_with_soft_labels_learns_and_says_so_in_its_run(tiny, tmp_path, capsys):
+    assert (
+        main(
+            ["train", str(tiny.path), "--out", str(tmp_path / "soft"), "--trunk", "pixels", "--level", "18"]
+            + ["--batch-size", "16", "--epochs", "8", "--soft-deg", "20"]
+        )
+        == 0
+    )
+    hist = _losses(tmp_path / "soft")
+    assert len(hist) == 8 and hist[-1][1] < hist[0][1]
+    assert json.loads((tmp_path / "soft" / "run.json").read_text())["config"]["soft_deg"] == 20.0
+    with pytest.raises(ValueError, match="soft_deg needs flip=False"):
+        learn.TrainConfig(soft_deg=5.0, flip=True)
+    with pytest.raises(ValueError, match="soft_deg must be finite"):
+        learn.TrainConfig(soft_deg=-1.0)

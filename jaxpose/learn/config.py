@@ -7,7 +7,10 @@ import math
 
 from jaxpose._files import as_json
 
-__all__ = ["HEADS", "TRUNKS", "TrainConfig", "TrainingError"]
+__all__ = ["HEADS", "SOFT_NEIGHBOURS", "TRUNKS", "TrainConfig", "TrainingError"]
+
+#: With ``soft_deg``: how many labels each training image's target spreads over (its own and the nearest others).
+SOFT_NEIGHBOURS = 5
 
 #: Frozen trunks: EfficientNet-Lite0 (ImageNet weights), AlexNet as the paper draws it (random or a weights file),
 #: torchvision's AlexNet layout, and raw 32 x 32 pixels (a baseline).
@@ -43,6 +46,11 @@ class TrainConfig:
     weight_decay: float = 1e-4
     warmup_epochs: int = 2
     flip: bool = False  # horizontal-flip augmentation (the paper's net1..net5)
+    # Soft pose labels (deg; 0: one-hot, the paper's): each training image's target spreads over its own label
+    # and the SOFT_NEIGHBOURS - 1 label attitudes of its range nearest its true attitude, weighted by a Gaussian
+    # of the angle with this width (SPN's and UrsoNet's soft orientation classes): the output becomes a
+    # distribution over nearby poses, whose top-k mean can fall below the grid's floor.
+    soft_deg: float = 0.0
     train_trunk: bool = False
     seed: int = 0
 
@@ -69,6 +77,10 @@ class TrainConfig:
             raise ValueError(f"TrainConfig norm must be True or False, got {self.norm!r}")
         if self.trunk not in TRUNKS:
             raise ValueError(f"unknown trunk {self.trunk!r}; choose one of {', '.join(TRUNKS)}")
+        if not (isinstance(self.soft_deg, int | float) and math.isfinite(self.soft_deg) and self.soft_deg >= 0):
+            raise ValueError(f"TrainConfig soft_deg must be finite and >= 0 degrees, got {self.soft_deg!r}")
+        if self.soft_deg > 0 and self.flip:
+            raise ValueError("TrainConfig soft_deg needs flip=False: a flipped image shows another attitude")
         if self.train_trunk and self.trunk != "alexnet":
             raise ValueError("train_trunk=True trains AlexNet end to end; set trunk='alexnet'")
 

@@ -36,7 +36,7 @@ from jaxpose.datasets import store
 from jaxpose.learn import checkpoints
 from jaxpose.learn._compile import conv_jit
 from jaxpose.learn.batching import epoch_batches, in_batches, pad
-from jaxpose.learn.config import TrainConfig, TrainingError
+from jaxpose.learn.config import SOFT_NEIGHBOURS, TrainConfig, TrainingError
 from jaxpose.learn.features import cached_features, dataset_digest
 from jaxpose.learn.heads import build_model
 from jaxpose.learn.run import RunFolder
@@ -62,9 +62,15 @@ def make_steps(graphdef, tx, other_state, conv: bool = False):
     jit = conv_jit if conv else jax.jit
 
     def loss_fn(params, x, y, w, key):
+        """``y``: labels (B,), or soft targets (labels (B, K), weights (B, K)) whose first label is the image's."""
         model = nnx.merge(graphdef, params, other_state)
         logits = model(x, key)
-        ce = optax.softmax_cross_entropy_with_integer_labels(logits, y)
+        if isinstance(y, tuple):
+            labels, weights = y
+            logp = jnp.take_along_axis(jax.nn.log_softmax(logits), labels, axis=-1)
+            ce, y = -jnp.sum(weights * logp, axis=-1), labels[:, 0]
+        else:
+            ce = optax.softmax_cross_entropy_with_integer_labels(logits, y)
         loss = jnp.sum(w * ce) / jnp.maximum(jnp.sum(w), 1.0)
         correct = jnp.sum(w * (jnp.argmax(logits, -1) == y))
         return loss, correct
@@ -89,14 +95,45 @@ def _evaluate(logits_fn, params, x, y, batch_size, sharding):
     return acc, loss, p
 
 
+def soft_targets(q: np.ndarray, labels: np.ndarray, level: str, soft_deg: float, k: int = SOFT_NEIGHBOURS):
+    """Soft pose targets of images with true attitudes ``q`` (N, 4) and labels ``labels`` (N,) at ``level``:
+    labels (N, k) int32, each image's own first and then the ``k - 1`` label attitudes of its range nearest its
+    attitude, and weights (N, k) float32 summing to 1, ``exp(-angle^2 / (2 soft_deg^2))`` of each label attitude's
+    angle from the image's attitude (q and -q alike)."""
+    from jaxpose.pose.posegrid import PoseGrid
+
+    grid = PoseGrid.preset(level)
+    att = np.asarray(grid.attitudes(), np.float64)
+    per = grid.attitudes_per_range
+    q, labels = np.asarray(q, np.float64), np.asarray(labels, np.int64)
+    k = min(int(k), per)
+    out_l, out_w = np.empty((len(q), k), np.int32), np.empty((len(q), k), np.float32)
+    for s in range(0, len(q), 4096):
+        qq, y = q[s : s + 4096], labels[s : s + 4096]
+        angle = 2.0 * np.degrees(np.arccos(np.clip(np.abs(qq @ att.T), 0.0, 1.0)))  # (n, per)
+        own = y % per
+        mine = np.take_along_axis(angle, own[:, None], axis=1)
+        np.put_along_axis(angle, own[:, None], -1.0, axis=1)  # the image's own label first, whatever its angle
+        near = np.argsort(angle, axis=1, kind="stable")[:, :k]
+        d = np.take_along_axis(angle, near, axis=1)
+        d[:, 0] = mine[:, 0]
+        w = np.exp(-0.5 * (d**2 - d.min(axis=1, keepdims=True) ** 2) / soft_deg**2)  # no underflow to 0 / 0
+        out_l[s : s + 4096] = (y // per)[:, None] * per + near
+        out_w[s : s + 4096] = w / w.sum(axis=1, keepdims=True)
+    return out_l, out_w
+
+
 def _inputs(sources, trunk, config, split, progress):
-    """Stack (features or images, labels) of ``split`` from ``(dataset, max_count)`` sources."""
+    """Stack (features or images, labels) of ``split`` from ``(dataset, max_count)`` sources; with
+    ``config.soft_deg`` the training split's labels are soft targets (labels (N, K), weights (N, K))."""
     xs, flipped, ys = [], [], []
     for ds, count in sources:
         ids = ds.split_ids(split)
         if count is not None:
             ids = ids[: int(count)]
         y = ds.labels(config.level)[ids]
+        if config.soft_deg > 0 and split == "train":
+            y = soft_targets(ds.poses["q"][ids], y, config.level, config.soft_deg)
         if config.train_trunk:
             xs.append(ds.check().images(ids))
         else:
@@ -105,7 +142,11 @@ def _inputs(sources, trunk, config, split, progress):
                 flipped.append(np.asarray(cached_features(ds, trunk, flip=True, progress=progress)[ids]))
         ys.append(y)
     x = np.concatenate(xs)
-    return x, (np.concatenate(flipped) if flipped else None), np.concatenate(ys).astype(np.int32)
+    if ys and isinstance(ys[0], tuple):
+        y = (np.concatenate([a for a, _ in ys]).astype(np.int32), np.concatenate([b for _, b in ys]))
+    else:
+        y = np.concatenate(ys).astype(np.int32)
+    return x, (np.concatenate(flipped) if flipped else None), y
 
 
 def _score(row: dict) -> float:
@@ -131,15 +172,20 @@ class _NonFinite(Exception):
         self.epoch, self.step, self.value = epoch, step, value
 
 
+def _batch_of(y, idx, bs):
+    """Rows ``idx`` of labels (N,) or of soft targets (labels (N, K), weights (N, K)), padded to ``bs`` rows."""
+    return tuple(pad(a[idx], bs) for a in y) if isinstance(y, tuple) else pad(y[idx], bs)
+
+
 def _run_epoch(epoch, state, data, config, train_step, key, steps_per_epoch, sharding):
     """One epoch of steps over the training data: ``(params, opt_state)`` and the epoch's loss / accuracy."""
     params, opt_state = state
     x_tr, x_tr_flip, y_tr = data
     bs = config.batch_size
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, epoch]))
-    flip_mask = rng.random(len(y_tr)) < 0.5 if x_tr_flip is not None else None
+    flip_mask = rng.random(len(x_tr)) < 0.5 if x_tr_flip is not None else None
     losses, corrects, sizes = [], [], []  # device scalars: read once per epoch, so steps queue up
-    for k, idx in enumerate(epoch_batches(len(y_tr), bs, rng)):
+    for k, idx in enumerate(epoch_batches(len(x_tr), bs, rng)):
         xb = np.asarray(x_tr[idx])
         if flip_mask is not None:
             xb = np.where(flip_mask[idx][:, None], np.asarray(x_tr_flip[idx]), xb)
@@ -149,7 +195,7 @@ def _run_epoch(epoch, state, data, config, train_step, key, steps_per_epoch, sha
             params,
             opt_state,
             jax.device_put(pad(xb, bs), sharding),
-            jax.device_put(pad(y_tr[idx], bs), sharding),
+            jax.device_put(_batch_of(y_tr, idx, bs), sharding),
             jax.device_put(w, sharding),
             step_key,
         )
@@ -185,8 +231,8 @@ def train(
     data = _inputs(train_sources, trunk, config, "train", progress)
     x_va, _, y_va = _inputs(val_sources, trunk, config, "val", progress)
     feature_seconds = time.perf_counter() - t_feat
-    y_tr = data[2]
-    if len(y_tr) == 0:
+    n_train = len(data[0])
+    if n_train == 0:
         raise TrainingError("no training images: the train splits are empty")
 
     graphdef, params, other_state = nnx.split(model, nnx.Param, ...)
@@ -196,7 +242,7 @@ def train(
     n_dev = len(jax.devices())
     if bs % n_dev:
         raise TrainingError(f"batch_size {bs} is not a multiple of the {n_dev} devices")
-    steps_per_epoch = -(-len(y_tr) // bs)
+    steps_per_epoch = -(-n_train // bs)
     tx = optax.adamw(_schedule(config, steps_per_epoch), weight_decay=config.weight_decay)
     opt_state = tx.init(params)
     mesh = _mesh()
@@ -269,7 +315,7 @@ def train(
             "config": config.to_json(),
             "trunk": None if trunk is None else {"name": trunk.name, "weights": trunk.weights_source, "dim": trunk.dim},
             "num_classes": num_classes,
-            "train_images": int(len(y_tr)),
+            "train_images": int(n_train),
             "val_images": int(len(y_va)),
             "best_epoch": int(best.best_step()) if best.best_step() is not None else config.epochs,
             "best_val_accuracy": max((h["val_accuracy"] for h in history), default=float("nan")),
