@@ -67,9 +67,21 @@ def test_report_numbers_are_the_json_numbers(tiny):
     net6 = _table(report, "| | jaxpose | paper |")
     assert _num(net6[0][1]) == pytest.approx(100 * res["type2"]["net6"]["clean-18"]["accuracy"], abs=0.05)
     assert net6[0][2] == "99.4"
-    for r in _table(report, "| net on set |"):
+    type2 = _table(report, "| net on set |")
+    assert [r[0] for r in type2] == [
+        f"{n} on {s}"
+        for n, s in (
+            ("net7", "clean-648"),
+            ("net8", "clean-3k"),
+            ("net8-15000", "clean-3k"),
+            ("net7-soft", "clean-648"),
+            ("net8-soft", "clean-3k"),
+        )
+    ]
+    for r in type2:
         name, recipe = r[0].split(" on ")
         j = res["type2"][name][recipe]
+        assert res["runs"][name]["config"]["soft_deg"] == NETS[name].soft_deg  # each variant trained as it says
         assert _num(r[3]) == pytest.approx(100 * j["accuracy"], abs=0.05)
         assert _num(r[4]) == pytest.approx(j["argmax"]["E_R_deg"]["mean"], abs=0.005)
         assert _num(r[5]) == pytest.approx(j["top5"]["E_R_deg"]["mean"], abs=0.005)
@@ -219,6 +231,8 @@ def test_the_floors_and_shared_attitudes_are_recomputed_by_brute_force(tiny):
     rows = {r[0]: r for r in _table(report, "| net on set |")}
     assert _num(rows["net8 on clean-3k"][2]) == pytest.approx(res["floors"]["clean-3k"]["3000"], abs=0.005)
     assert _num(rows["net8-15000 on clean-3k"][2]) == pytest.approx(res["floors"]["clean-3k"]["15000"], abs=0.005)
+    assert _num(rows["net8-soft on clean-3k"][2]) == pytest.approx(res["floors"]["clean-3k"]["3000"], abs=0.005)
+    assert _num(rows["net7-soft on clean-648"][2]) == pytest.approx(res["floors"]["clean-648"]["648"], abs=0.005)
     assert "is a reinterpretation" in report and "0.50 m for the paper's net7" in report  # (1 - 0.833) x 3 m
 
     ds = store.Dataset(res["datasets"]["clean-18"]["path"])

@@ -21,7 +21,18 @@ from __future__ import annotations
 
 import dataclasses
 
-__all__ = ["Net", "NETS", "PAPER", "PAPER_TRAIN", "REFINED", "Scale", "SCALES", "TYPE1_TESTS", "WHOLE_SETS"]
+__all__ = [
+    "Net",
+    "NETS",
+    "PAPER",
+    "PAPER_TRAIN",
+    "REFINED",
+    "Scale",
+    "SCALES",
+    "TYPE1_TESTS",
+    "VARIANTS",
+    "WHOLE_SETS",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,9 +42,13 @@ class Net:
     train: tuple[tuple[str, int | None], ...]  # (recipe, paper-scale count; None: the whole train split)
     flip: bool
     tests: tuple[str, ...]
+    soft_deg: float = 0.0  # soft pose labels (TrainConfig.soft_deg); 0: one-hot, the paper's protocol
 
 
 TYPE1_TESTS = ("clean", "gaussian-1", "gaussian-5", "gaussian-10", "uncentered-1", "uncentered-2", "uncentered-3")
+
+NET7_TESTS = ("clean-648", "imitation-25", "flight-1k")
+NET8_TESTS = ("clean-3k", "imitation-25", "flight-1k")
 
 NETS: dict[str, Net] = {
     "net1": Net("net1", "6", (("clean", 873),), True, TYPE1_TESTS),
@@ -42,11 +57,17 @@ NETS: dict[str, Net] = {
     "net4": Net("net4", "6", (("clean", 436),), True, TYPE1_TESTS),
     "net5": Net("net5", "6", (("clean", 873), ("gaussian-1", 436)), True, TYPE1_TESTS),
     "net6": Net("net6", "18", (("clean-18", 2619),), False, ("clean-18",)),
-    "net7": Net("net7", "648", (("clean-648", None),), False, ("clean-648", "imitation-25", "flight-1k")),
-    "net8": Net("net8", "3000", (("clean-3k", None),), False, ("clean-3k", "imitation-25", "flight-1k")),
+    "net7": Net("net7", "648", (("clean-648", None),), False, NET7_TESTS),
+    "net8": Net("net8", "3000", (("clean-3k", None),), False, NET8_TESTS),
     # The paper's 3000-label row read literally (n = 300, m = 10: 15000 labels); see docs/paper_readings.md.
-    "net8-15000": Net("net8-15000", "15000", (("clean-3k", None),), False, ("clean-3k", "imitation-25", "flight-1k")),
+    "net8-15000": Net("net8-15000", "15000", (("clean-3k", None),), False, NET8_TESTS),
+    # jaxpose's variants beside the paper's protocol: net7 and net8 trained on soft pose labels (Gaussian of the
+    # angle over the 5 nearest label attitudes, about the grid's arg-max floor wide: 7.3 and 13.9 deg)
+    "net7-soft": Net("net7-soft", "648", (("clean-648", None),), False, NET7_TESTS, soft_deg=8.0),
+    "net8-soft": Net("net8-soft", "3000", (("clean-3k", None),), False, NET8_TESTS, soft_deg=15.0),
 }
+#: The variants that are not the paper's protocol (each reported next to the net it varies).
+VARIANTS = ("net8-15000", "net7-soft", "net8-soft")
 
 #: Sets whose every image is a test image (the flight-like sets: nothing trains on them).
 WHOLE_SETS = ("imitation-25", "flight-1k")
@@ -77,7 +98,7 @@ class Scale:
     refine_k: int = 10  # distinct top-k attitudes refined per image
     refine_fallbacks: bool = True  # the refiner's flip retry and global search (off: a quick check only)
     paper_head: tuple[int, ...] = (2048, 2048)  # the paper's head's hidden widths at this scale (its fc6, fc7)
-    paper_head_skip: tuple[str, ...] = ("net8-15000",)  # nets not trained again with the paper's head here
+    paper_head_skip: tuple[str, ...] = VARIANTS  # nets not trained again with the paper's head here
     # the discretisation figure's camera locations and labels (the paper's: 10242 and 162)
     figure_sphere: tuple[int, int] = (10242, 162)
 
@@ -110,10 +131,11 @@ SCALES: dict[str, Scale] = {
         epochs=40,
         trunk="efficientnet",
         compare_trunks=("alexnet-torchvision", "pixels"),
-        # 15000 labels on 3000 training images (0.2 per label) teach nothing and cost most of the time budget.
-        skip=("net8-15000",),
+        # 15000 labels on 3000 training images (0.2 per label) teach nothing and cost most of the time budget; the
+        # soft-label variants would add 2.5 min to the main job (the paper scale has them)
+        skip=("net8-15000", "net7-soft", "net8-soft"),
         # the paper's head on 648 and 3000 labels would add about 10 min to the main job (the paper scale has it)
-        paper_head_skip=("net7", "net8", "net8-15000"),
+        paper_head_skip=("net7", "net8", *VARIANTS),
         refine_limit=100,
     ),
     "paper": Scale(

@@ -8,7 +8,7 @@ import re
 import numpy as np
 
 from jaxpose.learn.refined import START_WITHIN_DEG
-from jaxpose.paper.nets import PAPER, PEERS, TYPE1_TESTS, WHOLE_SETS
+from jaxpose.paper.nets import NETS, PAPER, PEERS, TYPE1_TESTS, WHOLE_SETS
 
 __all__ = ["render_report", "table", "type1_trends"]
 
@@ -162,6 +162,8 @@ TYPE2_ROWS = (
     ("net7", "clean-648", "net7_clean648", "648 labels"),
     ("net8", "clean-3k", "net8_clean3k", "the 3000-label reading"),
     ("net8-15000", "clean-3k", "net8_clean3k", "the literal 15,000-label reading"),
+    ("net7-soft", "clean-648", "net7_clean648", "648 labels, soft pose labels"),
+    ("net8-soft", "clean-3k", "net8_clean3k", "the 3000-label reading, soft pose labels"),
 )
 
 
@@ -183,10 +185,9 @@ def et_bound(accuracy: float, radii) -> float:
 
 def _type2(res: dict) -> list[str]:
     t2, rows = res["type2"], []
-    levels = {"net7": "648", "net8": "3000", "net8-15000": "15000"}
     for name, recipe, key, _ in TYPE2_ROWS:
         paper = PAPER[key]
-        level = levels[name]
+        level = NETS[name].level
         floor = (res.get("floors") or {}).get(recipe, {}).get(level)
         cells = [f"{name} on {recipe}", _grid_cell(_grid(res, level), level), _f(floor)]
         paper_cell = f"{_pct(paper['accuracy'])} / {_f(paper['E_R_deg'])} / {_f(paper['E_T_m'], 2)}"
@@ -261,7 +262,7 @@ def _error_cells(e_r: dict, e_t: dict) -> list[str]:
 
 def _imitation(res: dict) -> list[str]:
     t2, rows = res["type2"], []
-    for name in ("net7", "net8", "net8-15000"):
+    for name in (row[0] for row in TYPE2_ROWS):
         if name in t2 and "imitation-25" in t2[name]:
             r = t2[name]["imitation-25"]
             for est in ("argmax", _top(r)):
@@ -305,6 +306,30 @@ def _starts(summary: dict) -> str:
     """The classifier's share of images with a start in the solver's basin (a summary written before it: '-')."""
     st = summary.get("starts")
     return f"{_pct(st['top5'])} / {_pct(st['topk'])}" if st else "-"
+
+
+def _view_note(ref: dict) -> str:
+    """What the classifier was shown for the starts: the centred view (and on how many images it moved the target),
+    the images as they are, or records older than the centred view."""
+    parts = []
+    for name, sets in ref.items():
+        for recipe, s in sets.items():
+            if s.get("records_without_view"):
+                parts.append(f"{name} on {recipe}: the images as they are (records made before the centred view)")
+            elif s.get("centre") is None:
+                parts.append(f"{name} on {recipe}: the images as they are")
+            elif s.get("centred_images"):
+                parts.append(f"{name} on {recipe}: {s['centred_images']} of {s['images']} images centred")
+    share = next((s["centre"] for sets in ref.values() for s in sets.values() if s.get("centre")), None)
+    if not parts or share is None:
+        return ""
+    return (
+        f"The classifier is shown each target lying more than {100 * share:.1f} % of the width off centre moved onto "
+        "the centre "
+        "(`jaxpose.refine.centred`: its training images had the target on the boresight), the others as they are; "
+        + "; ".join(parts)
+        + ". "
+    )
 
 
 def _refined(res: dict) -> list[str]:
@@ -378,8 +403,9 @@ def _refined(res: dict) -> list[str]:
             if limit
             else "Every test image. "
         )
+        + _view_note(ref)
         + (
-            "The arg-max columns are the same net's arg-max label on the same images.\n"
+            "The arg-max columns are the same net's arg-max label on the same images, of the view it was shown.\n"
             if all("argmax" in s for sets in ref.values() for s in sets.values())
             else "The arg-max columns are the same net's arg-max label on the whole split.\n"
         ),
