@@ -153,8 +153,48 @@ def test_the_refined_records_say_how_the_classifier_saw_each_image(tiny):
             for rec in records:
                 assert tuple(rec["view_shift"]) == centred(ds.images([rec["id"]])[0])[1]
             assert s["centred_images"] == sum(any(r["view_shift"]) for r in records)
+            # no fallbacks at the tiny scale: every image under "none", its mean time the records'
+            assert list(s["by_fallbacks"]) == ["none"] and s["by_fallbacks"]["none"]["images"] == len(records)
+            seconds = np.mean([r["seconds"] for r in records])
+            assert s["by_fallbacks"]["none"]["seconds_mean"] == pytest.approx(seconds)
+            assert s["by_fallbacks"]["none"]["E_R_mean"] == pytest.approx(s["E_R_deg"]["mean"], rel=1e-6)
             moved += s["centred_images"]
     assert moved > 0  # the flight-like sets' targets lie off centre
+
+
+def test_a_summary_measures_the_starts_of_the_view_its_records_came_from(tiny, tmp_path):
+    """Resumed under the other view setting, a folder's arg-max and start coverage stay those of the view its
+    records were refined from: centred records rerun with --no-centre keep the centred numbers, and records
+    without a view (written before it existed) rerun centred get the plain view's numbers."""
+    import shutil
+
+    from jaxpose._files import cache_root
+    from jaxpose.paper.reproduce import CACHE
+
+    res = json.loads((tiny / "results.json").read_text())
+    ln = next(c for c in res["commands"] if " --refine " in c and "net8" in c and "flight-1k" in c)
+    base = shlex.split(ln.replace(CACHE, str(cache_root())))[1:]
+    folder = Path(ln.rsplit("--out ", 1)[1])
+    centred_summary = json.loads((folder / "summary.json").read_text())
+    assert centred_summary["centred_images"] > 0  # the views differ on this set
+
+    def run(dst, *extra):
+        args = [a for a in base[: base.index("--out")]] + ["--out", str(dst), *extra]
+        assert main(args) == 0
+        return json.loads((dst / "summary.json").read_text())
+
+    shutil.copytree(folder, tmp_path / "a")
+    again = run(tmp_path / "a", "--no-centre")
+    assert again["starts"] == centred_summary["starts"] and again["argmax"] == centred_summary["argmax"]
+    plain = run(tmp_path / "plain", "--no-centre")  # refined afresh from the images as they are
+    shutil.copytree(folder, tmp_path / "b")
+    lines = (tmp_path / "b" / "records.jsonl").read_text().splitlines()
+    old = [{k: v for k, v in json.loads(x).items() if k != "view_shift"} for x in lines]
+    (tmp_path / "b" / "records.jsonl").write_text("".join(json.dumps(r) + "\n" for r in old))
+    older = run(tmp_path / "b")
+    assert older["records_without_view"] == len(old) and older["centred_images"] == 0
+    assert older["starts"] == plain["starts"] and older["argmax"] == plain["argmax"]
+    assert plain["starts"] != centred_summary["starts"] or plain["argmax"] != centred_summary["argmax"]
 
 
 def test_each_refine_command_of_the_report_resumes_its_records(tiny, capsys):

@@ -121,6 +121,21 @@ def _read_records(path: Path) -> dict[int, dict]:
     return done
 
 
+def _by_fallbacks(records: list[dict], e_r: np.ndarray) -> dict:
+    """Images, mean seconds and mean E_R for each set of fallbacks that ran (``"none"``, ``"flips"``,
+    ``"flips+search"``; ``"unknown"`` for records written before they were recorded)."""
+    keys = np.array(["+".join(r["tried"]) or "none" if "tried" in r else "unknown" for r in records])
+    seconds = np.array([r["seconds"] for r in records], np.float64)
+    return {
+        key: {
+            "images": int(np.sum(keys == key)),
+            "seconds_mean": float(seconds[keys == key].mean()),
+            "E_R_mean": float(e_r[keys == key].mean()),
+        }
+        for key in sorted(set(keys))
+    }
+
+
 def summarise(records: list[dict], ds: store.Dataset) -> dict:
     """Errors of refined poses against the dataset's truth: E_R statistics (mean, median, p90, shares below 1, 2,
     5 deg), E_T (m and relative), the ESA score in every variant, the converged share and the errors on it."""
@@ -151,6 +166,7 @@ def summarise(records: list[dict], ds: store.Dataset) -> dict:
         },
         "converged_only": {"E_R_deg": metrics.angle_summary(e_r[conv]), "E_T_m": metrics.summary(e_t[conv])},
         "seconds_per_image": float(np.mean([r["seconds"] for r in records])) if records else float("nan"),
+        "by_fallbacks": _by_fallbacks(records, e_r),
         "per_image": {
             "id": ids.tolist(),
             "E_R_deg": e_r.tolist(),
@@ -236,6 +252,14 @@ def refine_split(
                 _WORKER.pop("refiner").close()
     wanted = [done[int(i)] for i in ids if int(i) in done]
     summary = summarise(wanted, ds)
+    # the arg-max and the starts' coverage of the view each record's starts came from (records written before the
+    # centred view, or with --no-centre, came from the images as they are)
+    centred_view = np.array([isinstance(done.get(int(i), {}).get("view_shift"), list) for i in ids])
+    other = centred_view != (centre is not None)
+    if other.any():
+        probs = probs.copy()
+        probs[other] = r.predict(ds, ids=ids[other], centre=None if centre is not None else CENTRE_BEYOND)[0]
+        q_top = np.asarray(estimate.topk_attitudes(probs, grid, k)[0], np.float64)
     # the arg-max label's errors on the very same images: the column the refined errors are compared with
     q_arg, t_arg = (np.asarray(x, np.float64) for x in estimate.argmax_pose(probs, grid))
     summary["argmax"] = {

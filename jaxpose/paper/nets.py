@@ -74,7 +74,9 @@ WHOLE_SETS = ("imitation-25", "flight-1k")
 #: The nets whose top-k labels ``reproduce`` refines (jaxpose.refine), and on which sets.
 REFINED = {
     "net1": ("uncentered-1", "uncentered-2", "uncentered-3", "gaussian-1"),
-    "net7": ("clean-648", "imitation-25", "flight-1k"),
+    # not net7 on flight-1k: its 648 labels have no roll (m = 1), so on a free-roll set every start is off by the
+    # roll and the row would measure the global search alone (about 4 s an image), not net7's starts
+    "net7": ("clean-648", "imitation-25"),
     "net8": ("clean-3k", "imitation-25", "flight-1k"),
 }
 
