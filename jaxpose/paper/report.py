@@ -309,25 +309,27 @@ def _starts(summary: dict) -> str:
 
 
 def _view_note(ref: dict) -> str:
-    """What the classifier was shown for the starts: the centred view (and on how many images it moved the target),
-    the images as they are, or records older than the centred view."""
-    parts = []
+    """What the classifier was shown for the starts, set by set: the centred view (and on how many images it moved
+    the target), the images as they are, or records older than the centred view."""
+    groups: dict[str, list[str]] = {}
     for name, sets in ref.items():
         for recipe, s in sets.items():
             if s.get("records_without_view"):
-                parts.append(f"{name} on {recipe}: the images as they are (records made before the centred view)")
+                kind = "the images as they are, in records made before the centred view"
             elif s.get("centre") is None:
-                parts.append(f"{name} on {recipe}: the images as they are")
-            elif s.get("centred_images"):
-                parts.append(f"{name} on {recipe}: {s['centred_images']} of {s['images']} images centred")
+                kind = "the images as they are"
+            else:
+                kind = "the centred view"
+            moved = f" ({s['centred_images']} of {s['images']} moved)" if s.get("centred_images") else ""
+            groups.setdefault(kind, []).append(f"{name} on {recipe}{moved}")
     share = next((s["centre"] for sets in ref.values() for s in sets.values() if s.get("centre")), None)
-    if not parts or share is None:
+    if share is None or list(groups) == ["the images as they are"]:
         return ""
     return (
-        f"The classifier is shown each target lying more than {100 * share:.1f} % of the width off centre moved onto "
-        "the centre "
-        "(`jaxpose.refine.centred`: its training images had the target on the boresight), the others as they are; "
-        + "; ".join(parts)
+        f"The centred view shows the classifier each target lying more than {100 * share:.1f} % of the width off "
+        "centre moved onto the centre (`jaxpose.refine.centred`: its training images had the target on the "
+        "boresight), the others as they are. Starts from "
+        + "; from ".join(f"{kind}: {', '.join(names)}" for kind, names in groups.items())
         + ". "
     )
 
