@@ -141,7 +141,7 @@ class Run:
         With ``centre`` (a share of the image's width, such as :data:`jaxpose.refine.CENTRE_BEYOND`) each target
         lying further than that from the image's centre is first moved onto it (:func:`jaxpose.refine.centred`):
         the view a classifier trained on boresight-centred images knows. Those inputs are computed, not cached."""
-        if centre is None:
+        if centre is None or len(ids) == 0:
             if self.config.train_trunk:
                 return ds.check().images(ids)
             return np.asarray(cached_features(ds, self.trunk, progress=progress)[ids])
@@ -157,7 +157,7 @@ class Run:
             parts.append(images)
             bar.update(len(images))
         bar.close()
-        return np.concatenate(parts) if parts else np.zeros((0, *ds.image_shape), np.uint8)
+        return np.concatenate(parts)
 
     def predict(
         self,

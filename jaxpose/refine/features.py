@@ -376,6 +376,25 @@ def _edges_of_outline(e: Ridges, o: Ridges) -> Ridges:
     return Ridges(o.u, o.v, o.angle, o.rows, o.cols, e.smooth, e.sigma)
 
 
+def _target_foreground(e: Ridges, image: np.ndarray, smoothing: float | None):
+    """The smoothing (px), the wider mask smoothing (noisy images, else None), the foreground level and the
+    foreground of ``image``, from its ridges ``e`` (their smoothed image and measured noise)."""
+    s = float(smoothing) if smoothing is not None else smoothing_for(e.sigma)
+    mask_smoothing = min(MASK_WIDENING * s, MAX_SMOOTHING) if e.sigma > 0 else None
+    level = foreground_threshold(e.sigma, s if mask_smoothing is None else mask_smoothing)
+    if mask_smoothing is None:
+        return s, None, level, foreground(e.smooth, e.sigma, s, level)
+    return s, mask_smoothing, level, _wide_foreground(image, mask_smoothing, level)
+
+
+def _centroid(mask: np.ndarray) -> np.ndarray:
+    """The ``(u, v)`` centroid of a mask's pixels (NaN for an empty mask)."""
+    if not mask.any():
+        return np.full(2, np.nan)
+    vv, uu = np.nonzero(mask)
+    return np.array([uu.mean(), vv.mean()])
+
+
 def image_edges(image: np.ndarray, smoothing: float | None = None) -> ImageEdges:
     """Edges of one grayscale image ``(H, W)`` (uint8 0..255, or float 0..1); see the module's docstring."""
     from scipy import ndimage
@@ -383,25 +402,16 @@ def image_edges(image: np.ndarray, smoothing: float | None = None) -> ImageEdges
     e = ridges(image, smoothing)  # checks the image, measures its noise
     sigma, g = e.sigma, e.smooth
     h, w = g.shape
-    s = float(smoothing) if smoothing is not None else smoothing_for(sigma)
-    mask_smoothing = min(MASK_WIDENING * s, MAX_SMOOTHING) if sigma > 0 else None
-    level = foreground_threshold(sigma, s if mask_smoothing is None else mask_smoothing)
     # the same as look(image, s, level, mask_smoothing, outline, sigma=sigma), reusing the ridges found above
+    s, mask_smoothing, level, fg = _target_foreground(e, image, smoothing)
     outline = False
-    if mask_smoothing is None:
-        fg = foreground(g, sigma, s, level)
-    else:
-        fg = _wide_foreground(image, mask_smoothing, level)
+    if mask_smoothing is not None:
         o = outline_edges(fg)
         # a target too dim for its own edges (fewer ridge pixels than a share of its outline's): the outline instead
         outline = len(e.u) < max(MIN_EDGES, OUTLINE_SHARE * len(o.u))
         if outline:
             e = _edges_of_outline(e, o)
-    if fg.any():
-        vv, uu = np.nonzero(fg)
-        centroid = np.array([uu.mean(), vv.mean()])
-    else:
-        centroid = np.full(2, np.nan)
+    centroid = _centroid(fg)
     point = np.full((BINS, h, w, 2), FAR, np.float32)
     normal = np.zeros((BINS, h, w, 2), np.float32)
     distance = np.full((BINS, h, w), FAR, np.float32)
@@ -441,7 +451,9 @@ def centred(image: np.ndarray, beyond: float = CENTRE_BEYOND, centroid=None) -> 
         raise ValueError(f"centred needs one grayscale image (H, W), got shape {img.shape}")
     if not (isinstance(beyond, int | float) and beyond >= 0):
         raise ValueError(f"beyond must be a share of the image's width >= 0, got {beyond!r}")
-    u, v = image_edges(img).centroid if centroid is None else np.asarray(centroid, np.float64)
+    if centroid is None:  # image_edges' centroid, without its edge maps: ridges are not needed for it
+        centroid = _centroid(_target_foreground(ridges(img, edges=False), img, None)[3])
+    u, v = np.asarray(centroid, np.float64)
     h, w = img.shape
     du, dv = (w - 1) / 2 - u, (h - 1) / 2 - v
     if not (np.isfinite(du) and np.isfinite(dv)) or math.hypot(du, dv) <= beyond * w:

@@ -488,8 +488,7 @@ class Renderer:
         return out
 
     def _depth_range(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The projection's ``a``, ``b`` (N,) of poses at ``t`` (N, 3): window depth d in 0..1 is camera depth
-        ``z = b / (2 d - 1 - a)``."""
+        """The projection's ``a``, ``b`` (N,) of poses at ``t`` (N, 3) (see :func:`_metres`)."""
         dist = np.linalg.norm(t, axis=1)
         near = np.maximum(dist - 1.05 * self._radius, 1e-3 * np.maximum(dist, 1.0))
         far = dist + 1.05 * self._radius
@@ -505,9 +504,7 @@ class Renderer:
         a, b = self._depth_range(t)
         for start, raw in self._tiles(q, t, lit=False):
             i = slice(start, start + len(raw))
-            with np.errstate(divide="ignore"):
-                z = b[i, None, None] / (2.0 * raw.astype(np.float64) - 1.0 - a[i, None, None])
-            out[i] = np.where(raw < 1.0, z, np.inf)
+            out[i] = _metres(raw, a[i, None, None], b[i, None, None])
         return out
 
     def depth_at(self, q: np.ndarray, t: np.ndarray, pixels, reach: int = 0) -> list[np.ndarray]:
@@ -530,10 +527,16 @@ class Renderer:
                     rr = np.clip(rows + dr, 0, h - 1)
                     for dc in range(-reach, reach + 1):
                         np.minimum(d, raw[j, rr, np.clip(cols + dc, 0, w - 1)], out=d)
-                with np.errstate(divide="ignore"):
-                    z = b[i] / (2.0 * d.astype(np.float64) - 1.0 - a[i])
-                out.append(np.where(d < 1.0, z, np.inf).astype(np.float32))
+                out.append(_metres(d, a[i], b[i]).astype(np.float32))
         return out
+
+
+def _metres(raw: np.ndarray, a, b) -> np.ndarray:
+    """Window depths ``raw`` (0..1, 1 where nothing is drawn) as camera depths ``z = b / (2 raw - 1 - a)`` in metres
+    (``inf`` where nothing is drawn), for a projection's ``a``, ``b``."""
+    with np.errstate(divide="ignore"):
+        z = b / (2.0 * raw.astype(np.float64) - 1.0 - a)
+    return np.where(raw < 1.0, z, np.inf)
 
 
 def render(model: Model, q: np.ndarray, t: np.ndarray, camera: Camera = PAPER_CAMERA, **kwargs) -> np.ndarray:
