@@ -298,6 +298,19 @@ def test_observed_is_the_mean_of_the_clipped_noisy_reading():
         assert float(observed(np.array(render_level(level, 0.1)), 0.1)) == pytest.approx(level, abs=1e-6)
 
 
+def test_observed_variance_is_the_variance_of_the_clipped_noisy_reading():
+    """observed_variance(x, sigma) against a Monte Carlo variance of clip(x + n, 0, 1): sigma^2 in mid-range, less
+    where the clip bites (black space: max(0, n) varies by 0.58 sigma, so 0.34 sigma^2)."""
+    from jaxpose.refine.features import observed_variance
+
+    x = np.array([0.0, 0.03, 0.1, 0.5, 0.97, 1.0])
+    for sigma in (0.1, 0.316):
+        draws = np.clip(x[:, None] + sigma * np.random.default_rng(1).standard_normal((len(x), 400_000)), 0.0, 1.0)
+        assert np.allclose(observed_variance(x, sigma), draws.var(axis=1), rtol=0.01, atol=2e-5), sigma
+    assert observed_variance(np.array(0.5), 0.1) == pytest.approx(0.01, rel=1e-3)
+    assert np.array_equal(observed_variance(x, 0.0), np.zeros_like(x))
+
+
 def test_the_foreground_of_a_noisy_image_is_the_clean_targets(refiner, near_set):
     """Under noise of variance 0.01 the foreground found in the noisy image is the one found in the noise-free
     render read as that sensor would on average (observed) and looked at the same way, which is how the refiner
@@ -336,6 +349,96 @@ def test_under_noise_a_10_degree_seed_converges_near_the_truth(refiner, near_set
         e_r = float(metrics.rotation_error_deg(q[i], out.q))
         good += e_r < 3.0 and np.linalg.norm(out.t - t[i]) / t[i, 2] < 0.03
     assert good >= 5, good
+
+
+def test_the_noise_a_perfect_fit_leaves_is_what_noisy_images_of_its_render_leave(refiner, near_set):
+    """The noise term of the score under noise (the squared residual a perfect fit still leaves once smoothed),
+    against a Monte Carlo mean: 40 noisy copies of a render from the sensor itself (sensor.gaussian_noise:
+    skimage's noise, clipped, rounded to uint8), each smoothed as the image is, against the render read through
+    observed() and smoothed alike; from the image's own noise estimate (noise_sigma, a per cent or two low,
+    corrected by the power measured in the background: noise_gain) and at the sensor's own sigma."""
+    import dataclasses
+
+    from scipy.ndimage import gaussian_filter
+
+    from jaxpose.refine.features import image_edges, observed
+    from jaxpose.render import sensor
+
+    q, t, images, _ = near_set
+    noisy = sensor.gaussian_noise(np.repeat(images[2:3], 40, axis=0), 0.01, seed=4)
+    measured = image_edges(noisy[0])
+    assert measured.sigma != 0.1 and measured.noise_gain != 1.0
+    for feats in (measured, dataclasses.replace(measured, sigma=0.1, noise_gain=1.0)):
+        _, (_, smooth, noise) = refiner._views(q[2:3], t[2:3], feats, edges=False)
+        expected = gaussian_filter(observed(images[2] / 255.0, 0.1), feats.smoothing)
+        assert np.allclose(smooth[0], expected, atol=2e-3)  # the same render, read and smoothed the same way
+        draws = [np.sum((gaussian_filter(im / 255.0, feats.smoothing) - expected) ** 2) for im in noisy]
+        assert noise[0] == pytest.approx(np.mean(draws), rel=0.02), feats.sigma
+
+
+def test_under_noise_the_score_ranks_the_truth_above_turned_and_look_alike_poses(refiner, near_set):
+    """Under gaussian-1's noise the score is the render's pixel-by-pixel agreement with the image: near 1 at the
+    truth, and falling as the pose turns away from it (5, 20 and 180 deg about the camera's x axis). On paper-scale
+    gaussian-1 the silhouette score had ranked such a 180 deg look-alike above a fit at the truth on 25 dim
+    targets (records of net1-gaussian-1 before this score)."""
+    from jaxpose.refine.features import image_edges
+    from jaxpose.refine.refiner import _score
+    from jaxpose.render import sensor
+
+    q, t, images, _ = near_set
+    noisy = sensor.gaussian_noise(images[:6], 0.01, seed=6)
+    high = 0
+    for i in range(6):
+        feats = image_edges(noisy[i])
+        turns = Rotation.from_rotvec(np.radians([0.0, 5.0, 20.0, 180.0])[:, None] * [1.0, 0.0, 0.0])
+        qs = _wxyz(turns * Rotation.from_quat(q[i, [1, 2, 3, 0]]))
+        _, rendered = refiner._views(qs, np.repeat(t[i : i + 1], 4, axis=0), feats, edges=False)
+        _, _, score = _score(rendered, feats, np.zeros(4))
+        # image 4 shows a face the sun barely lights (a signal of about the noise's own power after smoothing):
+        # its truth scores 0.89, a hair above the 5 deg turn, the noise's spread there
+        assert score[0] > 0.8 and score[0] > score[1] - 0.01 and score[0] > score[2], (i, score)
+        assert score[0] - score[3] > 0.05, (i, score)
+        high += score[0] > 0.95
+    assert high >= 5, high
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """scipy's angle between two wxyz attitudes, in degrees."""
+    return float(
+        np.degrees((Rotation.from_quat(a[[1, 2, 3, 0]]).inv() * Rotation.from_quat(b[[1, 2, 3, 0]])).magnitude())
+    )
+
+
+def test_under_noise_the_polish_moves_a_turned_pose_back_towards_the_truth(refiner, near_set):
+    """The last step under noise (Refiner._polish, Levenberg-Marquardt on the pixels' residual): from the truth
+    turned by 4 deg about a random axis (a fit drifted along the blurred edges, its position right), on 6 images
+    under gaussian-1's noise, the polished pose explains more of the image, lies over 1 deg nearer the truth by
+    scipy's rotation angle on most (5 of 6 when this was written: the target at 7.5 m stays about 4 deg off), and
+    its score is the appearance of where it ended."""
+    from jaxpose.refine.features import image_edges
+    from jaxpose.refine.refiner import _appearance, _score, _unexplained
+    from jaxpose.render import sensor
+
+    q, t, images, _ = near_set
+    rng = np.random.default_rng(21)
+    noisy = sensor.gaussian_noise(images[:6], 0.01, seed=12)
+    nearer = 0
+    for i in range(6):
+        feats = image_edges(noisy[i])
+        axis = rng.normal(size=3)
+        turn = Rotation.from_rotvec(np.radians(4.0) * axis / np.linalg.norm(axis))
+        q0 = _wxyz(turn * Rotation.from_quat(q[i, [1, 2, 3, 0]]))
+        res = {"q": q0[None], "t": t[i][None], "score": np.zeros(1), "iou": np.zeros(1), "ncc": np.zeros(1)}
+        res["chamfer"] = np.zeros(1)
+        out = refiner._polish(res, 0, feats)
+        poses = (np.stack([q0, out["q"][0]]), np.stack([t[i], out["t"][0]]))
+        before, after = _unexplained(*refiner._reads(*poses, feats), feats, signed=True)
+        assert after < before, i
+        _, rendered = refiner._views(out["q"][:1], out["t"][:1], feats, edges=False)
+        assert out["score"][0] == pytest.approx(float(_score(rendered, feats, np.zeros(1))[2][0]))
+        assert out["score"][0] == pytest.approx(float(_appearance(rendered[1], rendered[2], feats)[0]))
+        nearer += _angle_deg(out["q"][0], q[i]) < _angle_deg(q0, q[i]) - 1.0
+    assert nearer >= 4, nearer
 
 
 def test_a_look_without_edges_has_the_same_smoothed_image_and_foreground(near_set):

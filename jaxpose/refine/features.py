@@ -34,8 +34,10 @@ __all__ = [
     "foreground",
     "image_edges",
     "look",
+    "noise_gain",
     "noise_sigma",
     "observed",
+    "observed_variance",
     "outline_edges",
     "render_level",
     "ridges",
@@ -81,7 +83,8 @@ class ImageEdges:
     intensity above which a pixel is the target's (renders of hypotheses are cut at it too). On a noisy image
     ``mask_smoothing`` is the wider Gaussian the foreground was found after, and ``outline`` says whether the
     edges are the foreground's outline (a target too dim for its own edges; see :func:`look`: renders of
-    hypotheses are looked at the same way).
+    hypotheses are looked at the same way), and ``noise_gain`` how much more noise power the image's background
+    holds than ``sigma`` predicts (see :func:`noise_gain`).
     """
 
     point: np.ndarray
@@ -97,6 +100,7 @@ class ImageEdges:
     level: float = 0.02  # the foreground's level in ``smooth`` (renders of hypotheses are cut at the same level)
     mask_smoothing: float | None = None  # noisy images: the wider Gaussian (px) the foreground is found after
     outline: bool = False  # the edges are the foreground's outline (a target too dim for its own edges)
+    noise_gain: float = 1.0  # noisy images: the noise power measured in the background over sigma's
 
     def table(self) -> tuple[np.ndarray, np.ndarray]:
         """The solver's look-up table: ``origin`` (2,) int32, the (row, column) of a square window of side
@@ -312,6 +316,29 @@ def observed(image: np.ndarray, sigma: float) -> np.ndarray:
     return x * (ndtr(b) - ndtr(a)) + sigma * (phi_a - phi_b) + (1.0 - ndtr(b))
 
 
+def observed_variance(image: np.ndarray, sigma: float) -> np.ndarray:
+    """The variance of that reading, Var clip(x + n, 0, 1) with n ~ N(0, sigma^2), where the noise-free image is
+    ``image`` (0..1): what a perfect fit leaves between a noisy image and :func:`observed` of its render, pixel by
+    pixel (a clipped pixel varies less than one in mid-range). Zero when ``sigma`` is 0."""
+    from scipy.special import ndtr
+
+    x = np.asarray(image, np.float64)
+    if sigma <= 0.0:
+        return np.zeros_like(x)
+    a, b = -x / sigma, (1.0 - x) / sigma
+    pdf = 1.0 / math.sqrt(2.0 * math.pi)
+    phi_a, phi_b = pdf * np.exp(-0.5 * a * a), pdf * np.exp(-0.5 * b * b)
+    inside = ndtr(b) - ndtr(a)
+    # E[c^2] = E[(x + n)^2 ; 0 < x + n < 1] + P(x + n >= 1); the truncated moments of a standard normal on (a, b)
+    second = (
+        x * x * inside
+        + 2.0 * x * sigma * (phi_a - phi_b)
+        + sigma * sigma * (inside + a * phi_a - b * phi_b)
+        + (1.0 - ndtr(b))
+    )
+    return np.maximum(second - observed(x, sigma) ** 2, 0.0)
+
+
 def render_level(level: float, sigma: float) -> float:
     """The noise-free intensity whose :func:`observed` reading under noise ``sigma`` is ``level``: where a render
     is cut to compare with a noisy image's foreground (``level`` itself when ``sigma`` is 0)."""
@@ -400,6 +427,7 @@ def image_edges(image: np.ndarray, smoothing: float | None = None) -> ImageEdges
     from scipy import ndimage
 
     e = ridges(image, smoothing)  # checks the image, measures its noise
+    img_uint8 = np.asarray(image).dtype == np.uint8
     sigma, g = e.sigma, e.smooth
     h, w = g.shape
     # the same as look(image, s, level, mask_smoothing, outline, sigma=sigma), reusing the ridges found above
@@ -435,7 +463,28 @@ def image_edges(image: np.ndarray, smoothing: float | None = None) -> ImageEdges
         normal[b, rows, cols, 1] = np.sin(e.angle[j])
         distance[b, rows, cols] = dist
     box = (rows.start, rows.stop, cols.start, cols.stop)
-    return ImageEdges(point, normal, distance, fg, centroid, sigma, len(e.u), s, box, g, level, mask_smoothing, outline)
+    gain = noise_gain(np.asarray(image, np.float64) / (255.0 if img_uint8 else 1.0), fg, sigma) if sigma > 0 else 1.0
+    return ImageEdges(
+        point, normal, distance, fg, centroid, sigma, len(e.u), s, box, g, level, mask_smoothing, outline, gain
+    )
+
+
+def noise_gain(image: np.ndarray, mask: np.ndarray, sigma: float) -> float:
+    """The noise power of a noisy image (0..1) in its background, measured over predicted from ``sigma``: the
+    background is black space away from the target's box (:data:`MARGIN` px), where each pixel reads max(0, n)
+    (and the sensor's rounding), whose variance ``sigma`` predicts as :func:`observed_variance` of 0.
+    :func:`noise_sigma` reads sigma to a per cent or two (its quantile is read where black space is most often
+    zero, a little low), which is 2-4 % of the noise power: where a dim target's whole signal is a few times the
+    noise left after smoothing, that is enough to make a perfect fit look a tenth worse. Raw pixels, not smoothed
+    ones: 40000 of them pin the variance to about a per cent, where smoothing would leave a few hundred
+    independent values. 1 where fewer than 2000 pixels qualify."""
+    rows, cols = _box(mask, MARGIN)
+    far = np.ones(image.shape, bool)
+    far[rows, cols] = False
+    predicted = float(observed_variance(np.array(0.0), sigma))
+    if far.sum() < 2000 or predicted <= 0:
+        return 1.0
+    return float(np.var(image[far])) / predicted
 
 
 def centred(image: np.ndarray, beyond: float = CENTRE_BEYOND, centroid=None) -> tuple[np.ndarray, tuple[int, int]]:

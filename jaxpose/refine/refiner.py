@@ -10,7 +10,8 @@
    once, with a depth render of each current estimate between stages telling which edges are hidden;
 4. a render-and-compare score for each result, silhouette IoU x (1 - capped chamfer) x the normalised
    cross-correlation of render and image (0..1; the correlation tells a box's faces apart, which the outline
-   cannot): the best is the answer and its score the confidence;
+   cannot); on a noisy image, where silhouettes and edges are what the noise blurs, the render's agreement with
+   the image pixel by pixel instead (:func:`_appearance`): the best is the answer and its score the confidence;
 5. when even the best score is weak (below ``retry_below``), the best fit turned by each of the cube's 23
    rotations in the body frame is refined as well (a weak fit is often the right outline with the wrong face
    forward, for a box-like target) and kept if it scores :data:`SWITCH_MARGIN` higher;
@@ -19,11 +20,15 @@
    and on the ray that match the image's area and centroid, two local steps about the best 192, the best 192
    rendered and scored, and the best 48 refined (the best three of them by score after the first stage); kept
    on the same margin;
-7. a fallback's answer is refined once more from where it ended.
+7. a fallback's answer is refined once more from where it ended;
+8. on a noisy image the answer is last moved by a pattern search on the pixel agreement itself
+   (:meth:`Refiner._polish`): the edges that steer the solver are what the noise blurs, and a dim target's fit
+   drifts along them by several degrees where its pixels still tell.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import jax.numpy as jnp
@@ -38,6 +43,7 @@ from jaxpose.refine.features import (
     image_edges,
     look,
     observed,
+    observed_variance,
     render_level,
 )
 from jaxpose.refine.solver import solve_many
@@ -62,6 +68,15 @@ SEARCH_SEEDS = 192
 #: A fallback's answer replaces the one before only when it scores higher by this much (scores of good fits
 #: vary by a few hundredths; a near-symmetric view's wrong twin must not win on that).
 SWITCH_MARGIN = 0.02
+#: Under noise, the share of the energy of render and image left unexplained (beyond the noise) that scores
+#: as 1 / e (:func:`_appearance`): the truth turned by 1, 2, 5 and 10 deg leaves median shares of 0.004, 0.010,
+#: 0.026 and 0.088 on paper-scale gaussian-1 (experiments/appearance_scale.py), so 2 deg scores about 0.9, as a
+#: clean image's score of a 2 deg fit does, 5 deg about 0.77 and 10 deg about 0.4.
+APPEARANCE_SCALE = 0.1
+#: Under noise, the answer's last alignment to the pixels (:meth:`Refiner._polish`): the finite-difference steps
+#: of its Jacobian (a turn in deg, a shift as a share of the range) and its most Levenberg-Marquardt steps.
+POLISH_DELTA = (0.5, 0.005)
+POLISH_ITERATIONS = 10
 #: Extra blur (px) of render and image before their correlation is taken.
 NCC_BLUR = 2.0
 #: Edge points lifted from each render at most (evenly thinned beyond).
@@ -148,12 +163,66 @@ def _ncc(a: np.ndarray, b: np.ndarray, where: np.ndarray) -> np.ndarray:
     return np.where(den > 0, np.sum(da * db, axis=(1, 2)) / np.where(den > 0, den, 1.0), 0.0)
 
 
+@functools.lru_cache(maxsize=16)
+def _noise_weights(shape: tuple[int, int], smoothing: float) -> tuple[np.ndarray, np.ndarray]:
+    """How much of a pixel's white noise variance the whole image keeps after scipy's Gaussian of ``smoothing`` px
+    (its default reflecting border): the sum over smoothed pixels of each weight squared, as a row factor (H,)
+    and a column factor (W,) (the filter is separable). In the interior their product is the kernel's sum of
+    squares, about 1 / (4 pi s^2); near the border the reflection counts a pixel twice and keeps more."""
+    from scipy.ndimage import gaussian_filter1d
+
+    return tuple(np.sum(gaussian_filter1d(np.eye(n), smoothing, axis=0) ** 2, axis=0) for n in shape)
+
+
+def _appearance(smooth: np.ndarray, noise: np.ndarray, feats: ImageEdges) -> np.ndarray:
+    """How well each hypothesis explains the image, pixel by pixel, as the noisy sensor reads it (0..1):
+    exp(-u / :data:`APPEARANCE_SCALE`), with u the share that :func:`_unexplained` gives (never clipped to 0:
+    bad hypotheses keep their order, and one of them may be all an image has)."""
+    return np.exp(-_unexplained(smooth, noise, feats) / APPEARANCE_SCALE)
+
+
+def _unexplained(smooth: np.ndarray, noise: np.ndarray, feats: ImageEdges, signed: bool = False) -> np.ndarray:
+    """The share of a noisy image that each hypothesis leaves unexplained (K,), 0 for a perfect fit (1 where
+    neither image nor render shows anything). ``signed`` keeps a residual below the noise's expected one negative
+    (for a search near the optimum, where every pose within the noise would otherwise tie at 0).
+
+    ``smooth`` (K, H, W) are the renders read through :func:`~jaxpose.refine.features.observed` and smoothed as the
+    image was, ``noise`` (K,) the squared residual a perfect fit would still leave (the smoothed sensor noise,
+    summed over the image), ``feats.smooth`` the smoothed image and ``b`` black space's reading. With D the
+    squared residual of image and render, S and T the render's and the image's energy above black space (the
+    image's less the noise's), the share left unexplained is u = max(D - noise, 0) / (S + T): 0 for a render that
+    explains the image down to its noise, 1 - 2 <render, image> / (S + T) (one less an intensity Dice) in
+    expectation otherwise. Summed over the whole
+    image, so that every hypothesis of one image is measured on the same pixels and the noise's own sum of
+    squares is one constant for all of them: under gaussian-1's noise a dim target's silhouette and edges scored
+    a look-alike turned by 180 deg above a fit at the truth (0.39 against 0.31); its pixels do not."""
+    b = float(observed(np.array(0.0), feats.sigma))
+    image = feats.smooth
+    residual = np.sum((smooth - image) ** 2, axis=(1, 2))
+    energy = np.sum((smooth - b) ** 2, axis=(1, 2)) + np.maximum(np.sum((image - b) ** 2) - noise, 0.0)
+    excess = residual - noise if signed else np.maximum(residual - noise, 0.0)
+    return np.where(energy > 0, excess / np.where(energy > 0, energy, 1.0), 1.0)
+
+
+def _read(images: np.ndarray, sigma: float, smoothing: float, gain: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Renders (K, H, W) uint8 as a sensor of white noise ``sigma`` reads them on average (K, H, W), and the squared
+    residual a perfect fit would still leave against such an image once both are smoothed by ``smoothing`` px
+    (K,), the noise power ``gain`` times what sigma predicts. A pixel's reading depends on its level alone: the
+    256 levels are read once and looked up."""
+    levels = np.arange(256) / 255.0
+    rows, cols = _noise_weights(images.shape[1:], float(smoothing))
+    noise = gain * np.einsum("r,krc,c->k", rows, observed_variance(levels, sigma)[images], cols)
+    return observed(levels, sigma)[images], noise
+
+
 def _score(rendered, feats: ImageEdges, chamfer: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Render and compare: silhouette IoU, the normalised cross-correlation of the smoothed render with the
-    smoothed image over both silhouettes, and the score IoU x (1 - capped chamfer) x max(NCC, 0)."""
+    smoothed image over both silhouettes, and the score IoU x (1 - capped chamfer) x max(NCC, 0); on a noisy
+    image the score is :func:`_appearance` instead (IoU and NCC are still given)."""
     from scipy.ndimage import gaussian_filter
 
-    masks, smooth = rendered
+    masks, smooth, noise = rendered
+    appearance = _appearance(smooth, noise, feats) if feats.sigma > 0 else None
     # blurred to the scale of faces (2 px more): which face is bright counts, sub-pixel texture does not. Only
     # the box around every silhouette matters, with a margin wider than the blur's reach
     blur = NCC_BLUR
@@ -166,6 +235,8 @@ def _score(rendered, feats: ImageEdges, chamfer: np.ndarray) -> tuple[np.ndarray
     )
     iou = _iou(masks, mask)
     ncc = _ncc(gaussian_filter(smooth, (0, blur, blur)), gaussian_filter(image, blur), masks | mask)
+    if appearance is not None:
+        return iou, ncc, appearance
     return iou, ncc, iou * (1.0 - np.clip(chamfer, 0, 1)) * np.maximum(ncc, 0.0)
 
 
@@ -301,8 +372,9 @@ class Refiner:
     def edge_points(self, q: np.ndarray, t: np.ndarray, like: ImageEdges | None = None):
         """Render each pose (K, 4), (K, 3) and lift the rendered image's edges onto the model with the depth pass:
         body-frame points (K, M, 3), their gradient directions (K, M, 2), weights (K, M), and the rendered
-        (foregrounds, smoothed images) (K, H, W). The renders are looked at as the image ``like`` was (its
-        smoothing, foreground level, noise and edge kind, see :meth:`_views`); a clean image's by default."""
+        (foregrounds, smoothed images) (K, H, W) with the noise a perfect fit would leave (K,). The renders are
+        looked at as the image ``like`` was (its smoothing, foreground level, noise and edge kind, see
+        :meth:`_views`); a clean image's by default."""
         k, m = len(q), self.max_points
         found, rendered = self._views(q, t, like)
         # each edge pixel's nearest surface within a pixel: an outline's pixel may fall just off its own surface
@@ -326,25 +398,25 @@ class Refiner:
 
     def _views(self, q: np.ndarray, t: np.ndarray, like: ImageEdges | None = None, edges: bool = True):
         """Render each pose and find its edges as the image ``like``'s were: the edges, and (foregrounds,
-        smoothed). Under the image's noise each render is first read as that sensor would on average
+        smoothed, noise: the squared residual a perfect fit leaves against the noisy image). Under the image's noise
+        each render is first read as that sensor would on average
         (:func:`~jaxpose.refine.features.observed`), smoothed by the image's Gaussian and cut at its foreground
         level; where the image's edges are its foreground's outline, the renders' are theirs. Without ``edges``
         the edges are left empty (all that a score needs is the rest)."""
-        smoothing, level, sigma, wider, outline = (
-            (0.7, 0.02, 0.0, None, False)
+        smoothing, level, sigma, wider, outline, gain = (
+            (0.7, 0.02, 0.0, None, False, 1.0)
             if like is None
-            else (like.smoothing, like.level, like.sigma, like.mask_smoothing, like.outline)
+            else (like.smoothing, like.level, like.sigma, like.mask_smoothing, like.outline, like.noise_gain)
         )
-        images = self.renderer.render(q, t)
+        images, noise = self.renderer.render(q, t), np.zeros(len(q))
         if sigma > 0:
-            # a pixel's reading depends on its level alone: a render's 256 levels (uint8) are read once, looked up
-            images = observed(np.arange(256) / 255.0, sigma)[images]
+            images, noise = _read(images, sigma, smoothing, gain)
         smooth, masks, found = np.empty(images.shape), np.empty(images.shape, bool), []
         for i, image in enumerate(images):
             e, masks[i] = look(image, smoothing, level, wider, outline, edges=edges)
             smooth[i] = e.smooth
             found.append(e)
-        return found, (masks, smooth)
+        return found, (masks, smooth, noise)
 
     def refine(self, image, q0, t0, *, recentre: bool = True, features: ImageEdges | None = None) -> Refinement:
         """Refine ``K`` starts ``q0`` (K, 4) wxyz, ``t0`` (K, 3) m against one grayscale ``image`` (H, W).
@@ -408,6 +480,8 @@ class Refiner:
             if again["score"][0] >= res["score"][j]:
                 res = {key: (value[j : j + 1] if key == "alive" else again[key]) for key, value in res.items()}
                 index = index[:1]
+        if feats.sigma > 0:
+            res = self._polish(res, int(np.argmax(res["score"])), feats)
         score, inliers, last = res["score"], res["inliers"], res["last"]
         best = int(np.argmax(score))
         converged = (
@@ -456,6 +530,64 @@ class Refiner:
         bar.close()
         return out
 
+    def _reads(self, q: np.ndarray, t: np.ndarray, feats: ImageEdges) -> tuple[np.ndarray, np.ndarray]:
+        """Poses ``q`` (K, 4), ``t`` (K, 3) rendered, read as the noisy sensor of ``feats`` would and smoothed as its
+        image was (K, H, W), with the noise a perfect fit would leave (K,): :meth:`_views` without foregrounds."""
+        from scipy.ndimage import gaussian_filter
+
+        images, noise = _read(self.renderer.render(q, t), feats.sigma, feats.smoothing, feats.noise_gain)
+        return gaussian_filter(images, (0, feats.smoothing, feats.smoothing)), noise
+
+    def _moved(self, q: np.ndarray, t: np.ndarray, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pose ``q`` (4,), ``t`` (3,) moved by each row of ``steps`` (K, 6): a turn (rotation vector, rad, camera
+        axes) about the model's centre, then a shift of that centre (m, camera axes)."""
+        turns = np.asarray(so3.from_rotvec(jnp.asarray(steps[:, :3])), np.float64)
+        qs = np.asarray(so3.multiply(jnp.asarray(turns), jnp.asarray(q)[None]), np.float64)
+        centre = _quat_matrix(q[None])[0] @ self.centre + t + steps[:, 3:]
+        return qs, centre - np.einsum("kij,j->ki", _quat_matrix(qs), self.centre)
+
+    def _polish(self, res: dict, best: int, feats: ImageEdges) -> dict:
+        """A noisy image's answer ``res[...][best]`` aligned to the image's pixels: Levenberg-Marquardt on the
+        residual of the smoothed image and the smoothed reading of the render, over 6-DoF increments (a turn about
+        the model's centre and a shift of it, camera axes) whose Jacobian is taken by finite differences (one
+        render per axis: :data:`POLISH_DELTA`), at most :data:`POLISH_ITERATIONS` steps. The edges that steer the
+        solver are what the noise blurs, and a dim target's fit drifts along them where its pixels still tell.
+        The aligned pose is kept only if it scores at least as high; it is scored again (IoU and NCC too), while
+        the solver's statistics stay the fit's."""
+        q, t = res["q"][best].copy(), res["t"][best].copy()
+        image = feats.smooth.reshape(-1)
+        delta = np.array([np.deg2rad(POLISH_DELTA[0])] * 3 + [POLISH_DELTA[1] * t[2]] * 3)
+        smooth, _ = self._reads(q[None], t[None], feats)
+        r0 = smooth[0].reshape(-1) - image
+        cost, damping = float(r0 @ r0), 1e-3
+        for _ in range(POLISH_ITERATIONS):
+            shifted, _ = self._reads(*self._moved(q, t, np.diag(delta)), feats)
+            J = (shifted.reshape(6, -1) - (r0 + image)[None]).T  # per unit of each axis' delta (N, 6)
+            A, g = J.T @ J, J.T @ r0
+            if not np.any(A):
+                break
+            while damping < 1e6:
+                step = -np.linalg.solve(A + damping * np.diag(np.diag(A) + 1e-12), g)
+                q1, t1 = (x[0] for x in self._moved(q, t, (step * delta)[None]))
+                smooth, _ = self._reads(q1[None], t1[None], feats)
+                r1 = smooth[0].reshape(-1) - image
+                if float(r1 @ r1) < cost:
+                    q, t, r0, cost, damping = q1, t1, r1, float(r1 @ r1), max(damping / 10.0, 1e-6)
+                    break
+                damping *= 10.0
+            else:
+                break
+            if np.max(np.abs(step)) < 0.05:  # a twentieth of the finite-difference step: settled
+                break
+        _, rendered = self._views(q[None], t[None], feats, edges=False)
+        iou, ncc, score = _score(rendered, feats, res["chamfer"][best : best + 1])
+        if not score[0] >= res["score"][best]:
+            return res
+        out = {key: value.copy() for key, value in res.items()}
+        out["q"][best], out["t"][best] = q, t
+        out["score"][best], out["iou"][best], out["ncc"][best] = score[0], iou[0], ncc[0]
+        return out
+
     def _search(self, res: dict, feats: ImageEdges, lookup) -> dict:
         """No start found the target: a classifier-free search over the lit silhouettes of :data:`SEARCH_GRID`'s
         attitudes, drawn at a :data:`SEARCH_SHRINK`-th of the resolution without shadows.
@@ -494,8 +626,8 @@ class Refiner:
             aim_all, fit = np.concatenate([aim_all, aim_new]), np.concatenate([fit, fit_of(q_new, r_new, aim_new)])
         pick = _distinct(q_all, fit, SEARCH_SHORTLIST, 4.0)  # the outline alone ranks poorly: shortlist
         q, t = self._aimed(q_all[pick], r_all[pick], aim_all[pick])
-        _, (masks, smooth) = self._views(q, t, feats, edges=False)
-        _, _, score = _score((masks, smooth), feats, np.zeros(len(pick)))
+        _, rendered = self._views(q, t, feats, edges=False)
+        _, _, score = _score(rendered, feats, np.zeros(len(pick)))
         keep = _distinct(q, score, SEARCH_KEEP, 10.0)
         return self._pass(q[keep], t[keep], feats, lookup)
 
