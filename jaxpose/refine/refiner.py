@@ -69,9 +69,9 @@ SEARCH_SEEDS = 192
 #: vary by a few hundredths; a near-symmetric view's wrong twin must not win on that).
 SWITCH_MARGIN = 0.02
 #: Under noise, the share of the energy of render and image left unexplained (beyond the noise) that scores
-#: as 1 / e (:func:`_appearance`): the truth turned by 1, 2, 5 and 10 deg leaves median shares of 0.004, 0.010,
-#: 0.026 and 0.088 on paper-scale gaussian-1 (experiments/appearance_scale.py), so 2 deg scores about 0.9, as a
-#: clean image's score of a 2 deg fit does, 5 deg about 0.77 and 10 deg about 0.4.
+#: as 1 / e (:func:`_appearance`): the truth turned by 1, 2, 3, 5 and 10 deg leaves median shares of 0.002, 0.007,
+#: 0.012, 0.034 and 0.087 on 30 paper-scale gaussian-1 test images (experiments/appearance_scale.py), so 3 deg
+#: scores about 0.9 (the flip retry's and the search's trigger), 5 deg about 0.7 and 10 deg about 0.4.
 APPEARANCE_SCALE = 0.1
 #: Under noise, the answer's last alignment to the pixels (:meth:`Refiner._polish`): the finite-difference steps
 #: of its Jacobian (a turn in deg, a shift as a share of the range) and its most Levenberg-Marquardt steps.
