@@ -60,7 +60,14 @@ def test_report_numbers_are_the_json_numbers(tiny):
     res = json.loads((tiny / "results.json").read_text())
     report = (tiny / "report.md").read_text()
     rows = _table(report, "| net | clean |")  # Type 1 accuracy
-    assert [r[0] for r in rows] == [f"net{k}" for k in range(1, 6)]
+    assert [r[0] for r in rows] == [*(f"net{k}" for k in range(1, 6)), "net5-noise"]
+    assert res["runs"]["net5-noise"]["train_images"] > res["runs"]["net5"]["train_images"]  # the noisy sets too
+    variant = report.split("**jaxpose's variant `net5-noise`**")[1].split("\n## ")[0]
+    for d in ("gaussian-1", "gaussian-5", "gaussian-10"):
+        assert (
+            f"net5-noise is the most accurate on {d}: {100 * res['type1']['net5-noise'][d]['accuracy']:.1f} %"
+            in variant
+        )
     for r in rows:
         for cell, recipe in zip(r[1:], TYPE1_TESTS, strict=True):
             assert _num(cell) == pytest.approx(100 * res["type1"][r[0]][recipe]["accuracy"], abs=0.05)

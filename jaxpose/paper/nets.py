@@ -13,6 +13,10 @@ net7   648     24581 clean-648 (its whole 60 % split)      clean-648, imitation-
 net8   3000    75000 clean-3k (its whole 60 % split)       clean-3k, imitation-25 (presets 3000, 15000)
 =====  ======  ==========================================  =========================================
 
+jaxpose's variants, each reported next to the net it varies: ``net8-15000`` (the 3000-label row read literally),
+``net7-soft`` and ``net8-soft`` (soft pose labels) and ``net5-noise`` (net5 with 436 images of each test noise,
+gaussian-1, -5 and -10, beside its 873 clean ones).
+
 At a smaller scale the datasets shrink (``Scale.dataset_scale``) and each training count shrinks with its
 dataset's train split, so net1..net4 keep the paper's ratios (91 %, 76 %, 61 %, 45 % of clean's train split).
 """
@@ -26,6 +30,7 @@ __all__ = [
     "NETS",
     "PAPER",
     "PAPER_TRAIN",
+    "PLAIN_VIEW",
     "REFINED",
     "Scale",
     "SCALES",
@@ -65,9 +70,18 @@ NETS: dict[str, Net] = {
     # angle over the 5 nearest label attitudes, about the grid's arg-max floor wide: 7.3 and 13.9 deg)
     "net7-soft": Net("net7-soft", "648", (("clean-648", None),), False, NET7_TESTS, soft_deg=8.0),
     "net8-soft": Net("net8-soft", "3000", (("clean-3k", None),), False, NET8_TESTS, soft_deg=15.0),
+    # net5's protocol with the noise of every test set in training: its clean images and gaussian-1's, and as many
+    # of gaussian-5's and gaussian-10's train splits (other poses than the test splits'); selected on clean's val
+    "net5-noise": Net(
+        "net5-noise",
+        "6",
+        (("clean", 873), ("gaussian-1", 436), ("gaussian-5", 436), ("gaussian-10", 436)),
+        True,
+        TYPE1_TESTS,
+    ),
 }
 #: The variants that are not the paper's protocol (each reported next to the net it varies).
-VARIANTS = ("net8-15000", "net7-soft", "net8-soft")
+VARIANTS = ("net8-15000", "net7-soft", "net8-soft", "net5-noise")
 
 #: Sets whose every image is a test image (the flight-like sets: nothing trains on them).
 WHOLE_SETS = ("imitation-25", "flight-1k")
@@ -80,8 +94,22 @@ REFINED = {
     "net8": ("clean-3k", "imitation-25", "flight-1k"),
 }
 
+#: Refined sets whose classifier sees the images as they are (``jaxpose eval --refine --no-centre``), not the
+#: centred view: gaussian-1's targets lie on the boresight at 3 m, as net1's training images do, and at that range
+#: the lit centroid of most of them lies more than 10 px off centre, the attitude's doing (the centred view moved
+#: 294 of the 320 test images and net1's arg-max mean E_R rose from 68.3 to 79.7 deg).
+PLAIN_VIEW = (("net1", "gaussian-1"),)
+
 #: Paper-scale train-split sizes (60 %) of the recipes the nets train on: counts scale with them.
-PAPER_TRAIN = {"clean": 961, "gaussian-1": 961, "clean-18": 2882, "clean-648": 24581, "clean-3k": 75000}
+PAPER_TRAIN = {
+    "clean": 961,
+    "gaussian-1": 961,
+    "gaussian-5": 961,
+    "gaussian-10": 961,
+    "clean-18": 2882,
+    "clean-648": 24581,
+    "clean-3k": 75000,
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,7 +163,7 @@ SCALES: dict[str, Scale] = {
         compare_trunks=("alexnet-torchvision", "pixels"),
         # 15000 labels on 3000 training images (0.2 per label) teach nothing and cost most of the time budget; the
         # soft-label variants would add 2.5 min to the main job (the paper scale has them)
-        skip=("net8-15000", "net7-soft", "net8-soft"),
+        skip=("net8-15000", "net7-soft", "net8-soft"),  # net5-noise is cheap (six-label features): it runs
         # the paper's head on 648 and 3000 labels would add about 10 min to the main job (the paper scale has it)
         paper_head_skip=("net7", "net8", *VARIANTS),
         refine_limit=100,

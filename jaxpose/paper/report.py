@@ -67,6 +67,35 @@ def _type1(res: dict) -> list[str]:
         "The paper's trends, each checked against the table above:\n",
         *(f"- {'holds' if ok else '**does not hold**'}: {text}" for text, ok in type1_trends(t1)),
         "",
+        *_noise_variant(t1),
+    ]
+
+
+def _noise_variant(t1: dict) -> list[str]:
+    """What jaxpose's ``net5-noise`` variant changes, and whether it is the most accurate on each noisy set."""
+    if "net5-noise" not in t1:
+        return []
+    others = [n for n in ("net1", "net2", "net3", "net4", "net5") if n in t1]
+
+    def acc(n, d):
+        return 100 * t1[n][d]["accuracy"]
+
+    lines = []
+    for d in ("gaussian-1", "gaussian-5", "gaussian-10"):
+        best = max(others, key=lambda n: acc(n, d)) if others else None
+        ok = best is None or acc("net5-noise", d) >= acc(best, d)
+        lines.append(
+            f"- {'holds' if ok else '**does not hold**'}: net5-noise is the most accurate on {d}: "
+            f"{acc('net5-noise', d):.1f} %"
+            + ("" if best is None else f", the best of {', '.join(others)} {best} {acc(best, d):.1f} %")
+        )
+    return [
+        "**jaxpose's variant `net5-noise`** (not the paper's protocol): net5's 873 clean and 436 gaussian-1 training "
+        "images plus 436 each of gaussian-5's and gaussian-10's train splits, so it has seen every test set's noise "
+        "in training (on other poses than the test splits'); net5 saw only gaussian-1's. Same trunk, head, epochs and "
+        "model selection (clean's val split) as net5:\n",
+        *lines,
+        "",
     ]
 
 

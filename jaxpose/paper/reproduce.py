@@ -21,7 +21,17 @@ from jaxpose._files import atomic_write_bytes
 from jaxpose.datasets import store
 from jaxpose.learn import metrics
 from jaxpose.paper import figures
-from jaxpose.paper.nets import NETS, PAPER, PAPER_TRAIN, REFINED, SCALES, TYPE1_TESTS, WHOLE_SETS, Scale
+from jaxpose.paper.nets import (
+    NETS,
+    PAPER,
+    PAPER_TRAIN,
+    PLAIN_VIEW,
+    REFINED,
+    SCALES,
+    TYPE1_TESTS,
+    WHOLE_SETS,
+    Scale,
+)
 from jaxpose.paper.report import render_report
 from jaxpose.render import scene
 
@@ -399,6 +409,7 @@ def _refine_nets(nets, ds, out: Path, results: dict, commands: list[str], scale_
     """Stage 4: the top-k labels of net7 and net8 refined into continuous poses (jaxpose.refine) on their own test
     split (a fixed random subset at most ``refine_limit`` large) and on the flight-like sets; the outline montage."""
     from jaxpose.learn.refined import refine_split
+    from jaxpose.refine import CENTRE_BEYOND
 
     results["refined"] = {}
     for name in (n for n in REFINED if n in nets):
@@ -406,6 +417,7 @@ def _refine_nets(nets, ds, out: Path, results: dict, commands: list[str], scale_
             split = "all" if recipe in WHOLE_SETS else "test"
             folder = out / "refine" / f"{name}-{recipe}"
             limit = scale_cfg.refine_limit
+            plain = (name, recipe) in PLAIN_VIEW
             s = refine_split(
                 out / "runs" / name,
                 ds[recipe],
@@ -415,6 +427,7 @@ def _refine_nets(nets, ds, out: Path, results: dict, commands: list[str], scale_
                 limit=limit,
                 progress=progress,
                 fallbacks=scale_cfg.refine_fallbacks,
+                centre=None if plain else CENTRE_BEYOND,
             )
             results["refined"].setdefault(name, {})[recipe] = s
             commands.append(
@@ -422,6 +435,7 @@ def _refine_nets(nets, ds, out: Path, results: dict, commands: list[str], scale_
                 f"--top-k {scale_cfg.refine_k}"
                 + (f" --limit {limit}" if limit else "")
                 + ("" if scale_cfg.refine_fallbacks else " --no-fallbacks")
+                + (" --no-centre" if plain else "")
                 + f" --out {folder}"
             )
             if name == "net8" and recipe == "imitation-25":
