@@ -87,7 +87,7 @@ def _noise_variant(t1: dict) -> list[str]:
         lines.append(
             f"- {'holds' if ok else '**does not hold**'}: net5-noise is the most accurate on {d}: "
             f"{acc('net5-noise', d):.1f} %"
-            + ("" if best is None else f", the best of {', '.join(others)} {best} {acc(best, d):.1f} %")
+            + ("" if best is None else f"; the best of {', '.join(others)}: {best} {acc(best, d):.1f} %")
         )
     return [
         "**jaxpose's variant `net5-noise`** (not the paper's protocol): net5's 873 clean and 436 gaussian-1 training "
@@ -419,10 +419,11 @@ def _refined(res: dict) -> list[str]:
         f"\nEach image's {k} most probable attitudes (probabilities summed over ranges) are refined by fitting the "
         "edges of the model, rendered at each hypothesis, to the image's sub-pixel edges (Levenberg-Marquardt over "
         "SE(3) in JAX); the best render-and-compare score (silhouette IoU x (1 - capped chamfer) x the "
-        "correlation of render and image) wins and is the confidence; a best fit scoring under 0.9 is retried "
+        "correlation of render and image; on a noisy image the render's agreement with the image pixel by pixel, "
+        "as the noisy sensor reads it) wins and is the confidence; a best fit scoring under 0.9 is retried "
         "turned by the cube's 23 rotations, and a still weak one by a search over 4800 attitudes' lit silhouettes"
         + ("" if first.get("fallbacks", True) else " (not at this scale: a quick check only)")
-        + ". "
+        + "; a noisy image's answer is last aligned to its pixels (Levenberg-Marquardt on the smoothed residual). "
         "'Converged' is a score of "
         "at least 0.8 with most edges matched (the share, and the mean E_R on those images). 'Truth within "
         f"{START_WITHIN_DEG:g} deg' is the share of images whose true attitude is within {START_WITHIN_DEG:g} deg of "
