@@ -21,9 +21,9 @@
    rendered and scored, and the best 48 refined (the best three of them by score after the first stage); kept
    on the same margin;
 7. a fallback's answer is refined once more from where it ended;
-8. on a noisy image the answer is last moved by a pattern search on the pixel agreement itself
-   (:meth:`Refiner._polish`): the edges that steer the solver are what the noise blurs, and a dim target's fit
-   drifts along them by several degrees where its pixels still tell.
+8. on a noisy image the answer is last aligned to the pixels themselves (:meth:`Refiner._polish`,
+   Levenberg-Marquardt on the smoothed residual): the edges that steer the solver are what the noise blurs, and
+   a dim target's fit drifts along them by several degrees where its pixels still tell.
 """
 
 from __future__ import annotations
@@ -192,10 +192,10 @@ def _unexplained(smooth: np.ndarray, noise: np.ndarray, feats: ImageEdges, signe
     squared residual of image and render, S and T the render's and the image's energy above black space (the
     image's less the noise's), the share left unexplained is u = max(D - noise, 0) / (S + T): 0 for a render that
     explains the image down to its noise, 1 - 2 <render, image> / (S + T) (one less an intensity Dice) in
-    expectation otherwise. Summed over the whole
-    image, so that every hypothesis of one image is measured on the same pixels and the noise's own sum of
-    squares is one constant for all of them: under gaussian-1's noise a dim target's silhouette and edges scored
-    a look-alike turned by 180 deg above a fit at the truth (0.39 against 0.31); its pixels do not."""
+    expectation otherwise. Summed over the whole image, so that every hypothesis of one image is measured on the
+    same pixels and the noise's own sum of squares is one constant for all of them: under gaussian-1's noise a
+    dim target's silhouette and edges scored a look-alike turned by 180 deg above a fit at the truth (0.39
+    against 0.31); its pixels do not."""
     b = float(observed(np.array(0.0), feats.sigma))
     image = feats.smooth
     residual = np.sum((smooth - image) ** 2, axis=(1, 2))
@@ -462,7 +462,7 @@ class Refiner:
             flips = so3.multiply(jnp.asarray(res["q"][j])[None], jnp.asarray(_CUBE_ROTATIONS))
             flips = np.asarray(flips, np.float64)
             centre_cam = _quat_matrix(res["q"][j : j + 1])[0] @ self.centre + res["t"][j]
-            t_flip = centre_cam - np.einsum("kij,j->ki", _quat_matrix(flips), self.centre)  # same model centre
+            t_flip = self._centred_at(flips, centre_cam)  # the same model centre
             more = self._pass(flips, t_flip, feats, lookup)
             tried.append("flips")
             if np.max(more["score"]) > np.max(res["score"]) + SWITCH_MARGIN:
@@ -543,8 +543,7 @@ class Refiner:
         axes) about the model's centre, then a shift of that centre (m, camera axes)."""
         turns = np.asarray(so3.from_rotvec(jnp.asarray(steps[:, :3])), np.float64)
         qs = np.asarray(so3.multiply(jnp.asarray(turns), jnp.asarray(q)[None]), np.float64)
-        centre = _quat_matrix(q[None])[0] @ self.centre + t + steps[:, 3:]
-        return qs, centre - np.einsum("kij,j->ki", _quat_matrix(qs), self.centre)
+        return qs, self._centred_at(qs, _quat_matrix(q[None])[0] @ self.centre + t + steps[:, 3:])
 
     def _polish(self, res: dict, best: int, feats: ImageEdges) -> dict:
         """A noisy image's answer ``res[...][best]`` aligned to the image's pixels: Levenberg-Marquardt on the
@@ -657,7 +656,12 @@ class Refiner:
         cam = self.camera
         ray = np.stack([(uv[:, 0] - cam.cx) / cam.fx, (uv[:, 1] - cam.cy) / cam.fy, np.ones(len(uv))], axis=1)
         ray *= (rng / np.linalg.norm(ray, axis=1))[:, None]
-        return q, ray - np.einsum("kij,j->ki", _quat_matrix(q), self.centre)
+        return q, self._centred_at(q, ray)
+
+    def _centred_at(self, q: np.ndarray, centre: np.ndarray) -> np.ndarray:
+        """The translations (K, 3) that put the model's centre at camera-frame points ``centre`` ((K, 3) or (3,))
+        under attitudes ``q`` (K, 4)."""
+        return centre - np.einsum("kij,j->ki", _quat_matrix(q), self.centre)
 
     def _pass(self, qs: np.ndarray, ts: np.ndarray, feats: ImageEdges, lookup) -> dict:
         """The staged solve of starts ``qs``, ``ts`` and the render-and-compare score of what survives.
