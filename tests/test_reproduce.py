@@ -145,8 +145,11 @@ def test_the_refined_table_shows_the_json_numbers(tiny):
 
 def test_the_refined_records_say_how_the_classifier_saw_each_image(tiny):
     """By default the classifier is shown each target that lies more than CENTRE_BEYOND off centre moved onto the
-    centre: every record carries that shift, recomputed here from the dataset's image, and the summary counts them."""
+    centre: every record carries that shift, recomputed here from the dataset's image, and the summary counts them.
+    The sets of PLAIN_VIEW are shown as they are: their records say so (no shift) and their command says
+    --no-centre."""
     from jaxpose.datasets import store
+    from jaxpose.paper.nets import PLAIN_VIEW
     from jaxpose.refine import CENTRE_BEYOND, centred
 
     res = json.loads((tiny / "results.json").read_text())
@@ -156,10 +159,16 @@ def test_the_refined_records_say_how_the_classifier_saw_each_image(tiny):
             s = res["refined"][name][recipe]
             ds = store.Dataset(s["dataset"])
             records = [json.loads(x) for x in Path(s["records"]).read_text().splitlines()]
-            assert s["centre"] == CENTRE_BEYOND and s["records_without_view"] == 0
-            for rec in records:
-                assert tuple(rec["view_shift"]) == centred(ds.images([rec["id"]])[0])[1]
-            assert s["centred_images"] == sum(any(r["view_shift"]) for r in records)
+            command = next(c for c in res["commands"] if c.endswith(f"--out {tiny / 'refine' / f'{name}-{recipe}'}"))
+            assert s["records_without_view"] == 0
+            if (name, recipe) in PLAIN_VIEW:
+                assert s["centre"] is None and s["centred_images"] == 0 and "--no-centre" in command
+                assert all("view_shift" in rec and rec["view_shift"] is None for rec in records)
+            else:
+                assert s["centre"] == CENTRE_BEYOND and "--no-centre" not in command
+                for rec in records:
+                    assert tuple(rec["view_shift"]) == centred(ds.images([rec["id"]])[0])[1]
+                assert s["centred_images"] == sum(any(r["view_shift"]) for r in records)
             # no fallbacks at the tiny scale: every image under "none", its mean time the records'
             assert list(s["by_fallbacks"]) == ["none"] and s["by_fallbacks"]["none"]["images"] == len(records)
             seconds = np.mean([r["seconds"] for r in records])

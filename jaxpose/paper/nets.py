@@ -164,8 +164,10 @@ SCALES: dict[str, Scale] = {
         # 15000 labels on 3000 training images (0.2 per label) teach nothing and cost most of the time budget; the
         # soft-label variants would add 2.5 min to the main job (the paper scale has them)
         skip=("net8-15000", "net7-soft", "net8-soft"),  # net5-noise is cheap (six-label features): it runs
-        # the paper's head on 648 and 3000 labels would add about 10 min to the main job (the paper scale has it)
-        paper_head_skip=("net7", "net8", *VARIANTS),
+        # the paper's head on 648 and 3000 labels would add about 10 min to the main job, and on net2..net5 (subsets
+        # of net1's data, or net1's plus noise) 1.7 min; net1 and net6 show it at 6 and 18 labels (the paper scale
+        # has every net)
+        paper_head_skip=("net2", "net3", "net4", "net5", "net7", "net8", *VARIANTS),
         refine_limit=100,
     ),
     "paper": Scale(

@@ -67,11 +67,11 @@ def _type1(res: dict) -> list[str]:
         "The paper's trends, each checked against the table above:\n",
         *(f"- {'holds' if ok else '**does not hold**'}: {text}" for text, ok in type1_trends(t1)),
         "",
-        *_noise_variant(t1),
+        *_noise_variant(t1, res.get("runs", {})),
     ]
 
 
-def _noise_variant(t1: dict) -> list[str]:
+def _noise_variant(t1: dict, runs: dict) -> list[str]:
     """What jaxpose's ``net5-noise`` variant changes, and whether it is the most accurate on each noisy set."""
     if "net5-noise" not in t1:
         return []
@@ -80,6 +80,7 @@ def _noise_variant(t1: dict) -> list[str]:
     def acc(n, d):
         return 100 * t1[n][d]["accuracy"]
 
+    counts = "; ".join(f"{n} {runs[n]['train_images']} training images" for n in ("net5", "net5-noise") if n in runs)
     lines = []
     for d in ("gaussian-1", "gaussian-5", "gaussian-10"):
         best = max(others, key=lambda n: acc(n, d)) if others else None
@@ -90,10 +91,11 @@ def _noise_variant(t1: dict) -> list[str]:
             + ("" if best is None else f"; the best of {', '.join(others)}: {best} {acc(best, d):.1f} %")
         )
     return [
-        "**jaxpose's variant `net5-noise`** (not the paper's protocol): net5's 873 clean and 436 gaussian-1 training "
-        "images plus 436 each of gaussian-5's and gaussian-10's train splits, so it has seen every test set's noise "
-        "in training (on other poses than the test splits'); net5 saw only gaussian-1's. Same trunk, head, epochs and "
-        "model selection (clean's val split) as net5:\n",
+        "**jaxpose's variant `net5-noise`** (not the paper's protocol): net5's clean and gaussian-1 training images "
+        "plus as many of gaussian-5's and of gaussian-10's train splits as it takes of gaussian-1's (at paper scale "
+        f"873 + 3 x 436; here {counts}), so it has seen every test set's noise in training (on other poses than the "
+        "test splits'); net5 saw only gaussian-1's. Same trunk, head, epochs and model selection (clean's val split) "
+        "as net5:\n",
         *lines,
         "",
     ]
