@@ -197,6 +197,12 @@ class Ridges:
     sigma: float
 
 
+def _unit(image: np.ndarray) -> np.ndarray:
+    """A grayscale image as float64 intensities 0..1 (uint8 divided by 255, floats as they are)."""
+    img = np.asarray(image)
+    return img.astype(np.float64) / 255.0 if img.dtype == np.uint8 else img.astype(np.float64)
+
+
 def _box(mask: np.ndarray, margin: int) -> tuple[slice, slice]:
     """Rows and columns of a mask's bounding box grown by ``margin`` pixels (the whole image if it is empty)."""
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
@@ -226,7 +232,7 @@ def ridges(
     img = np.asarray(image)
     if img.ndim != 2 or min(img.shape) < 8:
         raise ValueError(f"refine needs one grayscale image (H, W) of at least 8 x 8 pixels, got shape {img.shape}")
-    f = img.astype(np.float64) / 255.0 if img.dtype == np.uint8 else img.astype(np.float64)
+    f = _unit(img)
     if not np.all(np.isfinite(f)):
         raise ValueError("the image holds NaN or infinite pixels")
     if sigma is None:
@@ -300,43 +306,39 @@ def foreground_threshold(sigma: float, smoothing: float) -> float:
     return max(0.02, 0.40 * sigma + 5.0 * 0.58 * sigma / (2.0 * math.sqrt(math.pi) * s))
 
 
+def _clipped_moments(x: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """The first two moments, E[c] and E[c^2], of c = clip(x + n, 0, 1) with n ~ N(0, sigma^2) (sigma > 0): the
+    truncated moments of a standard normal on (a, b) = (-x / sigma, (1 - x) / sigma), plus P(x + n >= 1) for the
+    readings clipped at 1."""
+    from scipy.special import ndtr
+
+    a, b = -x / sigma, (1.0 - x) / sigma
+    pdf = 1.0 / math.sqrt(2.0 * math.pi)
+    phi_a, phi_b = pdf * np.exp(-0.5 * a * a), pdf * np.exp(-0.5 * b * b)
+    inside, above = ndtr(b) - ndtr(a), 1.0 - ndtr(b)
+    first = x * inside + sigma * (phi_a - phi_b) + above
+    second = x * x * inside + 2.0 * x * sigma * (phi_a - phi_b) + sigma * sigma * (inside + a * phi_a - b * phi_b)
+    return first, second + above
+
+
 def observed(image: np.ndarray, sigma: float) -> np.ndarray:
     """What a sensor with white noise ``sigma`` clipped to 0..1 reads on average where the noise-free image is
     ``image`` (0..1): the mean of clip(x + n, 0, 1), n ~ N(0, sigma^2). Renders of hypotheses go through it before
     they are compared with a noisy image, whose black space reads 0.40 sigma and whose dim faces read brighter
     than they are. The identity when ``sigma`` is 0."""
-    from scipy.special import ndtr
-
     x = np.asarray(image, np.float64)
-    if sigma <= 0.0:
-        return x
-    a, b = -x / sigma, (1.0 - x) / sigma
-    pdf = 1.0 / math.sqrt(2.0 * math.pi)
-    phi_a, phi_b = pdf * np.exp(-0.5 * a * a), pdf * np.exp(-0.5 * b * b)
-    return x * (ndtr(b) - ndtr(a)) + sigma * (phi_a - phi_b) + (1.0 - ndtr(b))
+    return x if sigma <= 0.0 else _clipped_moments(x, sigma)[0]
 
 
 def observed_variance(image: np.ndarray, sigma: float) -> np.ndarray:
     """The variance of that reading, Var clip(x + n, 0, 1) with n ~ N(0, sigma^2), where the noise-free image is
     ``image`` (0..1): what a perfect fit leaves between a noisy image and :func:`observed` of its render, pixel by
     pixel (a clipped pixel varies less than one in mid-range). Zero when ``sigma`` is 0."""
-    from scipy.special import ndtr
-
     x = np.asarray(image, np.float64)
     if sigma <= 0.0:
         return np.zeros_like(x)
-    a, b = -x / sigma, (1.0 - x) / sigma
-    pdf = 1.0 / math.sqrt(2.0 * math.pi)
-    phi_a, phi_b = pdf * np.exp(-0.5 * a * a), pdf * np.exp(-0.5 * b * b)
-    inside = ndtr(b) - ndtr(a)
-    # E[c^2] = E[(x + n)^2 ; 0 < x + n < 1] + P(x + n >= 1); the truncated moments of a standard normal on (a, b)
-    second = (
-        x * x * inside
-        + 2.0 * x * sigma * (phi_a - phi_b)
-        + sigma * sigma * (inside + a * phi_a - b * phi_b)
-        + (1.0 - ndtr(b))
-    )
-    return np.maximum(second - observed(x, sigma) ** 2, 0.0)
+    first, second = _clipped_moments(x, sigma)
+    return np.maximum(second - first**2, 0.0)
 
 
 def render_level(level: float, sigma: float) -> float:
@@ -394,8 +396,7 @@ def _wide_foreground(image: np.ndarray, mask_smoothing: float, level: float) -> 
     """The foreground of an image (uint8 or 0..1) after a Gaussian of ``mask_smoothing`` px, above ``level``."""
     from scipy import ndimage
 
-    f = np.asarray(image, np.float64) / (255.0 if np.asarray(image).dtype == np.uint8 else 1.0)
-    return foreground(ndimage.gaussian_filter(f, mask_smoothing), 0.0, mask_smoothing, level)
+    return foreground(ndimage.gaussian_filter(_unit(image), mask_smoothing), 0.0, mask_smoothing, level)
 
 
 def _edges_of_outline(e: Ridges, o: Ridges) -> Ridges:
@@ -427,7 +428,6 @@ def image_edges(image: np.ndarray, smoothing: float | None = None) -> ImageEdges
     from scipy import ndimage
 
     e = ridges(image, smoothing)  # checks the image, measures its noise
-    img_uint8 = np.asarray(image).dtype == np.uint8
     sigma, g = e.sigma, e.smooth
     h, w = g.shape
     # the same as look(image, s, level, mask_smoothing, outline, sigma=sigma), reusing the ridges found above
@@ -463,7 +463,7 @@ def image_edges(image: np.ndarray, smoothing: float | None = None) -> ImageEdges
         normal[b, rows, cols, 1] = np.sin(e.angle[j])
         distance[b, rows, cols] = dist
     box = (rows.start, rows.stop, cols.start, cols.stop)
-    gain = noise_gain(np.asarray(image, np.float64) / (255.0 if img_uint8 else 1.0), fg, sigma) if sigma > 0 else 1.0
+    gain = noise_gain(_unit(image), fg, sigma) if sigma > 0 else 1.0
     return ImageEdges(
         point, normal, distance, fg, centroid, sigma, len(e.u), s, box, g, level, mask_smoothing, outline, gain
     )
