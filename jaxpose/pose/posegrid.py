@@ -183,8 +183,9 @@ PRESETS: dict[str, PoseGrid] = {
 def _attitudes(n: int, m: int, seed: int) -> np.ndarray:
     pts = sphere_points(n, seed)
     rolls = 2.0 * np.pi * np.arange(m) / m
-    with jax.ensure_compile_time_eval(), jax.enable_x64(True):  # constants, also when first asked inside a trace
-        q = so3.look_at(jnp.repeat(pts, m, axis=0), jnp.tile(rolls, n))
+    # Constants, also when first asked inside a trace; one compiled call, not an eager compile per operation
+    with jax.ensure_compile_time_eval(), jax.enable_x64(True):
+        q = jax.jit(so3.look_at)(np.repeat(pts, m, axis=0), np.tile(rolls, n))
         return np.asarray(q, np.float64)
 
 
