@@ -165,3 +165,26 @@ def test_the_frozen_trunk_equals_the_model_it_loads(tmp_path):
     want = E.trunk_features(model, E.preprocess(images), stage=5, grid=4)
     np.testing.assert_allclose(np.asarray(trunk.apply(images)), np.asarray(want), rtol=1e-4, atol=1e-5)
     assert trunk.weights_source == str(path)
+
+
+def test_the_zoom_trunk_is_the_whole_images_features_then_the_zoomed_views(tmp_path):
+    """``efficientnet-zoom``: the plain trunk's features of the image, then those of its zoomed view, under a
+    cache identity of its own (its features are not the plain trunk's)."""
+    from jaxpose import learn
+    from jaxpose.learn.trunks import zoomed
+
+    sd = _random_state_dict()
+    path = tmp_path / "effl0.pth"
+    torch.save(sd, path)
+    plain = learn.make_trunk("efficientnet", str(path), image_shape=(99, 99))
+    zoom = learn.make_trunk("efficientnet-zoom", str(path), image_shape=(99, 99))
+    model = E.load_weights(E.EfficientNetLite0(rngs=nnx.Rngs(5)), {k: v.numpy() for k, v in sd.items()})
+    images = np.zeros((2, 99, 99), np.uint8)
+    images[0, 40:52, 30:45] = 90
+    images[1, 10:20, 60:90] = 200
+    got = np.asarray(zoom.apply(images))
+    assert zoom.dim == 2 * plain.dim == got.shape[1]
+    np.testing.assert_allclose(got[:, : plain.dim], np.asarray(plain.apply(images)), rtol=1e-4, atol=1e-5)
+    want = E.trunk_features(model, E.preprocess(zoomed(images)), stage=5, grid=4)
+    np.testing.assert_allclose(got[:, plain.dim :], np.asarray(want), rtol=1e-4, atol=1e-5)
+    assert zoom.identity != plain.identity and zoom.name == "efficientnet-zoom"

@@ -12,9 +12,11 @@ __all__ = ["HEADS", "SOFT_NEIGHBOURS", "TRUNKS", "TrainConfig", "TrainingError"]
 #: With ``soft_deg``: how many labels each training image's target spreads over (its own and the nearest others).
 SOFT_NEIGHBOURS = 5
 
-#: Frozen trunks: EfficientNet-Lite0 (ImageNet weights), AlexNet as the paper draws it (random or a weights file),
-#: torchvision's AlexNet layout, and raw 32 x 32 pixels (a baseline).
-TRUNKS = ("efficientnet", "alexnet", "alexnet-torchvision", "pixels")
+#: Frozen trunks: EfficientNet-Lite0 (ImageNet weights); the same with a second, target-centred and brightened view
+#: of each image (``efficientnet-zoom``, :func:`jaxpose.learn.trunks.zoomed`: twice the features, meant for
+#: noise-free images); AlexNet as the paper draws it (random or a weights file), torchvision's AlexNet layout, and
+#: raw 32 x 32 pixels (a baseline).
+TRUNKS = ("efficientnet", "efficientnet-zoom", "alexnet", "alexnet-torchvision", "pixels")
 
 #: The fully connected heads a run can train (``jaxpose train --head``): jaxpose's default, and the paper's
 #: (AlexNet's fc6, fc7 and the label layer: two 2048-unit ReLU layers with dropout 0.5, no normalisation).
@@ -33,7 +35,7 @@ class TrainConfig:
     """Settings of one training run; the paper gives none of the optimiser's, so these are our defaults."""
 
     level: str = "18"
-    trunk: str = "efficientnet"  # "efficientnet" (ImageNet weights), "alexnet" (weights file or random), "pixels"
+    trunk: str = "efficientnet"  # one of TRUNKS
     trunk_weights: str | None = None  # AlexNet .pth / .npy; None: ImageNet for efficientnet, random for alexnet
     # One wide hidden layer, light dropout: on cached EfficientNet features the paper's dropout 0.5 underfits
     # many-label levels (clean-648 at small scale: 0.5 % validation accuracy with 0.5, 45 % with 2048 units, 0).
