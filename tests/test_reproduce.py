@@ -343,3 +343,18 @@ def test_a_subset_of_nets_says_what_did_not_run(tiny):
     assert "--nets net7" in res["commands"][0]
     with pytest.raises(ValueError, match="unknown network"):
         reproduce("tiny", tiny, nets=("net9",), progress=False)
+
+
+def test_the_trunk_table_shows_the_zoom_variant_and_says_it_is_not_the_papers():
+    from jaxpose.paper.report import _trunks
+
+    plain = {"efficientnet": {"accuracy": 0.9302, "weights": "ImageNet"}}
+    zoom = {**plain, "efficientnet-zoom": {"accuracy": 0.94271, "weights": "ImageNet"}}
+    text = "\n".join(_trunks({"trunks": zoom}))
+    rows = {r[0]: r for r in _table(text, "| trunk |")}
+    assert rows["efficientnet"][2] == "93.0" and rows["efficientnet-zoom"][2] == "94.3"
+    assert "`efficientnet-zoom` is jaxpose's variant" in text and "not the paper's protocol" in text
+    assert "jaxpose's variant" not in "\n".join(_trunks({"trunks": plain}))
+    assert (
+        "efficientnet-zoom" in SCALES["small"].compare_trunks and "efficientnet-zoom" in SCALES["paper"].compare_trunks
+    )

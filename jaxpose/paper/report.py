@@ -546,11 +546,19 @@ def _trunks(res: dict) -> list[str]:
     if not res.get("trunks"):
         return []
     rows = [[k, v["weights"], _pct(v["accuracy"])] for k, v in res["trunks"].items()]
-    return [
+    out = [
         "## Trunks compared (net6 protocol, clean-18 test accuracy)\n",
         table(["trunk", "weights", "accuracy [%]"], rows),
         "",
     ]
+    if "efficientnet-zoom" in res["trunks"]:
+        out.append(
+            "`efficientnet-zoom` is jaxpose's variant of the EfficientNet trunk, not the paper's protocol: the same "
+            "frozen weights read each image twice, as it is and as a square around the target scaled to the whole "
+            "frame and brightened (`jaxpose.learn.trunks.zoomed`), and the head gets both sets of features; the "
+            "rest is net6's protocol (images, head, epochs, model selection).\n"
+        )
+    return out
 
 
 def _datasets(res: dict) -> list[str]:
