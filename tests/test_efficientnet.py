@@ -178,13 +178,12 @@ def test_the_zoom_trunk_is_the_whole_images_features_then_the_zoomed_views(tmp_p
     torch.save(sd, path)
     plain = learn.make_trunk("efficientnet", str(path), image_shape=(99, 99))
     zoom = learn.make_trunk("efficientnet-zoom", str(path), image_shape=(99, 99))
-    model = E.load_weights(E.EfficientNetLite0(rngs=nnx.Rngs(5)), {k: v.numpy() for k, v in sd.items()})
     images = np.zeros((2, 99, 99), np.uint8)
     images[0, 40:52, 30:45] = 90
     images[1, 10:20, 60:90] = 200
     got = np.asarray(zoom.apply(images))
     assert zoom.dim == 2 * plain.dim == got.shape[1]
     np.testing.assert_allclose(got[:, : plain.dim], np.asarray(plain.apply(images)), rtol=1e-4, atol=1e-5)
-    want = E.trunk_features(model, E.preprocess(zoomed(images)), stage=5, grid=4)
-    np.testing.assert_allclose(got[:, plain.dim :], np.asarray(want), rtol=1e-4, atol=1e-5)
+    near = np.asarray(zoomed(images))  # float 0..255: the plain trunk reads it as it reads uint8 images
+    np.testing.assert_allclose(got[:, plain.dim :], np.asarray(plain.apply(near)), rtol=1e-4, atol=1e-5)
     assert zoom.identity != plain.identity and zoom.name == "efficientnet-zoom"

@@ -355,6 +355,6 @@ def test_the_trunk_table_shows_the_zoom_variant_and_says_it_is_not_the_papers():
     assert rows["efficientnet"][2] == "93.0" and rows["efficientnet-zoom"][2] == "94.3"
     assert "`efficientnet-zoom` is jaxpose's variant" in text and "not the paper's protocol" in text
     assert "jaxpose's variant" not in "\n".join(_trunks({"trunks": plain}))
-    assert (
-        "efficientnet-zoom" in SCALES["small"].compare_trunks and "efficientnet-zoom" in SCALES["paper"].compare_trunks
-    )
+    # the paper scale's trunk comparison trains it; the small scale leaves it out for the main job's time
+    assert "efficientnet-zoom" in SCALES["paper"].compare_trunks
+    assert "efficientnet-zoom" not in SCALES["small"].compare_trunks
