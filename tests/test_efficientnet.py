@@ -168,10 +168,10 @@ def test_the_frozen_trunk_equals_the_model_it_loads(tmp_path):
 
 
 def test_the_zoom_trunk_is_the_whole_images_features_then_the_zoomed_views(tmp_path):
-    """``efficientnet-zoom``: the plain trunk's features of the image, then those of its zoomed view, under a
-    cache identity of its own (its features are not the plain trunk's)."""
+    """``efficientnet-zoom``: the plain trunk's features of the image, then those of its zoomed view, then the
+    view's scale code, under a cache identity of its own (its features are not the plain trunk's)."""
     from jaxpose import learn
-    from jaxpose.learn.trunks import zoomed
+    from jaxpose.learn.trunks import SCALE_CENTRES, zoom_scale, zoomed
 
     sd = _random_state_dict()
     path = tmp_path / "effl0.pth"
@@ -182,8 +182,10 @@ def test_the_zoom_trunk_is_the_whole_images_features_then_the_zoomed_views(tmp_p
     images[0, 40:52, 30:45] = 90
     images[1, 10:20, 60:90] = 200
     got = np.asarray(zoom.apply(images))
-    assert zoom.dim == 2 * plain.dim == got.shape[1]
-    np.testing.assert_allclose(got[:, : plain.dim], np.asarray(plain.apply(images)), rtol=1e-4, atol=1e-5)
+    d = plain.dim
+    assert zoom.dim == 2 * d + len(SCALE_CENTRES) == got.shape[1]
+    np.testing.assert_allclose(got[:, :d], np.asarray(plain.apply(images)), rtol=1e-4, atol=1e-5)
     near = np.asarray(zoomed(images))  # float 0..255: the plain trunk reads it as it reads uint8 images
-    np.testing.assert_allclose(got[:, plain.dim :], np.asarray(plain.apply(near)), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(got[:, d : 2 * d], np.asarray(plain.apply(near)), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(got[:, 2 * d :], np.asarray(zoom_scale(images)), rtol=1e-5, atol=1e-4)
     assert zoom.identity != plain.identity and zoom.name == "efficientnet-zoom"

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from jaxpose.learn.trunks import ZOOM_MARGIN, zoomed
+from jaxpose.learn.trunks import ZOOM_LEVEL, ZOOM_MARGIN, zoomed
 
 
 def _extent(mask: np.ndarray) -> tuple[float, float, float, float]:
@@ -36,9 +36,22 @@ def test_brightening_is_the_square_root_of_the_share_of_the_brightest_pixel():
 
 
 def test_an_image_without_a_target_is_left_in_place_and_a_black_one_stays_black():
-    dim = np.full((1, 32, 32), 10, np.uint8)  # below the level everywhere: no box, only the gain
-    dim[0, 0, 0] = 20
+    dim = np.full((1, 32, 32), ZOOM_LEVEL // 2, np.uint8)  # none above the level: no box, only the gain
+    dim[0, 0, 0] = 2 * (ZOOM_LEVEL // 2)
     out = np.asarray(zoomed(dim))[0]
     assert out[0, 0] == pytest.approx(255, abs=1e-3) and out[5, 5] == pytest.approx(255 * np.sqrt(0.5), abs=1e-3)
     black = np.asarray(zoomed(np.zeros((2, 32, 32), np.uint8)))
     assert np.isfinite(black).all() and (black == 0).all()
+
+
+def test_the_scale_code_peaks_at_the_zoomed_squares_size_and_moves_one_octave_per_doubling():
+    from jaxpose.learn.trunks import SCALE_CENTRES, SCALE_HEIGHT, zoom_scale
+
+    small, large = np.zeros((2, 1, 99, 99), np.uint8)
+    small[0, 40:50, 10:30] = 90  # larger side 20: a square of 25 px, log2(25 / 99) = -1.99
+    large[0, 20:40, 10:50] = 90  # larger side 40: 50 px, one octave up
+    a, b = np.asarray(zoom_scale(small))[0], np.asarray(zoom_scale(large))[0]
+    want = np.log2(ZOOM_MARGIN * 20 / 99)
+    peak = int(np.argmin(np.abs(np.asarray(SCALE_CENTRES) - want)))
+    assert int(np.argmax(a)) == peak and int(np.argmax(b)) == peak + 4  # centres a quarter octave apart
+    assert a[peak] == pytest.approx(SCALE_HEIGHT * np.exp(-0.5 * ((want - SCALE_CENTRES[peak]) / 0.25) ** 2))

@@ -13,9 +13,9 @@ __all__ = ["HEADS", "SOFT_NEIGHBOURS", "TRUNKS", "TrainConfig", "TrainingError"]
 SOFT_NEIGHBOURS = 5
 
 #: Frozen trunks: EfficientNet-Lite0 (ImageNet weights); the same with a second, target-centred and brightened view
-#: of each image (``efficientnet-zoom``, :func:`jaxpose.learn.trunks.zoomed`: twice the features, meant for
-#: noise-free images); AlexNet as the paper draws it (random or a weights file), torchvision's AlexNet layout, and
-#: raw 32 x 32 pixels (a baseline).
+#: of each image and its scale (``efficientnet-zoom``, :func:`jaxpose.learn.trunks.zoomed` and ``zoom_scale``: twice
+#: the features and 21 more, meant for noise-free images); AlexNet as the paper draws it (random or a weights
+#: file), torchvision's AlexNet layout, and raw 32 x 32 pixels (a baseline).
 TRUNKS = ("efficientnet", "efficientnet-zoom", "alexnet", "alexnet-torchvision", "pixels")
 
 #: The fully connected heads a run can train (``jaxpose train --head``): jaxpose's default, and the paper's

@@ -30,9 +30,10 @@ class Trunk:
 
 
 #: The zoomed view's square side, as a multiple of the target's larger bounding-box side, and the grey level (of
-#: 255) above which a pixel counts as the target's for that box.
+#: 255) above which a pixel counts as the target's for that box: low, since an unlit target's pixels read 5 to 20
+#: on the black (0) of a noise-free render (at 24, a fifth of clean-18's darkest test quarter had no box at all)
 ZOOM_MARGIN = 1.25
-ZOOM_LEVEL = 24
+ZOOM_LEVEL = 4
 
 
 def zoomed(images, margin: float = ZOOM_MARGIN, level: int = ZOOM_LEVEL) -> jax.Array:
@@ -41,7 +42,29 @@ def zoomed(images, margin: float = ZOOM_MARGIN, level: int = ZOOM_LEVEL) -> jax.
     Each image becomes the square around its target (the pixels above ``level``), ``margin`` times the box's
     larger side, scaled to the whole frame (linear, antialiased), then brightened: ``255 sqrt(x / max)``, so a
     dim target's shading spans the grey levels a bright one's does. An image without a pixel above ``level`` is
-    only brightened. The scale is lost on the way, which is why the trunk keeps the whole image's features too."""
+    only brightened. The scale is lost on the way; :func:`zoom_scale` keeps it."""
+    return _zoom(images, margin, level)[0]
+
+
+#: Centres of the scale code (:func:`zoom_scale`): log2 of the zoomed square's side over the frame's, 1/32 to 1.
+SCALE_CENTRES = tuple(-5.0 + 0.25 * k for k in range(21))
+#: The bumps' height, far above the spread of EfficientNet's features (3.6 on clean-18) so that the head's LayerNorm
+#: keeps the scale code from drowning among the 3584 image features. Chosen on clean-18's val split (net6's
+#: protocol): heights 1 / 8 / 32 / 128 gave 95.2 / 95.9 / 95.9 / 97.1 % (README, "A target-centred view").
+SCALE_HEIGHT = 128.0
+
+
+def zoom_scale(images, margin: float = ZOOM_MARGIN, level: int = ZOOM_LEVEL) -> jax.Array:
+    """How big each image's zoomed square is, as features (B, 21): Gaussian bumps (width one step) of log2(side /
+    frame) over :data:`SCALE_CENTRES`, the target's apparent size, which is the range, in a form a linear layer
+    separates."""
+    side = _zoom(images, margin, level)[1]
+    u = jnp.log2(side / float(max(jnp.shape(images)[1:])))[:, None]
+    return SCALE_HEIGHT * jnp.exp(-0.5 * ((u - jnp.asarray(SCALE_CENTRES)) / 0.25) ** 2)
+
+
+def _zoom(images, margin: float, level: int) -> tuple[jax.Array, jax.Array]:
+    """:func:`zoomed`'s views and each one's square side in pixels (B,)."""
     x = jnp.asarray(images, jnp.float32)
     h, w = x.shape[1:]
 
@@ -57,11 +80,13 @@ def zoomed(images, margin: float = ZOOM_MARGIN, level: int = ZOOM_LEVEL) -> jax.
         cy, cx = jnp.where(seen, cy, h / 2.0), jnp.where(seen, cx, w / 2.0)
         scale = jnp.stack([h / size, w / size])
         shift = jnp.stack([h / 2.0 - cy * scale[0], w / 2.0 - cx * scale[1]])
-        return jax.image.scale_and_translate(img, (h, w), (0, 1), scale, shift, "linear", antialias=True)
+        view = jax.image.scale_and_translate(img, (h, w), (0, 1), scale, shift, "linear", antialias=True)
+        return view, size
 
-    z = jnp.clip(jax.vmap(one)(x), 0.0, 255.0)
+    z, size = jax.vmap(one)(x)
+    z = jnp.clip(z, 0.0, 255.0)
     top = jnp.max(z, axis=(1, 2), keepdims=True)
-    return 255.0 * jnp.sqrt(z / jnp.maximum(top, 1.0))
+    return 255.0 * jnp.sqrt(z / jnp.maximum(top, 1.0)), size
 
 
 def _digest_params(model) -> str:
@@ -113,13 +138,15 @@ def _make_trunk(name: str, weights: str | None, _key, seed: int, image_shape) ->
             whole = E.trunk_features(m, E.preprocess(images), stage=5, grid=4)
             if not zoom:
                 return whole
-            near = E.trunk_features(m, E.preprocess(zoomed(images)), stage=5, grid=4)
-            return jnp.concatenate([whole, near], axis=1)
+            view, _ = _zoom(images, ZOOM_MARGIN, ZOOM_LEVEL)
+            near = E.trunk_features(m, E.preprocess(view), stage=5, grid=4)
+            return jnp.concatenate([whole, near, zoom_scale(images)], axis=1)
 
         dim = int(jax.eval_shape(apply, jax.ShapeDtypeStruct((1, *image_shape), jnp.uint8)).shape[1])
         ident = f"effl0-s5g4-{_digest_params(model)}"
         if zoom:
-            ident = f"effl0z{ZOOM_MARGIN:g}l{ZOOM_LEVEL}g-s5g4-{_digest_params(model)}"
+            view = f"z{ZOOM_MARGIN:g}l{ZOOM_LEVEL}gs{len(SCALE_CENTRES)}x{SCALE_HEIGHT:g}"  # the view's settings
+            ident = f"effl0{view}-s5g4-{_digest_params(model)}"
         return Trunk(name, ident, source, apply, dim)
     if name in ("alexnet", "alexnet-torchvision"):
         from jaxpose.learn import alexnet as A

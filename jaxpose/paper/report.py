@@ -555,8 +555,9 @@ def _trunks(res: dict) -> list[str]:
         out.append(
             "`efficientnet-zoom` is jaxpose's variant of the EfficientNet trunk, not the paper's protocol: the same "
             "frozen weights read each image twice, as it is and as a square around the target scaled to the whole "
-            "frame and brightened (`jaxpose.learn.trunks.zoomed`), and the head gets both sets of features; the "
-            "rest is net6's protocol (images, head, epochs, model selection).\n"
+            "frame and brightened (`jaxpose.learn.trunks.zoomed`), and the head gets both sets of features and a "
+            "code of the square's size (the range the zoom took away); the rest is net6's protocol (images, head, "
+            "epochs, model selection).\n"
         )
     return out
 
