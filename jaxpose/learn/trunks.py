@@ -58,8 +58,12 @@ def zoom_scale(images, margin: float = ZOOM_MARGIN, level: int = ZOOM_LEVEL) -> 
     """How big each image's zoomed square is, as features (B, 21): Gaussian bumps (width one step) of log2(side /
     frame) over :data:`SCALE_CENTRES`, the target's apparent size, which is the range, in a form a linear layer
     separates."""
-    side = _zoom(images, margin, level)[1]
-    u = jnp.log2(side / float(max(jnp.shape(images)[1:])))[:, None]
+    return _scale_code(_zoom(images, margin, level)[1], max(jnp.shape(images)[1:]))
+
+
+def _scale_code(side: jax.Array, frame: int) -> jax.Array:
+    """:func:`zoom_scale`'s bumps of squares ``side`` (B,) pixels wide in a frame ``frame`` pixels wide."""
+    u = jnp.log2(side / float(frame))[:, None]
     return SCALE_HEIGHT * jnp.exp(-0.5 * ((u - jnp.asarray(SCALE_CENTRES)) / 0.25) ** 2)
 
 
@@ -138,9 +142,9 @@ def _make_trunk(name: str, weights: str | None, _key, seed: int, image_shape) ->
             whole = E.trunk_features(m, E.preprocess(images), stage=5, grid=4)
             if not zoom:
                 return whole
-            view, _ = _zoom(images, ZOOM_MARGIN, ZOOM_LEVEL)
+            view, side = _zoom(images, ZOOM_MARGIN, ZOOM_LEVEL)  # one box per image for the view and its scale
             near = E.trunk_features(m, E.preprocess(view), stage=5, grid=4)
-            return jnp.concatenate([whole, near, zoom_scale(images)], axis=1)
+            return jnp.concatenate([whole, near, _scale_code(side, max(images.shape[1:]))], axis=1)
 
         dim = int(jax.eval_shape(apply, jax.ShapeDtypeStruct((1, *image_shape), jnp.uint8)).shape[1])
         ident = f"effl0-s5g4-{_digest_params(model)}"
