@@ -57,7 +57,8 @@ def main(argv=None) -> None:
         probs, _, _ = run.predict(ds, args.split)
         y, yhat = poses[f"label_{level}"], probs.argmax(axis=1)
         wrong = y != yhat
-        ang = np.degrees(np.asarray(so3.angle_between(poses["q"][:, None, :], grid.attitudes()[None])))
+        att = grid.attitudes()
+        ang = np.degrees(np.asarray(so3.angle_between(poses["q"][:, None, :], att[None])))
         near = np.sort(ang, axis=1)
         margin = near[:, 1] - near[:, 0]
         print(f"{path} on {dataset} [{args.split}, {len(ids)} images, level {level}]")
@@ -80,13 +81,9 @@ def main(argv=None) -> None:
             m = (light >= a) & ((light < b) if k < 3 else (light <= b))
             quart.append(f"{a:.1f}-{b:.1f}: {wrong[m].sum()} of {m.sum()}")
         print("  errors by brightness quartile (mean target grey level): " + ", ".join(quart))
-        pairs = collections.Counter(
-            zip(
-                lab.point_index[y[wrong]] * grid.m + lab.roll_index[y[wrong]],
-                lab.point_index[yhat[wrong]] * grid.m + lab.roll_index[yhat[wrong]],
-            )
-        )
-        att = grid.attitudes()
+        # a label's attitude on its sphere: label index = range * (n m) + point * m + roll
+        per = grid.attitudes_per_range
+        pairs = collections.Counter(zip(y[wrong] % per, yhat[wrong] % per))
         top = []
         for (a, b), c in pairs.most_common(5):
             deg = float(np.degrees(so3.angle_between(att[a], att[b])))

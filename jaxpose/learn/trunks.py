@@ -58,7 +58,8 @@ def zoom_scale(images, margin: float = ZOOM_MARGIN, level: int = ZOOM_LEVEL) -> 
     """How big each image's zoomed square is, as features (B, 21): Gaussian bumps (width one step) of log2(side /
     frame) over :data:`SCALE_CENTRES`, the target's apparent size, which is the range, in a form a linear layer
     separates."""
-    return _scale_code(_zoom(images, margin, level)[1], max(jnp.shape(images)[1:]))
+    x = jnp.asarray(images, jnp.float32)
+    return _scale_code(_squares(x, margin, level)[0], max(x.shape[1:]))
 
 
 def _scale_code(side: jax.Array, frame: int) -> jax.Array:
@@ -67,9 +68,9 @@ def _scale_code(side: jax.Array, frame: int) -> jax.Array:
     return SCALE_HEIGHT * jnp.exp(-0.5 * ((u - jnp.asarray(SCALE_CENTRES)) / 0.25) ** 2)
 
 
-def _zoom(images, margin: float, level: int) -> tuple[jax.Array, jax.Array]:
-    """:func:`zoomed`'s views and each one's square side in pixels (B,)."""
-    x = jnp.asarray(images, jnp.float32)
+def _squares(x: jax.Array, margin: float, level: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Each image's zoomed square (B,) x 3: its side in pixels and its centre's row and column (continuous
+    coordinates: pixel i spans [i, i + 1]); the whole frame where no pixel is above ``level``."""
     h, w = x.shape[1:]
 
     def one(img):
@@ -79,16 +80,28 @@ def _zoom(images, margin: float, level: int) -> tuple[jax.Array, jax.Array]:
         c0, c1 = jnp.argmax(cols), w - 1 - jnp.argmax(cols[::-1])
         seen = rows.any()
         size = jnp.clip(margin * jnp.maximum(r1 - r0 + 1, c1 - c0 + 1), 8.0, float(max(h, w)))
-        cy, cx = (r0 + r1 + 1) / 2.0, (c0 + c1 + 1) / 2.0  # continuous coordinates: pixel i spans [i, i + 1]
-        size = jnp.where(seen, size, float(max(h, w)))
-        cy, cx = jnp.where(seen, cy, h / 2.0), jnp.where(seen, cx, w / 2.0)
+        cy, cx = (r0 + r1 + 1) / 2.0, (c0 + c1 + 1) / 2.0
+        return (
+            jnp.where(seen, size, float(max(h, w))),
+            jnp.where(seen, cy, h / 2.0),
+            jnp.where(seen, cx, w / 2.0),
+        )
+
+    return jax.vmap(one)(x)
+
+
+def _zoom(images, margin: float, level: int) -> tuple[jax.Array, jax.Array]:
+    """:func:`zoomed`'s views and each one's square side in pixels (B,)."""
+    x = jnp.asarray(images, jnp.float32)
+    h, w = x.shape[1:]
+    size, cy, cx = _squares(x, margin, level)
+
+    def one(img, size, cy, cx):
         scale = jnp.stack([h / size, w / size])
         shift = jnp.stack([h / 2.0 - cy * scale[0], w / 2.0 - cx * scale[1]])
-        view = jax.image.scale_and_translate(img, (h, w), (0, 1), scale, shift, "linear", antialias=True)
-        return view, size
+        return jax.image.scale_and_translate(img, (h, w), (0, 1), scale, shift, "linear", antialias=True)
 
-    z, size = jax.vmap(one)(x)
-    z = jnp.clip(z, 0.0, 255.0)
+    z = jnp.clip(jax.vmap(one)(x, size, cy, cx), 0.0, 255.0)
     top = jnp.max(z, axis=(1, 2), keepdims=True)
     return 255.0 * jnp.sqrt(z / jnp.maximum(top, 1.0)), size
 
