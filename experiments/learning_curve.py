@@ -12,10 +12,11 @@ tests every run on clean-18's own test split: the paper's test set, untouched. :
     .venv/bin/python experiments/learning_curve.py $C/clean-18-s1-seed0 $C/clean-18-n8000-seed1 \\
         --extra 0 2381 7381 14400 --trunk efficientnet-zoom efficientnet --out results/learning-curve
 
-Writes ``OUT/learning_curve.md`` (the table), ``OUT/learning_curve.json`` and ``OUT/learning_curve.png``; each
-run trains into ``OUT/runs/<trunk>-<extra>[-seed<seed>]`` and resumes there when interrupted. The extra set's
-poses lie on another Thomson sphere (seed 1), so none of them is a test pose; only its train split is drawn from. With
-``extra`` = 0 a run is net6 exactly (the paper's protocol, or the ``efficientnet-zoom`` variant).
+Writes ``OUT/learning_curve.md`` (the table), ``.json`` and ``.png`` (``learning_curve-seed<seed>.*`` for a seed
+other than 0); each run trains into ``OUT/runs/<trunk>-<extra>[-seed<seed>]`` and resumes there when interrupted.
+The extra set's poses lie on another Thomson sphere (seed 1), so none of them is a test pose; only its train
+split is drawn from. With ``extra`` = 0 a run is net6 exactly (the paper's protocol, or the ``efficientnet-zoom``
+variant).
 """
 
 from __future__ import annotations
@@ -171,11 +172,12 @@ def main(argv=None) -> None:
         "extra": _shown(extra.path),
         "config": dataclasses.asdict(TrainConfig(level="18", seed=args.seed)) | {"trunk": args.trunk},
     }
-    (out / "learning_curve.json").write_text(json.dumps({"rows": rows, **meta}, indent=1))
-    (out / "learning_curve.md").write_text(f"`{command}`\n\n" + table(rows))
-    figure(rows, out / "learning_curve.png")
+    stem = "learning_curve" + (f"-seed{args.seed}" if args.seed else "")
+    (out / f"{stem}.json").write_text(json.dumps({"rows": rows, **meta}, indent=1))
+    (out / f"{stem}.md").write_text(f"`{command}`\n\n" + table(rows))
+    figure(rows, out / f"{stem}.png")
     print(table(rows), end="")
-    print(f"wrote {out / 'learning_curve.md'}, {out / 'learning_curve.png'}")
+    print(f"wrote {out / f'{stem}.md'}, {out / f'{stem}.png'}")
 
 
 if __name__ == "__main__":
