@@ -32,7 +32,8 @@ import numpy as np
 from jaxpose.datasets import store
 from jaxpose.learn import TrainConfig, metrics, train
 from jaxpose.learn.config import TRUNKS
-from jaxpose.learn.run import RunFolder, load_run
+from jaxpose.learn.evaluation import evaluate
+from jaxpose.learn.run import RunFolder
 
 NET6_TRAIN = 2619  # the paper's training images for net6 (jaxpose.paper.nets.NETS["net6"])
 
@@ -50,7 +51,7 @@ def shared_poses(base: store.Dataset, extra: store.Dataset, tol_deg: float = 1e-
     count = 0
     for s in range(0, len(ids), 512):
         same_t = np.linalg.norm(t[s : s + 512, None, :] - t_held[None], axis=-1) < 1e-3
-        angle = 2.0 * np.degrees(np.arccos(np.clip(np.abs(q[s : s + 512] @ q_held.T), 0.0, 1.0)))
+        angle = metrics.rotation_error_deg(q[s : s + 512, None, :], q_held[None])
         count += int(np.sum(np.any(same_t & (angle < tol_deg), axis=1)))
     return count
 
@@ -67,19 +68,19 @@ def nearest_training_deg(base: store.Dataset, extra: store.Dataset, count: int) 
     for radius in np.unique(np.round(r_test, 6)):
         mine, theirs = np.abs(r_test - radius) < 1e-6, np.abs(r - radius) < 1e-6
         if theirs.any():
-            cos = np.clip(np.abs(q_test[mine] @ q[theirs].T).max(axis=1), 0.0, 1.0)
-            out[mine] = 2.0 * np.degrees(np.arccos(cos))
+            out[mine] = metrics.rotation_error_deg(q_test[mine][:, None, :], q[theirs][None]).min(axis=1)
     return out
 
 
-def run_one(base: store.Dataset, extra: store.Dataset, count: int, trunk: str, out: Path, seed: int) -> dict:
-    """Train net6's protocol on ``base``'s first 2619 training images and ``extra``'s first ``count``; test."""
+def run_one(
+    base: store.Dataset, extra: store.Dataset, count: int, trunk: str, out: Path, seed: int, nearest_deg: float
+) -> dict:
+    """Train net6's protocol on ``base``'s first 2619 training images and ``extra``'s first ``count``; test.
+    ``nearest_deg``: the median of :func:`nearest_training_deg` for ``count``, which the row carries."""
     config = TrainConfig(level="18", trunk=trunk, seed=seed)
     sources = [(base, NET6_TRAIN)] + ([(extra, count)] if count else [])
     summary = train(sources, [(base, None)], config, out)
-    probs, ids, _ = load_run(out, base).predict(base, "test")
-    y = base.labels("18")[ids]
-    report = metrics.classification_report(y, probs.argmax(1))
+    report = evaluate(out, base, "test")
     return {
         "trunk": trunk,
         "extra": int(count),
@@ -87,9 +88,9 @@ def run_one(base: store.Dataset, extra: store.Dataset, count: int, trunk: str, o
         "val_accuracy": float(summary["best_val_accuracy"]),
         "test_accuracy": float(report["accuracy"]),
         "test_f_measure": float(report["macro_f1"]),
-        "test_errors": int(np.sum(probs.argmax(1) != y)),
-        "test_images": int(len(ids)),
-        "nearest_training_deg_median": float(np.median(nearest_training_deg(base, extra, count))),
+        "test_errors": int(np.sum(np.asarray(report["predicted"]) != base.labels("18")[report["ids"]])),
+        "test_images": int(report["images"]),
+        "nearest_training_deg_median": nearest_deg,
         # the epochs' own time, from the run's metrics: the same whether the run was trained now or resumed
         "train_seconds": float(sum(r["seconds"] for r in RunFolder(out).metrics())),
         "run": _shown(out),
@@ -159,11 +160,13 @@ def main(argv=None) -> None:
             "render the extra set with another seed"
         )
     out = Path(args.out)
+    # the training poses' density depends on the count alone, not on the trunk: once per count
+    nearest = {c: float(np.median(nearest_training_deg(base, extra, c))) for c in args.counts}
     rows = []
     for trunk in args.trunk:
         for count in args.counts:
             name = f"{trunk}-{count}" + (f"-seed{args.seed}" if args.seed else "")
-            rows.append(run_one(base, extra, count, trunk, out / "runs" / name, args.seed))
+            rows.append(run_one(base, extra, count, trunk, out / "runs" / name, args.seed, nearest[count]))
             print(table(rows[-1:]).splitlines()[-1], flush=True)
     command = _shown(" ".join(["experiments/learning_curve.py", *(argv if argv is not None else sys.argv[1:])]))
     meta = {
