@@ -160,10 +160,8 @@ def _make_trunk(name: str, weights: str | None, _key, seed: int, image_shape) ->
             return jnp.concatenate([whole, near, _scale_code(side, max(images.shape[1:]))], axis=1)
 
         dim = int(jax.eval_shape(apply, jax.ShapeDtypeStruct((1, *image_shape), jnp.uint8)).shape[1])
-        ident = f"effl0-s5g4-{_digest_params(model)}"
-        if zoom:
-            view = f"z{ZOOM_MARGIN:g}l{ZOOM_LEVEL}gs{len(SCALE_CENTRES)}x{SCALE_HEIGHT:g}"  # the view's settings
-            ident = f"effl0{view}-s5g4-{_digest_params(model)}"
+        view = f"z{ZOOM_MARGIN:g}l{ZOOM_LEVEL}gs{len(SCALE_CENTRES)}x{SCALE_HEIGHT:g}" if zoom else ""  # its settings
+        ident = f"effl0{view}-s5g4-{_digest_params(model)}"
         return Trunk(name, ident, source, apply, dim)
     if name in ("alexnet", "alexnet-torchvision"):
         from jaxpose.learn import alexnet as A
