@@ -134,6 +134,14 @@ def _export_speed(args: argparse.Namespace) -> int:
     return 0
 
 
+def _augment_roll(args: argparse.Namespace) -> int:
+    from jaxpose.datasets import augment, store
+
+    out = augment.roll_augment(args.dir, args.out, copies=args.copies, first=args.first, seed=args.seed)
+    print(f"{out}: {store.Dataset(out).manifest['count']} rolled training images ({args.copies} per source image)")
+    return 0
+
+
 def _import_speed(args: argparse.Namespace) -> int:
     from jaxpose.datasets import speed
 
@@ -573,6 +581,19 @@ def build_parser() -> argparse.ArgumentParser:
         "--splits", nargs="+", default=["train", "val", "test"], choices=["train", "val", "test", "all"]
     )
     export.set_defaults(func=_export_speed)
+
+    roll = sub.add_parser(
+        "augment-roll",
+        help="rolled copies of a dataset's training images about the boresight: new images of exactly known pose",
+    )
+    roll.add_argument("dir", type=_input_folder)
+    roll.add_argument("out", type=_output_folder)
+    roll.add_argument("--copies", type=_int_at_least(1), default=6, help="rolled copies per image (default 6)")
+    roll.add_argument(
+        "--first", type=_int_at_least(1), help="roll only the first N training images (net6: 2619); default all"
+    )
+    roll.add_argument("--seed", type=_SEED, default=0, help="seed of the roll angles")
+    roll.set_defaults(func=_augment_roll)
 
     imp = sub.add_parser("import-speed", help="read a SPEED-layout folder (images + JSON) as a jaxpose dataset")
     imp.add_argument("dir", type=_input_folder)

@@ -40,6 +40,9 @@ CASES = [
     ("export-speed", ["{dir}", "{file}"], "is a file"),
     ("import-speed", ["{missing}", "{missing}"], "no such folder"),
     ("import-speed", ["{dir}", "{missing}"], "no train.json, val.json or test.json"),
+    ("augment-roll", ["{missing}", "{missing}"], "no such folder"),
+    ("augment-roll", ["{dir}", "{missing}"], "manifest.json: missing"),
+    ("augment-roll", ["{dir}", "{file}"], "is a file"),
     # bad numbers
     ("grids", ["--samples", "0"], "expected an integer >= 1, got 0"),
     ("grids", ["--samples", "1000000000000000"], "GiB of memory"),
@@ -64,6 +67,9 @@ CASES = [
     ("export-speed", ["{dir}", "{missing}", "--splits", "nope"], "invalid choice: 'nope'"),
     ("import-speed", ["{dir}", "{missing}", "--levels", "7"], "invalid choice: '7'"),
     ("import-speed", ["{dir}", "{missing}", "--seed", "-1"], "expected an integer >= 0"),
+    ("augment-roll", ["{dir}", "{missing}", "--copies", "0"], "expected an integer >= 1, got 0"),
+    ("augment-roll", ["{dir}", "{missing}", "--first", "-2"], "expected an integer >= 1"),
+    ("augment-roll", ["{dir}", "{missing}", "--seed", "x"], "expected an integer >= 0"),
 ]
 
 

@@ -1,10 +1,10 @@
 """Datasets: the paper's recipes, the on-disk store (numpy + JSON shards, checksummed, resumable), SPEED-format
-exchange and flight-like relative trajectories.
+exchange, flight-like relative trajectories and boresight-roll augmentation (``augment``).
 
 Reading a dataset needs numpy only; making one needs the renderer (``pip install 'jaxpose[render]'``).
 """
 
-from jaxpose.datasets import recipes, speed, store, trajectory
+from jaxpose.datasets import augment, recipes, speed, store, trajectory
 from jaxpose.datasets.recipes import (
     ALIASES,
     MAX_SPHERE_POINTS,
@@ -31,6 +31,7 @@ __all__ = [
     "default_out",
     "get_recipe",
     "model_digest",
+    "augment",
     "recipe_poses",
     "recipes",
     "scaled_n",
