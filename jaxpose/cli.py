@@ -232,6 +232,13 @@ def _eval_refined(args: argparse.Namespace) -> int:
         f"  converged {100 * s['converged']:.1f} % of images (E_R mean {c['mean']:.2f} deg on them); "
         f"{s['seconds_per_image']:.2f} s per image per process"
     )
+    if "labels" in s:
+        lab = s["labels"]
+        print(
+            f"  level-{lab['level']} label of the refined pose: accuracy {100 * lab['refined_accuracy']:.1f} % "
+            f"({lab['refined_errors']} errors), the arg-max label's {100 * lab['argmax_accuracy']:.1f} % "
+            f"({lab['argmax_errors']})"
+        )
     print(f"  per image: {out / 'records.jsonl'}; summary: {out / 'summary.json'}")
     return 0
 

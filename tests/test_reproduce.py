@@ -178,6 +178,41 @@ def test_the_refined_records_say_how_the_classifier_saw_each_image(tiny):
     assert moved > 0  # the flight-like sets' targets lie off centre
 
 
+def test_a_refined_summary_scores_the_labels_of_the_refined_poses(tiny):
+    """Each refined summary's label accuracy: the label of every refined pose, found here by brute force (the
+    nearest grid range, then scipy's angle to each label attitude of it), against the dataset's label."""
+    from scipy.spatial.transform import Rotation
+
+    from jaxpose.datasets import store
+    from jaxpose.pose.posegrid import PoseGrid
+
+    res = json.loads((tiny / "results.json").read_text())
+    checked = 0
+    for name, sets in REFINED.items():
+        level = NETS[name].level
+        grid = PoseGrid.preset(level).labels()
+        for recipe in sets:
+            s = res["refined"][name][recipe]
+            ds = store.Dataset(s["dataset"])
+            records = [json.loads(x) for x in Path(s["records"]).read_text().splitlines()]
+            lab = s["labels"]
+            assert lab["level"] == level and lab["images"] == len(records) == s["images"]
+            right = 0
+            for rec in records:
+                q, r = np.asarray(rec["q"], float), np.linalg.norm(rec["t"])
+                if not np.all(np.isfinite(q)):
+                    continue
+                near = np.abs(grid.radius - r)
+                cand = np.flatnonzero(near <= near.min() + 1e-9)
+                angle = Rotation.from_quat(grid.q[cand][:, [1, 2, 3, 0]]).inv() * Rotation.from_quat(q[[1, 2, 3, 0]])
+                right += int(cand[np.argmin(angle.magnitude())] == ds.labels(level)[rec["id"]])
+            assert lab["refined_errors"] == len(records) - right
+            assert lab["refined_accuracy"] == pytest.approx(right / len(records))
+            assert lab["argmax_accuracy"] == pytest.approx(1 - lab["argmax_errors"] / len(records))
+            checked += 1
+    assert checked == sum(len(s) for s in REFINED.values())
+
+
 def test_a_summary_measures_the_starts_of_the_view_its_records_came_from(tiny, tmp_path):
     """Resumed under the other view setting, a folder's arg-max and start coverage stay those of the view its
     records were refined from: centred records rerun with --no-centre keep the centred numbers, and records

@@ -24,7 +24,7 @@ from jaxpose.learn import metrics
 from jaxpose.pose import estimate
 from jaxpose.refine.features import CENTRE_BEYOND
 
-__all__ = ["refine_split", "summarise", "dataset_camera", "dataset_lighting", "dataset_model"]
+__all__ = ["refine_split", "refined_labels", "summarise", "dataset_camera", "dataset_lighting", "dataset_model"]
 
 RECORDS = "records.jsonl"
 SUMMARY = "summary.json"
@@ -267,6 +267,8 @@ def refine_split(
         "E_T_m": metrics.summary(metrics.translation_error_m(ds.poses["t"][ids], t_arg)),
     }
     summary["starts"] = start_coverage(ds.poses["q"][ids], q_top)
+    if r.config.level in ds.levels:
+        summary["labels"] = refined_labels(wanted, ds, r.config.level, ids, probs.argmax(axis=1))
     summary.update(
         {
             "run": str(run),
@@ -285,6 +287,36 @@ def refine_split(
     )
     atomic_write_bytes(out / SUMMARY, json_bytes(summary))
     return summary
+
+
+def refined_labels(records: list[dict], ds: store.Dataset, level: str, ids: np.ndarray, argmax: np.ndarray) -> dict:
+    """The classifier's task scored on the refined poses: each refined pose's label at ``level`` (Algorithm 1,
+    the rule that labelled the dataset) against the dataset's label, beside the arg-max label's accuracy on the
+    same images (``ids``, ``argmax`` the classifier's labels of them). An image without an answer counts as an
+    error."""
+    import jax
+
+    from jaxpose.pose.posegrid import PoseGrid, assign_labels
+
+    by_id = {r["id"]: r for r in records}
+    keep = np.array([int(i) in by_id for i in ids], bool)
+    ids, argmax = ids[keep], np.asarray(argmax)[keep]
+    q = np.array([by_id[int(i)]["q"] for i in ids], np.float64).reshape(-1, 4)
+    t = np.array([by_id[int(i)]["t"] for i in ids], np.float64).reshape(-1, 3)
+    found = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(t), axis=1)
+    q, t = np.where(found[:, None], q, [1.0, 0.0, 0.0, 0.0]), np.where(found[:, None], t, [0.0, 0.0, 1.0])
+    with jax.enable_x64(True):
+        label = np.asarray(assign_labels(q, np.linalg.norm(t, axis=1), PoseGrid.preset(level)))
+    truth = ds.labels(level)[ids]
+    right = found & (label == truth)
+    return {
+        "level": str(level),
+        "images": int(len(ids)),
+        "refined_accuracy": float(right.mean()) if len(ids) else 0.0,
+        "refined_errors": int(len(ids) - right.sum()),
+        "argmax_accuracy": float(np.mean(argmax == truth)) if len(ids) else 0.0,
+        "argmax_errors": int(np.sum(argmax != truth)),
+    }
 
 
 def start_coverage(q_true, q_starts, within_deg: float = START_WITHIN_DEG) -> dict:
