@@ -141,6 +141,34 @@ def test_roll_augment_refusals(clean, tmp_path):
         augment.roll_augment(clean.path, tmp_path / "e", copies=2, first=4, progress=False)
 
 
+def test_an_imported_speed_set_rolls_with_its_camera_json(clean, tmp_path):
+    """A SPEED-layout set (no params.camera, its intrinsics in camera.json) rolls exactly as the set it came from."""
+    from jaxpose.datasets import speed
+
+    speed.export_speed(clean.path, tmp_path / "speed")
+    imported = store.Dataset(speed.import_speed(tmp_path / "speed", tmp_path / "imported", levels=("18",)))
+    assert "camera" not in imported.manifest["params"]
+    a = store.Dataset(augment.roll_augment(clean.path, tmp_path / "a", copies=2, first=6, progress=False))
+    b = store.Dataset(augment.roll_augment(imported.path, tmp_path / "b", copies=2, first=6, progress=False))
+    # the import keeps the images and poses; its train split holds the same images in the same order
+    np.testing.assert_array_equal(
+        imported.images(imported.split_ids("train")[:6]), clean.images(clean.split_ids("train")[:6])
+    )
+    np.testing.assert_array_equal(b.images(np.arange(12)), a.images(np.arange(12)))
+    np.testing.assert_allclose(b.poses["q"], a.poses["q"], atol=1e-6)
+    np.testing.assert_array_equal(b.labels("18"), a.labels("18"))
+
+
+def test_a_set_lit_from_the_camera_frame_is_refused(tmp_path):
+    from jaxpose.render import Lighting
+
+    path = tmp_path / "camera-lit"
+    lighting = Lighting(frame="camera")
+    datasets.synthesize("clean", path, scale=0.005, lighting=lighting, processes=1, progress=False)
+    with pytest.raises(ValueError, match="lit from the 'camera' frame"):
+        augment.roll_augment(path, tmp_path / "rolled")
+
+
 def test_cli_augment_roll(clean, tmp_path, capsys):
     assert cli_main(["augment-roll", str(clean.path), str(tmp_path / "r"), "--copies", "2", "--first", "5"]) == 0
     assert "10 rolled training images" in capsys.readouterr().out

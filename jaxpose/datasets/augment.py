@@ -4,9 +4,11 @@ Rolling a pinhole camera about its optical axis by an angle ``phi`` moves no poi
 camera-frame point turns by ``R_z(phi)``, so the target's pose becomes ``q' = q_z(phi) q``, ``t' = R_z(phi) t``
 and every pixel turns about the principal point, by ``phi`` when the pixels are square (in general by
 ``F R_z(phi) F^-1`` with ``F = diag(fx, fy)``). The rolled image is therefore the image the camera would have
-taken, not an approximation of it, wherever the target stays inside the frame; the sun turns with the scene
-because it is fixed to the body (or to the world) and not to the camera. This is the exact counterpart of the
-paper's horizontal flip, which keeps the label of an image that shows another attitude (a mirrored Tango).
+taken, not an approximation of it, wherever the target stays inside the frame; the sun stays where it is
+because it is fixed to the body (the renderer's default lighting frame). A set lit from the camera frame is
+refused: there the roll would turn the sun too, which the set's lighting cannot describe. This is the exact
+counterpart of the paper's horizontal flip, which keeps the label of an image that shows another attitude (a
+mirrored Tango).
 
 Two things are not exact, and :func:`roll_augment` says so in the manifest: pixels that the roll brings in from
 outside the frame are black (right for the black sky, wrong where the target left the frame), and the bilinear
@@ -140,6 +142,11 @@ def roll_augment(
         raise ValueError(f"{src.path} has no training images to roll")
     params = src.manifest["params"]
     camera = _camera(src)
+    if isinstance(params.get("lighting"), dict) and params["lighting"].get("frame", "body") != "body":
+        raise ValueError(
+            f"{src.path} is lit from the {params['lighting']['frame']!r} frame: a roll would turn its sun as well, "
+            "so a rolled image is not one of its lighting; render the rolled poses instead"
+        )
     if float(params.get("recipe_fields", {}).get("noise_variance", 0.0)) > 0:
         raise ValueError(f"{src.path} has sensor noise: roll the clean set, then add the noise")
     phi = roll_angles(len(ids), copies, seed)  # (n, copies)
