@@ -97,19 +97,25 @@ def run_one(
     }
 
 
+#: The columns every net6 run's row ends with (this script's table and roll_augment.py's).
+RESULT_COLUMNS = (
+    "val accuracy [%] | test accuracy [%] | test errors | macro F [%] | "
+    "test pose to nearest training pose, median [deg] | training [s]"
+)
+
+
+def result_cells(r: dict) -> str:
+    """A run's row's cells under :data:`RESULT_COLUMNS`."""
+    return (
+        f"{100 * r['val_accuracy']:.1f} | {100 * r['test_accuracy']:.1f} | {r['test_errors']} / {r['test_images']} | "
+        f"{100 * r['test_f_measure']:.1f} | {r['nearest_training_deg_median']:.2f} | {r['train_seconds']:.0f}"
+    )
+
+
 def table(rows: list[dict]) -> str:
-    lines = [
-        "| trunk | training images (clean-18 + extra) | val accuracy [%] | test accuracy [%] | test errors | "
-        "macro F [%] | test pose to nearest training pose, median [deg] | training [s] |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    lines = [f"| trunk | training images (clean-18 + extra) | {RESULT_COLUMNS} |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(
-            f"| {r['trunk']} | {r['train_images']} ({NET6_TRAIN} + {r['extra']}) | {100 * r['val_accuracy']:.1f} | "
-            f"{100 * r['test_accuracy']:.1f} | {r['test_errors']} / {r['test_images']} | "
-            f"{100 * r['test_f_measure']:.1f} | {r['nearest_training_deg_median']:.2f} | "
-            f"{r['train_seconds']:.0f} |"
-        )
+        lines.append(f"| {r['trunk']} | {r['train_images']} ({NET6_TRAIN} + {r['extra']}) | {result_cells(r)} |")
     return "\n".join(lines) + "\n"
 
 

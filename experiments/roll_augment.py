@@ -30,7 +30,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # learning_curve.py, beside this script
 
-from learning_curve import NET6_TRAIN, _shown, nearest_training_deg, run_one  # noqa: E402
+from learning_curve import (  # noqa: E402
+    NET6_TRAIN,
+    RESULT_COLUMNS,
+    _shown,
+    nearest_training_deg,
+    result_cells,
+    run_one,
+)
 
 from jaxpose.datasets import augment, store  # noqa: E402
 from jaxpose.learn import TrainConfig  # noqa: E402
@@ -46,16 +53,11 @@ def rolled_set(base: store.Dataset, copies: int, seed: int, sets: Path) -> store
 
 def table(rows: list[dict]) -> str:
     lines = [
-        "| trunk | rolled copies per image | training images | val accuracy [%] | test accuracy [%] | test errors | "
-        "macro F [%] | test pose to nearest training pose, median [deg] | training [s] |",
+        f"| trunk | rolled copies per image | training images | {RESULT_COLUMNS} |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        lines.append(
-            f"| {r['trunk']} | {r['copies']} | {r['train_images']} | {100 * r['val_accuracy']:.1f} | "
-            f"{100 * r['test_accuracy']:.1f} | {r['test_errors']} / {r['test_images']} | "
-            f"{100 * r['test_f_measure']:.1f} | {r['nearest_training_deg_median']:.2f} | {r['train_seconds']:.0f} |"
-        )
+        lines.append(f"| {r['trunk']} | {r['copies']} | {r['train_images']} | {result_cells(r)} |")
     return "\n".join(lines) + "\n"
 
 

@@ -184,7 +184,17 @@ def test_a_refined_summary_scores_the_labels_of_the_refined_poses(tiny):
     from scipy.spatial.transform import Rotation
 
     from jaxpose.datasets import store
+    from jaxpose.learn.refined import refined_labels
     from jaxpose.pose.posegrid import PoseGrid
+
+    def right(rec, ds, level, grid) -> bool:
+        q, r = np.asarray(rec["q"], float), np.linalg.norm(rec["t"])
+        if not np.all(np.isfinite(q)):
+            return False
+        near = np.abs(grid.radius - r)
+        cand = np.flatnonzero(near <= near.min() + 1e-9)
+        angle = Rotation.from_quat(grid.q[cand][:, [1, 2, 3, 0]]).inv() * Rotation.from_quat(q[[1, 2, 3, 0]])
+        return bool(cand[np.argmin(angle.magnitude())] == ds.labels(level)[rec["id"]])
 
     res = json.loads((tiny / "results.json").read_text())
     checked = 0
@@ -197,19 +207,18 @@ def test_a_refined_summary_scores_the_labels_of_the_refined_poses(tiny):
             records = [json.loads(x) for x in Path(s["records"]).read_text().splitlines()]
             lab = s["labels"]
             assert lab["level"] == level and lab["images"] == len(records) == s["images"]
-            right = 0
-            for rec in records:
-                q, r = np.asarray(rec["q"], float), np.linalg.norm(rec["t"])
-                if not np.all(np.isfinite(q)):
-                    continue
-                near = np.abs(grid.radius - r)
-                cand = np.flatnonzero(near <= near.min() + 1e-9)
-                angle = Rotation.from_quat(grid.q[cand][:, [1, 2, 3, 0]]).inv() * Rotation.from_quat(q[[1, 2, 3, 0]])
-                right += int(cand[np.argmin(angle.magnitude())] == ds.labels(level)[rec["id"]])
-            assert lab["refined_errors"] == len(records) - right
-            assert lab["refined_accuracy"] == pytest.approx(right / len(records))
+            n_right = sum(right(rec, ds, level, grid) for rec in records)
+            assert lab["refined_errors"] == len(records) - n_right
+            assert lab["refined_accuracy"] == pytest.approx(n_right / len(records))
             assert lab["argmax_accuracy"] == pytest.approx(1 - lab["argmax_errors"] / len(records))
             checked += 1
+            # an image without an answer (a NaN pose) is an error, and each arg-max is matched to its image by id
+            ids = np.array([r["id"] for r in records])
+            truth = ds.labels(level)[ids]
+            lost = [dict(r, q=[float("nan")] * 4, t=[float("nan")] * 3) if k == 0 else r for k, r in enumerate(records)]
+            again = refined_labels(lost[::-1], ds, level, ids, truth)
+            assert again["refined_errors"] == lab["refined_errors"] + int(right(records[0], ds, level, grid))
+            assert again["argmax_errors"] == 0 and again["images"] == len(records)
     assert checked == sum(len(s) for s in REFINED.values())
 
 

@@ -86,26 +86,6 @@ def _gather(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return vals
 
 
-def _camera(ds: store.Dataset):
-    """The intrinsics of a dataset: a rendered set's ``params.camera``, an imported SPEED set's camera.json."""
-    from jaxpose.pose.camera import Camera
-
-    params = ds.manifest["params"]
-    if isinstance(params.get("camera"), dict):
-        return Camera(**params["camera"])
-    cam = params.get("camera_json")
-    if isinstance(cam, dict) and all(k in cam for k in ("fx", "fy", "ccx", "ccy", "Nu", "Nv")):
-        return Camera(
-            fx=float(cam["fx"]),
-            fy=float(cam["fy"]),
-            cx=float(cam["ccx"]),
-            cy=float(cam["ccy"]),
-            width=int(cam["Nu"]),
-            height=int(cam["Nv"]),
-        )
-    raise ValueError(f"{ds.path}'s manifest has no camera (params.camera or a SPEED camera.json): the roll needs it")
-
-
 def roll_angles(count: int, copies: int, seed: int) -> np.ndarray:
     """(count, copies) roll angles in radians: copy ``k`` of image ``i`` at ``2 pi (k + 1 + u_i) / (copies + 1)``
     with ``u_i`` uniform in [-1/2, 1/2): the copies and the original spread evenly around the boresight."""
@@ -141,7 +121,7 @@ def roll_augment(
     if not len(ids):
         raise ValueError(f"{src.path} has no training images to roll")
     params = src.manifest["params"]
-    camera = _camera(src)
+    camera = src.camera()  # a rendered set's or an imported SPEED set's intrinsics
     if isinstance(params.get("lighting"), dict) and params["lighting"].get("frame", "body") != "body":
         raise ValueError(
             f"{src.path} is lit from the {params['lighting']['frame']!r} frame: a roll would turn its sun as well, "

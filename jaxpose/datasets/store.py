@@ -391,6 +391,28 @@ class Dataset:
                 raise StoreError(f"{f}: checksum differs from the manifest (altered); jaxpose verify {self.path}")
         return self
 
+    def camera(self):
+        """The intrinsics the images were taken with (:class:`jaxpose.pose.camera.Camera`): a rendered set's
+        ``params.camera``, an imported SPEED set's camera.json (``params.camera_json``)."""
+        from jaxpose.pose.camera import Camera
+
+        params = self.manifest["params"]
+        if isinstance(params.get("camera"), dict):
+            return Camera(**params["camera"])
+        cam = params.get("camera_json")
+        if isinstance(cam, dict) and all(k in cam for k in ("fx", "fy", "ccx", "ccy", "Nu", "Nv")):
+            return Camera(
+                fx=float(cam["fx"]),
+                fy=float(cam["fy"]),
+                cx=float(cam["ccx"]),
+                cy=float(cam["ccy"]),
+                width=int(cam["Nu"]),
+                height=int(cam["Nv"]),
+            )
+        raise StoreError(
+            f"{self.path / 'manifest.json'}: no camera (params.camera, or a SPEED camera.json in params.camera_json)"
+        )
+
     @property
     def levels(self) -> list[str]:
         return [n[len("label_") :] for n in self.poses.dtype.names if n.startswith("label_")]

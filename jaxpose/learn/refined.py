@@ -33,9 +33,7 @@ START_WITHIN_DEG = 20.0
 
 
 def dataset_camera(ds: store.Dataset):
-    from jaxpose.pose.camera import Camera
-
-    return Camera(**ds.manifest["params"]["camera"])
+    return ds.camera()
 
 
 def dataset_lighting(ds: store.Dataset):
@@ -136,19 +134,24 @@ def _by_fallbacks(records: list[dict], e_r: np.ndarray) -> dict:
     }
 
 
+def _answers(records: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Ids, attitudes (N, 4) and translations (N, 3) of refined records, in their order, and which are answers
+    (finite): an image without an answer holds the identity and the origin, the worst answer the metrics score
+    (180 deg, and the whole range off)."""
+    ids = np.array([r["id"] for r in records], int)
+    q = np.array([r["q"] for r in records], np.float64).reshape(-1, 4)
+    t = np.array([r["t"] for r in records], np.float64).reshape(-1, 3)
+    found = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(t), axis=1)
+    return ids, np.where(found[:, None], q, [1.0, 0.0, 0.0, 0.0]), np.where(found[:, None], t, 0.0), found
+
+
 def summarise(records: list[dict], ds: store.Dataset) -> dict:
     """Errors of refined poses against the dataset's truth: E_R statistics (mean, median, p90, shares below 1, 2,
     5 deg), E_T (m and relative), the ESA score in every variant, the converged share and the errors on it."""
     records = sorted(records, key=lambda r: r["id"])
-    ids = np.array([r["id"] for r in records], int)
-    q = np.array([r["q"] for r in records], np.float64).reshape(-1, 4)
-    t = np.array([r["t"] for r in records], np.float64).reshape(-1, 3)
+    ids, q_eval, t_eval, found = _answers(records)
     conv = np.array([r["converged"] for r in records], bool)
     q_true, t_true = ds.poses["q"][ids], ds.poses["t"][ids]
-    found = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(t), axis=1)
-    # an image without an answer counts as the worst answer: 180 deg, and the whole range off
-    q_eval = np.where(found[:, None], q, [1.0, 0.0, 0.0, 0.0])
-    t_eval = np.where(found[:, None], t, 0.0)
     e_r = metrics.rotation_error_deg(q_true, q_eval)
     e_r = np.where(found, e_r, 180.0)
     e_t = metrics.translation_error_m(t_true, t_eval)
@@ -298,15 +301,14 @@ def refined_labels(records: list[dict], ds: store.Dataset, level: str, ids: np.n
 
     from jaxpose.pose.posegrid import PoseGrid, assign_labels
 
-    by_id = {r["id"]: r for r in records}
-    keep = np.array([int(i) in by_id for i in ids], bool)
-    ids, argmax = ids[keep], np.asarray(argmax)[keep]
-    q = np.array([by_id[int(i)]["q"] for i in ids], np.float64).reshape(-1, 4)
-    t = np.array([by_id[int(i)]["t"] for i in ids], np.float64).reshape(-1, 3)
-    found = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(t), axis=1)
-    q, t = np.where(found[:, None], q, [1.0, 0.0, 0.0, 0.0]), np.where(found[:, None], t, [0.0, 0.0, 1.0])
+    position = {int(i): k for k, i in enumerate(ids)}
+    records = [r for r in records if int(r["id"]) in position]
+    ids, q, t, found = _answers(records)
+    argmax = np.asarray(argmax)[[position[int(i)] for i in ids]].reshape(-1)
     with jax.enable_x64(True):
-        label = np.asarray(assign_labels(q, np.linalg.norm(t, axis=1), PoseGrid.preset(level)))
+        # an image without an answer is an error whatever its label: any positive range will do for it
+        ranges = np.where(found, np.linalg.norm(t, axis=1), 1.0)
+        label = np.asarray(assign_labels(q, ranges, PoseGrid.preset(level)))
     truth = ds.labels(level)[ids]
     right = found & (label == truth)
     return {
