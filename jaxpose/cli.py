@@ -184,6 +184,7 @@ def _train(args: argparse.Namespace) -> int:
         flip=flip,
         soft_deg=args.soft_deg,
         train_trunk=args.train_trunk,
+        tune_blocks=args.tune_blocks,
         seed=args.seed,
     )
     datasets = [store.Dataset(d) for d in args.datasets]
@@ -408,7 +409,7 @@ def _camera_options(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from jaxpose.learn.config import HEADS, TRUNKS, TrainConfig
+    from jaxpose.learn.config import HEADS, TRUNKS, TUNABLE_BLOCKS, TrainConfig
     from jaxpose.paper.nets import NETS, SCALES
     from jaxpose.pose.posegrid import PRESETS
     from jaxpose.render.gl import Lighting
@@ -489,6 +490,14 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--trunk", default=train_defaults["trunk"], choices=list(TRUNKS))
     train.add_argument("--trunk-weights", help="AlexNet weights (.pth torchvision or bvlc .npy); default random")
     train.add_argument("--train-trunk", action="store_true", help="train AlexNet end to end instead of frozen")
+    train.add_argument(
+        "--tune-blocks",
+        type=_int_at_least(0),
+        default=train_defaults["tune_blocks"],
+        help=f"efficientnet trunks: train the last N of the {TUNABLE_BLOCKS} blocks before the pooled stage (their "
+        "1 x 1 convolutions and batch-norm scales) with the head, from ImageNet weights; the cache holds the map "
+        "before them (default 0: all frozen, the paper's protocol)",
+    )
     train.add_argument(
         "--head",
         choices=list(HEADS),

@@ -84,7 +84,7 @@ def test_forward_pass_equals_a_pytorch_reference(jit):
 
 def test_trunk_features_pool_like_torch_adaptive_average():
     x = np.random.default_rng(1).normal(size=(2, 15, 15, 7)).astype(np.float32)
-    ours = np.asarray(E._adaptive_avg_pool(jnp.asarray(x), 4))
+    ours = np.asarray(E.adaptive_avg_pool(jnp.asarray(x), 4))
     ref = torch.nn.functional.adaptive_avg_pool2d(torch.from_numpy(x).permute(0, 3, 1, 2), 4).permute(0, 2, 3, 1)
     np.testing.assert_allclose(ours, ref.numpy(), rtol=1e-6, atol=1e-6)
 
@@ -189,3 +189,39 @@ def test_the_zoom_trunk_is_the_whole_images_features_then_the_zoomed_views(tmp_p
     np.testing.assert_allclose(got[:, d : 2 * d], np.asarray(plain.apply(near)), rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(got[:, 2 * d :], np.asarray(zoom_scale(images)), rtol=1e-5, atol=1e-4)
     assert zoom.identity != plain.identity and zoom.name == "efficientnet-zoom"
+
+
+@pytest.mark.parametrize("name", ["efficientnet", "efficientnet-zoom"])
+@pytest.mark.parametrize("tune_blocks", [1, 3])
+def test_a_cut_trunk_and_its_tail_give_the_uncut_trunks_features(tmp_path, name, tune_blocks):
+    """``tune_blocks``: the cache holds each view's map before the last blocks (and the scale code); the tail
+    (those blocks and the pooling) turns it into exactly the features of the uncut trunk, against the model run
+    whole; each tail is a fresh copy of the file's weights, so training one leaves the trunk as it was."""
+    from jaxpose import learn
+
+    sd = _random_state_dict()
+    path = tmp_path / "effl0.pth"
+    torch.save(sd, path)
+    whole = learn.make_trunk(name, str(path), image_shape=(99, 99))
+    cut = learn.make_trunk(name, str(path), image_shape=(99, 99), tune_blocks=tune_blocks)
+    images = np.zeros((3, 99, 99), np.uint8)
+    images[0, 40:52, 30:45] = 90
+    images[1, 10:20, 60:90] = 200
+    images[2] = np.random.default_rng(3).integers(0, 256, (99, 99))
+    model = E.load_weights(E.EfficientNetLite0(rngs=nnx.Rngs(5)), {k: v.numpy() for k, v in sd.items()})
+    kept = 11 - tune_blocks  # blocks through stage 5: 1 + 2 + 2 + 3 + 3
+    map_size = int(np.prod(model.through_block(E.preprocess(images[:1]), kept).shape[1:]))
+    views = 2 if name == "efficientnet-zoom" else 1
+    assert cut.dim == views * map_size + (whole.dim - views * 1792) and cut.head_dim == whole.dim
+    assert cut.identity == f"{whole.identity}-cut{kept}"
+    rows = np.asarray(cut.apply(images))
+    before = np.asarray(model.through_block(E.preprocess(images), kept)).reshape(3, -1)  # eager, XLA's convolutions
+    np.testing.assert_allclose(rows[:, :map_size], before, rtol=1e-4, atol=1e-5 * np.abs(before).max())
+    tail = cut.tail()
+    want = np.asarray(whole.apply(images))
+    np.testing.assert_allclose(np.asarray(tail(rows)), want, rtol=1e-4, atol=1e-4 * np.abs(want).max())
+    # a tail's parameters are its own: changing them changes neither the trunk nor the next tail
+    for blk in tail.blocks:
+        blk.project_conv.kernel.set_value(blk.project_conv.kernel[...] * 0.0)
+    np.testing.assert_array_equal(np.asarray(cut.apply(images)), rows)
+    np.testing.assert_allclose(np.asarray(cut.tail()(rows)), want, rtol=1e-4, atol=1e-4 * np.abs(want).max())

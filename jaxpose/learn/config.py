@@ -7,7 +7,7 @@ import math
 
 from jaxpose._files import as_json
 
-__all__ = ["HEADS", "SOFT_NEIGHBOURS", "TRUNKS", "TrainConfig", "TrainingError"]
+__all__ = ["HEADS", "SOFT_NEIGHBOURS", "TRUNKS", "TUNABLE_BLOCKS", "TrainConfig", "TrainingError"]
 
 #: With ``soft_deg``: how many labels each training image's target spreads over (its own and the nearest others).
 SOFT_NEIGHBOURS = 5
@@ -17,6 +17,10 @@ SOFT_NEIGHBOURS = 5
 #: the features and 21 more, meant for noise-free images); AlexNet as the paper draws it (random or a weights
 #: file), torchvision's AlexNet layout, and raw 32 x 32 pixels (a baseline).
 TRUNKS = ("efficientnet", "efficientnet-zoom", "alexnet", "alexnet-torchvision", "pixels")
+
+#: How many EfficientNet-Lite0 blocks lie before the end of stage 5, whose map the efficientnet trunks pool: the
+#: most ``tune_blocks`` can train (stage 5 itself has 3).
+TUNABLE_BLOCKS = 11
 
 #: The fully connected heads a run can train (``jaxpose train --head``): jaxpose's default, and the paper's
 #: (AlexNet's fc6, fc7 and the label layer: two 2048-unit ReLU layers with dropout 0.5, no normalisation).
@@ -54,6 +58,9 @@ class TrainConfig:
     # distribution over nearby poses, whose top-k mean can fall below the grid's floor.
     soft_deg: float = 0.0
     train_trunk: bool = False
+    # Partial fine-tuning (efficientnet trunks): the last this-many MBConv blocks before the pooled stage train with
+    # the head, from their ImageNet weights (batch norm statistics kept); the cache holds the map before them.
+    tune_blocks: int = 0
     seed: int = 0
 
     def __post_init__(self):
@@ -85,6 +92,16 @@ class TrainConfig:
             raise ValueError("TrainConfig soft_deg needs flip=False: a flipped image shows another attitude")
         if self.train_trunk and self.trunk != "alexnet":
             raise ValueError("train_trunk=True trains AlexNet end to end; set trunk='alexnet'")
+        if not (isinstance(self.tune_blocks, int) and 0 <= self.tune_blocks <= TUNABLE_BLOCKS):
+            raise ValueError(
+                f"TrainConfig tune_blocks must be an integer from 0 to {TUNABLE_BLOCKS} (the EfficientNet blocks "
+                f"before its pooled stage), got {self.tune_blocks!r}"
+            )
+        if self.tune_blocks and self.trunk not in ("efficientnet", "efficientnet-zoom"):
+            raise ValueError(
+                f"TrainConfig tune_blocks={self.tune_blocks} fine-tunes EfficientNet blocks; trunk {self.trunk!r} "
+                "has none (use efficientnet or efficientnet-zoom, or train_trunk for AlexNet)"
+            )
 
     @property
     def head(self) -> str:

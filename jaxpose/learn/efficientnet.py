@@ -21,7 +21,15 @@ from flax import nnx
 
 from jaxpose.learn.alexnet import WeightsError
 
-__all__ = ["EfficientNetLite0", "load_weights", "packaged_weights", "preprocess", "trunk_features", "STAGES"]
+__all__ = [
+    "EfficientNetLite0",
+    "adaptive_avg_pool",
+    "load_weights",
+    "packaged_weights",
+    "preprocess",
+    "trunk_features",
+    "STAGES",
+]
 
 #: (kernel, stride, expand ratio, in channels, out channels, repeats) of the seven stages (EfficientNet-B0).
 STAGES = (
@@ -84,13 +92,21 @@ class MBConv(nnx.Module):
         self.depthwise_conv, self.bn1 = _conv(mid, mid, k, stride, groups=mid, rngs=rngs), _bn(mid, rngs)
         self.project_conv, self.bn2 = _conv(mid, cout, 1, rngs=rngs), _bn(cout, rngs)
 
-    def __call__(self, x):
+    def __call__(self, x, dots: bool = False):
+        """``dots``: the 1 x 1 convolutions as matrix products, the same function; a training step of the last
+        blocks runs twice as fast that way on a 2-core CPU (XLA's convolution gradients are slow there)."""
+        pointwise = _as_dot if dots else (lambda conv, y: conv(y))
         y = x
         if self.expand != 1:
-            y = jax.nn.relu6(self.bn0(self.expand_conv(y)))
+            y = jax.nn.relu6(self.bn0(pointwise(self.expand_conv, y)))
         y = jax.nn.relu6(self.bn1(_depthwise(y, self.depthwise_conv, self.k, self.stride)))
-        y = self.bn2(self.project_conv(y))
+        y = self.bn2(pointwise(self.project_conv, y))
         return x + y if self.skip else y
+
+
+def _as_dot(conv: nnx.Conv, x: jax.Array) -> jax.Array:
+    """A bias-free 1 x 1 convolution, stride 1, as a product with its (C_in, C_out) kernel."""
+    return jnp.einsum("nhwc,cd->nhwd", x, conv.kernel[...][0, 0])
 
 
 class EfficientNetLite0(nnx.Module):
@@ -105,6 +121,14 @@ class EfficientNetLite0(nnx.Module):
         self.blocks = nnx.List(blocks) if hasattr(nnx, "List") else blocks
         self.conv_head, self.bn1 = _conv(320, 1280, 1, rngs=rngs), _bn(1280, rngs)
         self.fc = nnx.Linear(1280, num_classes, rngs=rngs)
+
+    def through_block(self, x: jax.Array, blocks: int) -> jax.Array:
+        """The map after the stem and the first ``blocks`` MBConv blocks, NHWC (``features`` continued there by
+        running ``self.blocks[blocks:]``)."""
+        x = jax.nn.relu6(self.bn0(self.conv_stem(x)))
+        for b in range(blocks):
+            x = self.blocks[b](x)
+        return x
 
     def features(self, x: jax.Array, stage: int = 8) -> jax.Array:
         """The map after ``stage`` (1..7: the MBConv stages; 8: the 1280-channel head conv), NHWC."""
@@ -130,7 +154,7 @@ def preprocess(images) -> jax.Array:
     return (x - MEAN) / STD
 
 
-def _adaptive_avg_pool(x: jax.Array, grid: int) -> jax.Array:
+def adaptive_avg_pool(x: jax.Array, grid: int) -> jax.Array:
     """PyTorch's adaptive average pooling of an NHWC map to ``grid x grid``."""
     n, h, w, c = x.shape
     rows = [(i * h // grid, -(-(i + 1) * h // grid)) for i in range(grid)]
@@ -143,7 +167,7 @@ def _adaptive_avg_pool(x: jax.Array, grid: int) -> jax.Array:
 def trunk_features(model: EfficientNetLite0, images: jax.Array, stage: int = 5, grid: int = 4) -> jax.Array:
     """Frozen-trunk features (N, C * grid^2): stage ``stage``'s map pooled to ``grid x grid``, flattened."""
     f = model.features(images, stage)
-    return _adaptive_avg_pool(f, grid).reshape(f.shape[0], -1)
+    return adaptive_avg_pool(f, grid).reshape(f.shape[0], -1)
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -13,7 +13,7 @@ from jaxpose.learn.alexnet import AlexNet
 from jaxpose.learn.config import TrainConfig, TrainingError
 from jaxpose.learn.trunks import Trunk, make_trunk
 
-__all__ = ["EndToEnd", "Head", "build_model", "num_classes"]
+__all__ = ["EndToEnd", "Head", "Tuned", "build_model", "num_classes"]
 
 
 class Head(nnx.Module):
@@ -54,18 +54,33 @@ class EndToEnd(nnx.Module):
         return self.head(jnp.transpose(f, (0, 3, 1, 2)).reshape(f.shape[0], -1), key, return_hidden)
 
 
+class Tuned(nnx.Module):
+    """A cut trunk's last blocks (:class:`jaxpose.learn.trunks.Tail`) and a :class:`Head`, trained together on the
+    cached maps before those blocks (``TrainConfig.tune_blocks``)."""
+
+    def __init__(self, tail: nnx.Module, head: Head):
+        self.tail, self.head = tail, head
+
+    def __call__(self, x, key=None, return_hidden=False):
+        return self.head(self.tail(x), key, return_hidden)
+
+
 def build_model(config: TrainConfig, first: store.Dataset) -> tuple[int, Trunk | None, nnx.Module]:
     """``(num_classes, trunk, model)`` of a config on the dataset that sets its label count and image size
     (``trunk`` is None when the model trains end to end)."""
     classes = num_classes(first, config.level)
     trunk = (
-        None if config.train_trunk else make_trunk(config.trunk, config.trunk_weights, config.seed, first.image_shape)
+        None
+        if config.train_trunk
+        else make_trunk(config.trunk, config.trunk_weights, config.seed, first.image_shape, config.tune_blocks)
     )
     rngs = nnx.Rngs(config.seed)
     if config.train_trunk:
         model = EndToEnd(classes, config.hidden, config.dropout, norm=config.norm, rngs=rngs)
     else:
-        model = Head(trunk.dim, config.hidden, classes, config.dropout, norm=config.norm, rngs=rngs)
+        model = Head(trunk.head_dim, config.hidden, classes, config.dropout, norm=config.norm, rngs=rngs)
+        if trunk.tail is not None:
+            model = Tuned(trunk.tail(), model)
     return classes, trunk, model
 
 

@@ -248,7 +248,7 @@ def train(
     mesh = _mesh()
     data_sharding, replicated = NamedSharding(mesh, P("data")), NamedSharding(mesh, P())
     state = (jax.device_put(params, replicated), jax.device_put(opt_state, replicated))
-    train_step, logits_fn = make_steps(graphdef, tx, other_state, conv=config.train_trunk)
+    train_step, logits_fn = make_steps(graphdef, tx, other_state, conv=config.train_trunk or config.tune_blocks > 0)
 
     last, best = checkpoints.managers(folder.path)
     try:

@@ -198,7 +198,7 @@ def load_run(out: str | Path, first: store.Dataset) -> Run:
         ) from None
     finally:
         best.close()
-    jit = conv_jit if config.train_trunk else jax.jit
+    jit = conv_jit if config.train_trunk or config.tune_blocks else jax.jit
     logits_fn = jit(lambda p, x: nnx.merge(graphdef, p, other_state)(x, return_hidden=True))
     return Run(folder, config, trunk, num_classes, lambda x: logits_fn(params, x))
 

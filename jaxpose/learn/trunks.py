@@ -15,18 +15,59 @@ from flax import nnx
 from jaxpose.learn._compile import conv_jit, conv_options
 from jaxpose.learn.config import TRUNKS
 
-__all__ = ["Trunk", "make_trunk"]
+__all__ = ["Frozen", "Tail", "Trunk", "make_trunk"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Trunk:
-    """A frozen feature extractor: ``apply(uint8 images (B, H, W)) -> (B, D) float32``, and what identifies it."""
+    """A frozen feature extractor: ``apply(uint8 images (B, H, W)) -> (B, D) float32``, and what identifies it.
+
+    A trunk cut for fine-tuning (``make_trunk(..., tune_blocks=k)``) caches the map before its last ``k`` blocks;
+    ``tail()`` then gives a fresh copy of those blocks (:class:`Tail`, ImageNet weights) that turns its ``D``
+    cached values per image into the ``head_dim`` features the uncut trunk gives."""
 
     name: str
-    identity: str  # name + weights digest: the feature cache key
+    identity: str  # name + weights digest (+ the cut): the feature cache key
     weights_source: str
     apply: object
     dim: int
+    tail: object = None  # () -> Tail, for a cut trunk
+    head_dim: int | None = None  # what the head reads: ``dim``, or the tail's output for a cut trunk
+
+    def __post_init__(self):
+        if self.head_dim is None:
+            object.__setattr__(self, "head_dim", self.dim)
+
+
+class Frozen(nnx.Variable):
+    """A weight that stays as loaded: not an ``nnx.Param``, so neither the gradient nor weight decay reaches it
+    (nor the checkpoint: it is rebuilt from the trunk's weights file)."""
+
+
+class Tail(nnx.Module):
+    """The trained end of a cut EfficientNet trunk: its last MBConv blocks, then the trunk's 4 x 4 pooling.
+
+    Reads a cut trunk's cached rows (B, views * H * W * C + extra): each view's map before the blocks, then
+    ``extra`` values passed through (the zoomed view's scale code). What trains: each block's two 1 x 1
+    convolutions and its batch norms' scale and offset. Batch norm keeps its ImageNet statistics
+    (``use_running_average``), and the depthwise kernels stay frozen (:class:`Frozen`): on a 2-core CPU their
+    gradient alone costs more than the rest of the step (1.2 of 1.5 s for a 64-image batch of two views)."""
+
+    def __init__(self, blocks, map_shape: tuple[int, int, int], views: int, grid: int = 4):
+        for block in blocks:
+            block.depthwise_conv.kernel = Frozen(block.depthwise_conv.kernel[...])
+        self.blocks = nnx.List(blocks)
+        self.map_shape, self.views, self.grid = tuple(map_shape), int(views), int(grid)
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        from jaxpose.learn.efficientnet import adaptive_avg_pool
+
+        n, size = x.shape[0], int(np.prod(self.map_shape))
+        m = x[:, : self.views * size].reshape(n * self.views, *self.map_shape)  # image 0's views first, then 1's
+        for block in self.blocks:
+            m = block(m, dots=True)
+        pooled = adaptive_avg_pool(m, self.grid).reshape(n, -1)
+        return jnp.concatenate([pooled, x[:, self.views * size :]], axis=1)
 
 
 #: The zoomed view's square side, as a multiple of the target's larger bounding-box side, and the grey level (of
@@ -113,8 +154,11 @@ def _digest_params(model) -> str:
     return h.hexdigest()[:16]
 
 
-def make_trunk(name: str, weights: str | None = None, seed: int = 0, image_shape=(227, 227)) -> Trunk:
-    """The frozen trunk ``name`` with its weights (see :class:`TrainConfig`).
+def make_trunk(
+    name: str, weights: str | None = None, seed: int = 0, image_shape=(227, 227), tune_blocks: int = 0
+) -> Trunk:
+    """The frozen trunk ``name`` with its weights (see :class:`TrainConfig`); ``tune_blocks`` > 0 (efficientnet
+    trunks) cuts it before its last that-many blocks, which :attr:`Trunk.tail` gives to train.
 
     Built once per process for the same arguments, weights file (path, size, modification time) and
     :func:`jaxpose.learn._compile.conv_options`, since a trunk is immutable: training and then evaluating a run
@@ -124,11 +168,13 @@ def make_trunk(name: str, weights: str | None = None, seed: int = 0, image_shape
         st = Path(weights).stat()
         stamp = (st.st_size, st.st_mtime_ns)
     key = (stamp, str(conv_options()))
-    return _make_trunk(name, None if weights is None else str(weights), key, seed, tuple(image_shape))
+    return _make_trunk(name, None if weights is None else str(weights), key, seed, tuple(image_shape), int(tune_blocks))
 
 
 @functools.lru_cache(maxsize=8)
-def _make_trunk(name: str, weights: str | None, _key, seed: int, image_shape) -> Trunk:
+def _make_trunk(name: str, weights: str | None, _key, seed: int, image_shape, tune_blocks: int = 0) -> Trunk:
+    if tune_blocks and name not in ("efficientnet", "efficientnet-zoom"):
+        raise ValueError(f"tune_blocks={tune_blocks}: trunk {name!r} has no blocks to fine-tune")
     if name == "pixels":
         side = 32
 
@@ -148,21 +194,45 @@ def _make_trunk(name: str, weights: str | None, _key, seed: int, image_shape) ->
         graphdef, state = nnx.split(model)
 
         zoom = name == "efficientnet-zoom"
+        through = sum(reps for *_, reps in E.STAGES[:5])  # the blocks up to the end of stage 5, the pooled map
+        cut = through - tune_blocks
+        if not 0 <= tune_blocks <= through:
+            raise ValueError(f"tune_blocks must be from 0 to {through}, got {tune_blocks}")
+
+        def view_features(m, x):
+            if not tune_blocks:
+                return E.trunk_features(m, x, stage=5, grid=4)
+            return m.through_block(x, cut).reshape(x.shape[0], -1)
 
         @conv_jit
         def apply(images):
             m = nnx.merge(graphdef, state)
-            whole = E.trunk_features(m, E.preprocess(images), stage=5, grid=4)
+            whole = view_features(m, E.preprocess(images))
             if not zoom:
                 return whole
             view, side = _zoom(images, ZOOM_MARGIN, ZOOM_LEVEL)  # one box per image for the view and its scale
-            near = E.trunk_features(m, E.preprocess(view), stage=5, grid=4)
+            near = view_features(m, E.preprocess(view))
             return jnp.concatenate([whole, near, _scale_code(side, max(images.shape[1:]))], axis=1)
 
-        dim = int(jax.eval_shape(apply, jax.ShapeDtypeStruct((1, *image_shape), jnp.uint8)).shape[1])
+        def shape_of(fn, *args):
+            return jax.eval_shape(fn, *args).shape
+
+        probe = jax.ShapeDtypeStruct((1, *image_shape), jnp.uint8)
+        dim = int(shape_of(apply, probe)[1])
         view = f"z{ZOOM_MARGIN:g}l{ZOOM_LEVEL}gs{len(SCALE_CENTRES)}x{SCALE_HEIGHT:g}" if zoom else ""  # its settings
         ident = f"effl0{view}-s5g4-{_digest_params(model)}"
-        return Trunk(name, ident, source, apply, dim)
+        if not tune_blocks:
+            return Trunk(name, ident, source, apply, dim)
+        map_shape = tuple(shape_of(lambda x: model.through_block(E.preprocess(x), cut), probe)[1:])
+        tail_def, tail_state = nnx.split(nnx.List(list(model.blocks[cut:through])))
+
+        def tail():
+            # copies: training donates the tail's arrays, which must not be the frozen trunk's own
+            blocks = nnx.merge(tail_def, jax.tree.map(jnp.array, tail_state))
+            return Tail(list(blocks), map_shape, 2 if zoom else 1)
+
+        head_dim = int(shape_of(lambda x: tail()(x), jax.ShapeDtypeStruct((1, dim), jnp.float32))[1])
+        return Trunk(name, f"{ident}-cut{cut}", source, apply, dim, tail, head_dim)
     if name in ("alexnet", "alexnet-torchvision"):
         from jaxpose.learn import alexnet as A
 
