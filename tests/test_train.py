@@ -496,3 +496,23 @@ def test_fine_tuning_trains_the_last_blocks_and_its_checkpoint_holds_them(tiny, 
     cached = learn.cached_features(tiny, trunk, progress=False)
     np.testing.assert_allclose(np.asarray(trunk.apply(tiny.images(ids[:4]))), cached[ids[:4]], rtol=1e-5, atol=1e-5)
 
+
+def test_features_that_do_not_fit_are_refused_before_any_work(tiny, tmp_path, monkeypatch):
+    """A cut trunk's cache is large (15 x 15 x 112 values per view at N = 1): a cache entry the disk cannot
+    hold, or training rows the memory cannot, stop with a message naming them, before the work starts."""
+    import shutil
+
+    import jaxpose._files as files
+
+    trunk, calls, _ = _counting_trunk(f"pixels32-disk-{tmp_path.name}")
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: shutil._ntuple_diskusage(10**12, 10**12, 1000))
+    with pytest.raises(ValueError, match=r"pixels's features of .*clean-18 \(\d+ x 1024 float32\) need about"):
+        learn.cached_features(tiny, trunk, progress=False)
+    assert calls == [] and not list(cache_dir("features").glob(f"*pixels32-disk-{tmp_path.name}*.partial.npy"))
+    monkeypatch.undo()
+    learn.cached_features(tiny, learn.make_trunk("pixels"), progress=False)
+    monkeypatch.setattr(files, "available_memory", lambda: 1000)
+    config = learn.TrainConfig(level="18", trunk="pixels", epochs=1, batch_size=16)
+    with pytest.raises(ValueError, match=r"the features of \d+ train images needs about .* of memory"):
+        learn.train([(tiny, None)], [(tiny, None)], config, tmp_path / "r", progress=False)
+    assert not (tmp_path / "r" / "ckpt").exists()

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpose._files import atomic_write_bytes, cache_dir, checksum_holds, record_checksum
+from jaxpose._files import atomic_write_bytes, cache_dir, check_disk, checksum_holds, record_checksum
 from jaxpose._progress import progress_bar
 from jaxpose.datasets import store
 from jaxpose.learn.batching import pad
@@ -95,6 +95,12 @@ def _extract(ds, trunk, path: Path, shape, flip, batch_size, progress, save_ever
         pass  # no partial extraction, or one that cannot be trusted: start over
     if done == 0:
         out = None  # close a partial file that does not fit before it is recreated
+        # refused before any image is read: a sparse file of this size would only fail once the disk is full
+        check_disk(
+            4.0 * shape[0] * shape[1],
+            path.parent,
+            f"{trunk.name}'s features of {ds.path} ({shape[0]} x {shape[1]} float32)",
+        )
         out = np.lib.format.open_memmap(part, mode="w+", dtype=np.float32, shape=shape)
 
     def record(n):

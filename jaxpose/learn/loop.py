@@ -126,7 +126,7 @@ def soft_targets(q: np.ndarray, labels: np.ndarray, level: str, soft_deg: float,
 def _inputs(sources, trunk, config, split, progress):
     """Stack (features or images, labels) of ``split`` from ``(dataset, max_count)`` sources; with
     ``config.soft_deg`` the training split's labels are soft targets (labels (N, K), weights (N, K))."""
-    xs, flipped, ys = [], [], []
+    xs, flipped, ys, held = [], [], [], 0.0
     for ds, count in sources:
         ids = ds.split_ids(split)
         if count is not None:
@@ -137,7 +137,11 @@ def _inputs(sources, trunk, config, split, progress):
         if config.train_trunk:
             xs.append(ds.check().images(ids))
         else:
-            xs.append(np.asarray(cached_features(ds, trunk, progress=progress)[ids]))
+            cached = cached_features(ds, trunk, progress=progress)
+            held += 4.0 * len(ids) * cached.shape[1] * (2 if config.flip and split == "train" else 1)
+            # in memory twice over (the rows, then their concatenation): refused before the copy, not by the OS
+            check_memory(2 * held, f"the features of {sum(len(a) for a in xs) + len(ids)} {split} images")
+            xs.append(np.asarray(cached[ids]))
             if config.flip and split == "train":
                 flipped.append(np.asarray(cached_features(ds, trunk, flip=True, progress=progress)[ids]))
         ys.append(y)
