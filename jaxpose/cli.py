@@ -185,6 +185,7 @@ def _train(args: argparse.Namespace) -> int:
         soft_deg=args.soft_deg,
         train_trunk=args.train_trunk,
         tune_blocks=args.tune_blocks,
+        tune_lr_scale=args.tune_lr_scale,
         seed=args.seed,
     )
     datasets = [store.Dataset(d) for d in args.datasets]
@@ -497,6 +498,12 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"efficientnet trunks: train the last N of the {TUNABLE_BLOCKS} blocks before the pooled stage (their "
         "1 x 1 convolutions and batch-norm scales) with the head, from ImageNet weights; the cache holds the map "
         "before them (default 0: all frozen, the paper's protocol)",
+    )
+    train.add_argument(
+        "--tune-lr-scale",
+        type=_POSITIVE,
+        default=train_defaults["tune_lr_scale"],
+        help="with --tune-blocks: the blocks' learning rate as a share of the head's (default 1)",
     )
     train.add_argument(
         "--head",

@@ -1,5 +1,6 @@
 """Training: the feature cache, exact resume after kill -9, the NaN stop, data parallelism, end-to-end training."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -495,6 +496,15 @@ def test_fine_tuning_trains_the_last_blocks_and_its_checkpoint_holds_them(tiny, 
     assert np.mean(probs.argmax(1) == tiny.labels("18")[ids]) == pytest.approx(best["val_accuracy"])
     cached = learn.cached_features(tiny, trunk, progress=False)
     np.testing.assert_allclose(np.asarray(trunk.apply(tiny.images(ids[:4]))), cached[ids[:4]], rtol=1e-5, atol=1e-5)
+    # tune_lr_scale: the blocks' rate as a share of the head's; at 1e-9 they keep their weights, the head learns
+    slow = dataclasses.replace(config, tune_lr_scale=1e-9)
+    learn.train([(tiny, None)], [(tiny, None)], slow, tmp_path / "slow", progress=False)
+    kept = _saved_params(tmp_path / "slow")
+    np.testing.assert_allclose(kept["tail"]["blocks"]["0"]["expand_conv"]["kernel"]["value"], start, atol=1e-7)
+    initial = np.asarray(learn.heads.build_model(slow, tiny)[2].head.out.kernel[...])  # the same seed's draw
+    assert not np.allclose(kept["head"]["out"]["kernel"]["value"], initial, atol=1e-4)
+    with pytest.raises(ValueError, match="tune_lr_scale must be finite and > 0"):
+        dataclasses.replace(config, tune_lr_scale=0.0)
 
 
 def test_features_that_do_not_fit_are_refused_before_any_work(tiny, tmp_path, monkeypatch):

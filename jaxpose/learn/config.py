@@ -61,6 +61,7 @@ class TrainConfig:
     # Partial fine-tuning (efficientnet trunks): the last this-many MBConv blocks before the pooled stage train with
     # the head, from their ImageNet weights (batch norm statistics kept); the cache holds the map before them.
     tune_blocks: int = 0
+    tune_lr_scale: float = 1.0  # the tuned blocks' learning rate, as a share of the head's
     seed: int = 0
 
     def __post_init__(self):
@@ -97,6 +98,10 @@ class TrainConfig:
                 f"TrainConfig tune_blocks must be an integer from 0 to {TUNABLE_BLOCKS} (the EfficientNet blocks "
                 f"before its pooled stage), got {self.tune_blocks!r}"
             )
+        if not (
+            isinstance(self.tune_lr_scale, int | float) and math.isfinite(self.tune_lr_scale) and self.tune_lr_scale > 0
+        ):
+            raise ValueError(f"TrainConfig tune_lr_scale must be finite and > 0, got {self.tune_lr_scale!r}")
         if self.tune_blocks and self.trunk not in ("efficientnet", "efficientnet-zoom"):
             raise ValueError(
                 f"TrainConfig tune_blocks={self.tune_blocks} fine-tunes EfficientNet blocks; trunk {self.trunk!r} "

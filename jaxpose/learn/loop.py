@@ -54,6 +54,23 @@ def _schedule(config: TrainConfig, steps_per_epoch: int):
     return optax.warmup_cosine_decay_schedule(0.0, config.learning_rate, max(warm, 1), max(total, 2))
 
 
+def _optimizer(config: TrainConfig, steps_per_epoch: int):
+    """AdamW on the schedule; with ``tune_blocks`` the tuned blocks (the model's ``tail``) learn at
+    ``tune_lr_scale`` times the head's rate."""
+    schedule = _schedule(config, steps_per_epoch)
+    if not config.tune_blocks or config.tune_lr_scale == 1.0:
+        return optax.adamw(schedule, weight_decay=config.weight_decay)
+    scale = float(config.tune_lr_scale)
+    tail = optax.adamw(lambda step: scale * schedule(step), weight_decay=config.weight_decay)
+
+    def labels(params):
+        return jax.tree_util.tree_map_with_path(lambda path, _: "tail" if path[0].key == "tail" else "head", params)
+
+    return optax.multi_transform(
+        {"tail": tail, "head": optax.adamw(schedule, weight_decay=config.weight_decay)}, labels
+    )
+
+
 def make_steps(graphdef, tx, other_state, conv: bool = False):
     """Jitted train and logits functions; ``other_state`` is the non-parameter state (never differentiated). ``conv``:
     the model has convolutions (end-to-end training), so its forward-only logits compile with
@@ -247,7 +264,7 @@ def train(
     if bs % n_dev:
         raise TrainingError(f"batch_size {bs} is not a multiple of the {n_dev} devices")
     steps_per_epoch = -(-n_train // bs)
-    tx = optax.adamw(_schedule(config, steps_per_epoch), weight_decay=config.weight_decay)
+    tx = _optimizer(config, steps_per_epoch)
     opt_state = tx.init(params)
     mesh = _mesh()
     data_sharding, replicated = NamedSharding(mesh, P("data")), NamedSharding(mesh, P())
