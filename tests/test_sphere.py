@@ -159,3 +159,33 @@ def test_icospheres_equal_trimeshs_vertex_for_vertex():
         np.testing.assert_array_equal(ours_f, f)
         v, f = trimesh.remesh.subdivide(v, f)
         v /= np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+@pytest.mark.parametrize("n", [6, 60])
+def test_the_label_grids_points_are_pinned_minima_that_the_solver_reaches(n, tmp_path, monkeypatch):
+    """Levels 6 and 18 (n = 6) and 3000 (n = 60) label on the same points on every machine, whatever the sphere
+    cache holds: a Thomson minimum at the published energy with no tangent force, and one of the configurations
+    solve() relaxes its restarts to (which of them its minimum picks can turn on the last digit)."""
+    import jax.numpy as jnp
+
+    pts = sphere.sphere_points(n)
+    np.testing.assert_allclose(brute_energy(pts), published_energies()[n], rtol=1e-10)
+    _, g = sphere.thomson_energy_and_grad(jnp.asarray(pts))
+    g = np.asarray(g)
+    tangent = g - np.sum(g * pts, axis=1, keepdims=True) * pts
+    assert np.abs(tangent).max() < 1e-5
+    with jax.enable_x64(True):
+        _, _, states = sphere.solve(n, seed=0, restarts=8)
+    gaps = [np.abs(np.asarray(p) - pts).max() for p in states.points]
+    assert min(gaps) < 1e-6
+    # a cache entry from a machine whose minimum picked another restart does not move them
+    monkeypatch.setenv("JAXPOSE_CACHE", str(tmp_path))
+    sphere._sphere_points_cached.cache_clear()
+    other = np.asarray(states.points[int(np.argmax(gaps))])
+    (tmp_path / "sphere").mkdir()
+    entry = tmp_path / "sphere" / f"points_n{n}_seed0_v1.npy"
+    np.save(entry, other)
+    from jaxpose._files import record_checksum
+
+    record_checksum(entry)
+    np.testing.assert_array_equal(sphere.sphere_points(n), pts)

@@ -292,3 +292,30 @@ def test_a_later_writer_leaves_a_live_writers_temporary_alone(small, tmp_path):
         f.write_bytes(b"partial")
     assert remove_dead_temporaries(tmp_path) == [dead]
     assert live.exists() and foreign.exists() and not dead.exists()
+
+
+def test_labels_from_another_label_grid_are_refused_and_nothing_is_changed(small, tmp_path):
+    """A set labelled on a turned grid (before the grids were pinned, levels 6 and 18 came out turned on some
+    machines) is refused where its labels are read, with a message that says what to do; its files are untouched.
+    The set's own labels are Algorithm 1's on the pinned grid, by brute force."""
+    import jax
+
+    from jaxpose.pose.posegrid import PoseGrid, assign_labels
+
+    good = store.Dataset(small)
+    assert store.labels_fit_grid(good.poses, "6") == (0, min(64, len(good)))
+    turned = PoseGrid((3.0,), 6, 1, seed=1)  # another seed: the octahedron in another orientation
+    bad = _copy(small, tmp_path / "turned")
+    table = np.load(bad / "poses.npy")
+    with jax.enable_x64(True):
+        table["label_6"] = np.asarray(assign_labels(table["q"], np.linalg.norm(table["t"], axis=1), turned))
+    np.save(bad / "poses.npy", table)
+    manifest = json.loads((bad / "manifest.json").read_text())
+    manifest["poses"]["sha256"] = store.sha256_file(bad / "poses.npy")
+    (bad / "manifest.json").write_text(json.dumps(manifest))
+    before = _files(bad)
+    wrong, checked = store.labels_fit_grid(table, "6")
+    assert checked == min(64, len(table)) and wrong > checked // 2
+    with pytest.raises(store.StoreError, match=r"level-6 labels are not on this jaxpose's label grid .*synth"):
+        store.Dataset(bad).labels("6")
+    assert _files(bad) == before

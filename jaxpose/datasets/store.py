@@ -345,6 +345,32 @@ def verify(path: str | Path) -> list[str]:
     return problems
 
 
+#: (folder, pose table checksum, level) whose labels :func:`labels_fit_grid` has found on the grid, this process
+_LABELS_FIT: set[tuple[str, str, str]] = set()
+
+
+def labels_fit_grid(poses: np.ndarray, level: str, samples: int = 64) -> tuple[int, int]:
+    """``(wrong, checked)``: of up to ``samples`` records spread over a pose table, how many have a ``level``
+    label that is not their nearest on the preset grid (nearest range, then the label attitude nearest their
+    attitude, q and -q alike, by brute force: Algorithm 1's answer up to ties); ``(0, 0)`` for a level that is not
+    a preset."""
+    from jaxpose.pose.posegrid import PRESETS
+
+    grid = PRESETS.get(level)
+    if grid is None or len(poses) == 0:
+        return 0, 0
+    ids = np.unique(np.linspace(0, len(poses) - 1, min(samples, len(poses))).astype(np.int64))
+    q = np.asarray(poses["q"][ids], np.float64)
+    r = np.linalg.norm(np.asarray(poses["t"][ids], np.float64), axis=1)
+    labels = np.asarray(poses[f"label_{level}"][ids], np.int64)
+    per = grid.attitudes_per_range
+    dots = np.abs(q @ grid.attitudes().T)  # (k, n m): cosines of half the angles to the label attitudes
+    own = dots[np.arange(len(ids)), labels % per]
+    nearest_range = np.argmin(np.abs(r[:, None] - np.asarray(grid.radii)[None]), axis=1)  # ties: the smaller
+    wrong = (own < dots.max(axis=1) - 1e-9) | (labels // per != nearest_range)
+    return int(wrong.sum()), len(ids)
+
+
 class Dataset:
     """A finished dataset folder: its manifest, pose table, memory-mapped images and batches for training.
 
@@ -423,9 +449,23 @@ class Dataset:
         return self.poses["id"] if split == "all" else self.poses["id"][self.poses["split"] == split]
 
     def labels(self, level: str) -> np.ndarray:
+        """The label of every image at ``level``; the first call per level checks that they are this jaxpose's
+        label grid's (:func:`labels_fit_grid`)."""
         if f"label_{level}" not in self.poses.dtype.names:
             raise StoreError(f"{self.path}: no labels at level {level!r}; it has {self.levels}")
-        return self.poses[f"label_{level}"]
+        labels = self.poses[f"label_{level}"]
+        key = (str(self.path.absolute()), self.manifest["poses"]["sha256"], level)
+        if key not in _LABELS_FIT:
+            wrong, checked = labels_fit_grid(self.poses, level)
+            if wrong:
+                raise StoreError(
+                    f"{self.path}: its level-{level} labels are not on this jaxpose's label grid ({wrong} of {checked} "
+                    "poses checked have another nearest label). It was labelled on another grid: before the grids "
+                    "of levels 6, 18 and 3000 were pinned, they could come out turned on another machine. Make the "
+                    "dataset again (jaxpose synth, same arguments, a new --out); nothing here was changed"
+                )
+            _LABELS_FIT.add(key)
+        return labels
 
     def _file(self, name, what: str) -> Path:
         return inside(self.path, name, what=f"{self.path / 'manifest.json'}: {what}", error=StoreError)

@@ -328,11 +328,22 @@ def sphere_points(n: int, seed: int = 0, cache: bool = True) -> np.ndarray:
     - larger n otherwise (e.g. 500, 1601): a Fibonacci spiral, turned by a
       random rotation drawn from ``seed``, then relaxed.
 
+    The label grids' own n = 6 and n = 60 (seed 0) are pinned
+    (:mod:`jaxpose.pose._pinned`): n = 6's restarts tie to the last digit, so
+    the one the minimum picked, and with it every label of levels 6 and 18,
+    depended on the machine. (Elsewhere a tie among restarts is still broken
+    by the lowest energy as computed: a dataset's camera locations are stored
+    with it, its labels are what a checkpoint predicts.)
+
     Always computed in float64, whatever ``jax_enable_x64`` says, and kept in
     memory and (``cache=True``) under ``$JAXPOSE_CACHE/sphere`` (the first
     n = 10242 takes seconds: ``bench/bench_sphere_points.py``).
     """
     _check_count(n, "sphere_points")
+    from jaxpose.pose._pinned import PINNED
+
+    if (int(n), int(seed)) in PINNED:
+        return np.array(PINNED[int(n), int(seed)], np.float64)
     return _sphere_points_cached(int(n), int(seed), bool(cache)).copy()
 
 
