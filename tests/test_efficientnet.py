@@ -162,8 +162,11 @@ def test_the_frozen_trunk_equals_the_model_it_loads(tmp_path):
     trunk = learn.make_trunk("efficientnet", str(path), image_shape=(99, 99))
     model = E.load_weights(E.EfficientNetLite0(rngs=nnx.Rngs(5)), {k: v.numpy() for k, v in sd.items()})
     images = np.random.default_rng(2).integers(0, 256, (2, 99, 99), dtype=np.uint8)
-    want = E.trunk_features(model, E.preprocess(images), stage=5, grid=4)
-    np.testing.assert_allclose(np.asarray(trunk.apply(images)), np.asarray(want), rtol=1e-4, atol=1e-5)
+    want = np.asarray(E.trunk_features(model, E.preprocess(images), stage=5, grid=4))
+    # two float32 orders of the same sums (Eigen's convolutions under conv_jit, XLA's eager ones): their rounding
+    # grows with the activations, so the bound is relative to the features' scale (an AMD EPYC with AVX2 differed
+    # by 1.7e-5 at a feature of 0.06 among features up to 4.5; the absolute 1e-5 of before held on another CPU)
+    np.testing.assert_allclose(np.asarray(trunk.apply(images)), want, rtol=1e-4, atol=1e-5 * np.abs(want).max())
     assert trunk.weights_source == str(path)
 
 
