@@ -213,6 +213,9 @@ def test_a_cut_trunk_and_its_tail_give_the_uncut_trunks_features(tmp_path, name,
     images[2] = np.random.default_rng(3).integers(0, 256, (99, 99))
     model = E.load_weights(E.EfficientNetLite0(rngs=nnx.Rngs(5)), {k: v.numpy() for k, v in sd.items()})
     kept = 11 - tune_blocks  # blocks through stage 5: 1 + 2 + 2 + 3 + 3
+    from jaxpose.learn.config import TUNABLE_BLOCKS
+
+    assert E.blocks_through(5) == TUNABLE_BLOCKS == 11  # the config's bound (kept light) is the model's
     map_size = int(np.prod(model.through_block(E.preprocess(images[:1]), kept).shape[1:]))
     views = 2 if name == "efficientnet-zoom" else 1
     assert cut.dim == views * map_size + (whole.dim - views * 1792) and cut.head_dim == whole.dim

@@ -24,6 +24,7 @@ from jaxpose.learn.alexnet import WeightsError
 __all__ = [
     "EfficientNetLite0",
     "adaptive_avg_pool",
+    "blocks_through",
     "load_weights",
     "packaged_weights",
     "preprocess",
@@ -132,18 +133,18 @@ class EfficientNetLite0(nnx.Module):
 
     def features(self, x: jax.Array, stage: int = 8) -> jax.Array:
         """The map after ``stage`` (1..7: the MBConv stages; 8: the 1280-channel head conv), NHWC."""
-        x = jax.nn.relu6(self.bn0(self.conv_stem(x)))
-        b = 0
-        for s, (*_, reps) in enumerate(STAGES, start=1):
-            for _ in range(reps):
-                x = self.blocks[b](x)
-                b += 1
-            if s == stage:
-                return x
+        if stage <= len(STAGES):
+            return self.through_block(x, blocks_through(stage))
+        x = self.through_block(x, blocks_through(len(STAGES)))
         return jax.nn.relu6(self.bn1(self.conv_head(x)))
 
     def __call__(self, x: jax.Array) -> jax.Array:
         return self.fc(jnp.mean(self.features(x), axis=(1, 2)))
+
+
+def blocks_through(stage: int) -> int:
+    """How many MBConv blocks the stages 1..``stage`` hold (11 through stage 5, the map the trunks pool)."""
+    return sum(reps for *_, reps in STAGES[:stage])
 
 
 def preprocess(images) -> jax.Array:

@@ -194,7 +194,7 @@ def _make_trunk(name: str, weights: str | None, _key, seed: int, image_shape, tu
         graphdef, state = nnx.split(model)
 
         zoom = name == "efficientnet-zoom"
-        through = sum(reps for *_, reps in E.STAGES[:5])  # the blocks up to the end of stage 5, the pooled map
+        through = E.blocks_through(5)  # the blocks up to the end of stage 5, the pooled map
         cut = through - tune_blocks
         if not 0 <= tune_blocks <= through:
             raise ValueError(f"tune_blocks must be from 0 to {through}, got {tune_blocks}")
