@@ -234,6 +234,12 @@ def _eval_refined(args: argparse.Namespace) -> int:
         f"  converged {100 * s['converged']:.1f} % of images (E_R mean {c['mean']:.2f} deg on them); "
         f"{s['seconds_per_image']:.2f} s per image per process"
     )
+    st = s["starts"]
+    print(
+        f"  starts within {st['within_deg']:g} deg of the truth: top-5 {100 * st['top5']:.1f} %, top-{st['k']} "
+        f"{100 * st['topk']:.1f} % (the label attitudes as they are: {100 * st['label_attitudes']['top5']:.1f} / "
+        f"{100 * st['label_attitudes']['topk']:.1f} %)"
+    )
     if "labels" in s:
         lab = s["labels"]
         print(

@@ -168,3 +168,37 @@ def test_start_coverage_counts_starts_within_the_basin_as_scipy_measures_them():
     assert 0.0 < got["top5"] <= got["topk"] < 1.0  # the draw has images on both sides of the threshold
     with pytest.raises(ValueError, match="q_starts"):
         start_coverage(truth.as_quat(), starts[:, 0])
+
+
+def test_turned_starts_are_the_attitudes_seen_along_the_pinhole_line_of_sight():
+    """A target off the boresight, seen by a camera turned to look at it (the least turn, from scipy's
+    align_vectors), has attitude q_virtual there; the start turned onto the ray of the target's pinhole projection
+    is its attitude in the real camera. At a corner of the paper's field of view the label attitude misses the
+    truth by the off-axis angle (beyond the 20 deg basin), the turned start by nothing."""
+    from jaxpose.learn.refined import start_coverage, turned_attitudes
+    from jaxpose.pose.camera import Camera
+
+    cam = Camera.from_fov(227, fov_deg=31.5)
+    rng = np.random.default_rng(5)
+    truth = Rotation.random(12, random_state=5)
+    q_true, q_virtual, centroids, off_axis = [], [], [], []
+    for i in range(12):
+        t = np.array([rng.uniform(-1, 1) * 2.9, rng.uniform(-1, 1) * 2.9, 10.0])  # up to 22 deg off axis at 10 m
+        los, _ = Rotation.align_vectors([t / np.linalg.norm(t)], [[0.0, 0.0, 1.0]])
+        q_true.append(truth[i].as_quat()[[3, 0, 1, 2]])
+        q_virtual.append((los.inv() * truth[i]).as_quat()[[3, 0, 1, 2]])
+        centroids.append([cam.fx * t[0] / t[2] + cam.cx, cam.fy * t[1] / t[2] + cam.cy])  # pinhole projection
+        off_axis.append(np.degrees(los.magnitude()))
+    got = np.stack([turned_attitudes(np.array([q]), c, cam)[0] for q, c in zip(q_virtual, centroids)])
+    err = [
+        np.degrees((Rotation.from_quat(g[[1, 2, 3, 0]]) * Rotation.from_quat(q[[1, 2, 3, 0]]).inv()).magnitude())
+        for g, q in zip(got, q_true)
+    ]
+    np.testing.assert_allclose(err, 0.0, atol=1e-5)
+    far = np.array(off_axis) > 20.0
+    assert far.any()
+    q_true = np.array(q_true)
+    assert start_coverage(q_true[far], got[far][:, None])["top5"] == 1.0
+    assert start_coverage(q_true[far], np.array(q_virtual)[far][:, None])["top5"] == 0.0
+    # no target seen (NaN centroid): the label attitudes come back as they are
+    np.testing.assert_array_equal(turned_attitudes(np.array(q_virtual[:1]), [np.nan, np.nan], cam), q_virtual[:1])

@@ -255,6 +255,15 @@ def test_a_summary_measures_the_starts_of_the_view_its_records_came_from(tiny, t
     assert older["records_without_view"] == len(old) and older["centred_images"] == 0
     assert older["starts"] == plain["starts"] and older["argmax"] == plain["argmax"]
     assert plain["starts"] != centred_summary["starts"] or plain["argmax"] != centred_summary["argmax"]
+    # the starts are measured turned onto each target's line of sight: records without their centroid (written
+    # before records held it) get it from the image, the same centroid
+    assert all(r["centroid"] is None or len(r["centroid"]) == 2 for r in map(json.loads, lines))
+    shutil.copytree(folder, tmp_path / "c")
+    (tmp_path / "c" / "records.jsonl").write_text(
+        "".join(json.dumps({k: v for k, v in json.loads(x).items() if k != "centroid"}) + "\n" for x in lines)
+    )
+    assert run(tmp_path / "c")["starts"] == centred_summary["starts"]
+    assert set(centred_summary["starts"]["label_attitudes"]) == set(centred_summary["starts"]) - {"label_attitudes"}
 
 
 def test_each_refine_command_of_the_report_resumes_its_records(tiny, capsys):
@@ -402,3 +411,15 @@ def test_the_trunk_table_shows_the_zoom_variant_and_says_it_is_not_the_papers():
     # the paper scale's trunk comparison trains it; the small scale leaves it out for the main job's time
     assert "efficientnet-zoom" in SCALES["paper"].compare_trunks
     assert "efficientnet-zoom" not in SCALES["small"].compare_trunks
+
+
+def test_the_report_names_rows_whose_starts_were_measured_on_the_label_attitudes():
+    """A summary written before the turned starts were measured (no ``label_attitudes``) is named in the refined
+    table's note; one measured both ways is not."""
+    from jaxpose.paper.report import _label_start_note
+
+    turned = {"starts": {"top5": 0.9, "topk": 0.95, "label_attitudes": {"top5": 0.8, "topk": 0.9}}}
+    older = {"starts": {"top5": 0.8, "topk": 0.9}}
+    note = _label_start_note({"net8": {"flight-1k": older, "clean-3k": turned}, "net7": {"clean-648": {}}})
+    assert "net8 on flight-1k" in note and "clean-3k" not in note and "clean-648" not in note
+    assert _label_start_note({"net8": {"clean-3k": turned}}) == ""

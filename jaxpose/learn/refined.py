@@ -102,7 +102,14 @@ def _refine_one(job) -> dict:
         out = refiner.refine(image, q0, t0_, recentre=False, features=feats)
     else:
         out = refiner.refine(image, q_label, np.stack([np.zeros_like(r_label)] * 2 + [r_label], 1), features=feats)
-    rec = {"id": int(image_id), **out.as_record(), "view_shift": shift, "seconds": time.perf_counter() - t0}
+    centroid = [float(c) for c in feats.centroid] if feats.found else None  # the line of sight the starts turn onto
+    rec = {
+        "id": int(image_id),
+        **out.as_record(),
+        "view_shift": shift,
+        "centroid": centroid,
+        "seconds": time.perf_counter() - t0,
+    }
     return rec
 
 
@@ -269,7 +276,11 @@ def refine_split(
         "E_R_deg": metrics.angle_summary(metrics.rotation_error_deg(ds.poses["q"][ids], q_arg)),
         "E_T_m": metrics.summary(metrics.translation_error_m(ds.poses["t"][ids], t_arg)),
     }
-    summary["starts"] = start_coverage(ds.poses["q"][ids], q_top)
+    # the starts the solver was given: the label attitudes turned onto each target's line of sight
+    centroids = _centroids(ds, ids, done)
+    q_turned = np.stack([turned_attitudes(q_top[j], centroids[j], ds.camera()) for j in range(len(ids))])
+    summary["starts"] = start_coverage(ds.poses["q"][ids], q_turned.reshape(q_top.shape))
+    summary["starts"]["label_attitudes"] = start_coverage(ds.poses["q"][ids], q_top)
     if r.config.level in ds.levels:
         summary["labels"] = refined_labels(wanted, ds, r.config.level, ids, probs.argmax(axis=1))
     summary.update(
@@ -321,10 +332,38 @@ def refined_labels(records: list[dict], ds: store.Dataset, level: str, ids: np.n
     }
 
 
+def _centroids(ds: store.Dataset, ids: np.ndarray, done: dict[int, dict]) -> np.ndarray:
+    """Each image's target centroid (N, 2) (NaN where none was seen): the record's, or found in the image for a
+    record written before records held it."""
+    from jaxpose.refine.features import target_centroid
+
+    out = np.full((len(ids), 2), np.nan)
+    for j, i in enumerate(ids):
+        rec = done.get(int(i), {})
+        if "centroid" in rec:
+            out[j] = np.nan if rec["centroid"] is None else rec["centroid"]
+        else:
+            out[j] = target_centroid(ds.images(np.array([i]))[0])
+    return out
+
+
+def turned_attitudes(q_label, centroid, camera) -> np.ndarray:
+    """The attitudes (k, 4) of the starts the solver gets from label attitudes ``q_label`` (k, 4) for a target whose
+    image centroid is ``centroid`` (u, v): turned onto its line of sight as
+    :func:`jaxpose.refine.starts_from_labels` turns them (unchanged where no target was seen: NaN centroid)."""
+    from jaxpose.refine.refiner import starts_from_labels
+
+    q_label = np.asarray(q_label, np.float64)
+    if not np.all(np.isfinite(centroid)):
+        return q_label
+    return starts_from_labels(q_label, np.ones(len(q_label)), centroid, camera)[0]
+
+
 def start_coverage(q_true, q_starts, within_deg: float = START_WITHIN_DEG) -> dict:
     """How often the classifier gives the refinement a start in its basin: the share of images whose true attitude
     ``q_true`` (N, 4) lies within ``within_deg`` of one of the first 5 and of all k start attitudes ``q_starts``
-    (N, k, 4), most probable first (the label attitudes, before they are turned onto the target's centroid)."""
+    (N, k, 4), most probable first (:func:`refine_split` reports it for the solver's starts, the label attitudes
+    turned onto each target's line of sight, and under ``label_attitudes`` for the label attitudes as they are)."""
     q_true, q_starts = np.asarray(q_true, np.float64), np.asarray(q_starts, np.float64)
     if q_starts.ndim != 3 or q_true.shape != (len(q_starts), 4) or q_starts.shape[-1] != 4:
         raise ValueError(

@@ -339,6 +339,25 @@ def _starts(summary: dict) -> str:
     return f"{_pct(st['top5'])} / {_pct(st['topk'])}" if st else "-"
 
 
+def _label_start_note(ref: dict) -> str:
+    """The rows whose start coverage was measured on the label attitudes as they are, not turned onto the line of
+    sight (summaries written before the turned starts were measured), named."""
+    old = [f"{name} on {recipe}" for name, sets in ref.items() for recipe, s in sets.items() if _label_only(s)]
+    if not old:
+        return ""
+    return (
+        "Measured on the label attitudes as they are, not turned (summaries written before the turned starts were: "
+        "the same on a target near the boresight, up to the off-axis angle on an off-centre one): "
+        + ", ".join(old)
+        + ". "
+    )
+
+
+def _label_only(summary: dict) -> bool:
+    st = summary.get("starts")
+    return bool(st) and "label_attitudes" not in st
+
+
 def _view_note(ref: dict) -> str:
     """What the classifier was shown for the starts, set by set: the centred view (and on how many images it moved
     the target), the images as they are, or records older than the centred view."""
@@ -429,8 +448,10 @@ def _refined(res: dict) -> list[str]:
         "'Converged' is a score of "
         "at least 0.8 with most edges matched (the share, and the mean E_R on those images). 'Truth within "
         f"{START_WITHIN_DEG:g} deg' is the share of images whose true attitude is within {START_WITHIN_DEG:g} deg of "
-        "one of the 5 (or k) most probable label "
-        "attitudes: the starts the classifier hands the solver, whose basin is a few tens of degrees. "
+        "one of the starts the classifier hands the solver (whose basin is a few tens of degrees): the 5 (or k) most "
+        "probable label attitudes, each turned onto the target's line of sight (the ray of its image centroid) as "
+        "the solver's starts are. "
+        + _label_start_note(ref)
         + (
             f"At most {limit} images per set: where 'images' is smaller than the set's test split (imitation-25 "
             "and flight-1k: the whole set), a fixed random subset (seed 0). "

@@ -42,6 +42,7 @@ __all__ = [
     "render_level",
     "ridges",
     "smoothing_for",
+    "target_centroid",
 ]
 
 #: Direction bins of the nearest-edge maps (gradient directions over 360 degrees, so an edge's polarity, dark to
@@ -487,6 +488,16 @@ def noise_gain(image: np.ndarray, mask: np.ndarray, sigma: float) -> float:
     return float(np.var(image[far])) / predicted
 
 
+def target_centroid(image: np.ndarray) -> np.ndarray:
+    """The ``(u, v)`` pixel centroid of one grayscale image's target foreground (NaN when no target is seen): the
+    same as :func:`image_edges`' ``centroid``, without the edge maps. The ray through it is the line of sight that
+    :func:`jaxpose.refine.starts_from_labels` turns a label's pose onto."""
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise ValueError(f"target_centroid needs one grayscale image (H, W), got shape {img.shape}")
+    return _centroid(_target_foreground(ridges(img, edges=False), img, None)[3])
+
+
 def centred(image: np.ndarray, beyond: float = CENTRE_BEYOND, centroid=None) -> tuple[np.ndarray, tuple[int, int]]:
     """The image shifted by whole pixels (black filled in) so that the target's foreground centroid lies on the
     image's centre, when it lies further than ``beyond`` (a share of the width) from it; unchanged otherwise or
@@ -500,8 +511,8 @@ def centred(image: np.ndarray, beyond: float = CENTRE_BEYOND, centroid=None) -> 
         raise ValueError(f"centred needs one grayscale image (H, W), got shape {img.shape}")
     if not (isinstance(beyond, int | float) and beyond >= 0):
         raise ValueError(f"beyond must be a share of the image's width >= 0, got {beyond!r}")
-    if centroid is None:  # image_edges' centroid, without its edge maps: ridges are not needed for it
-        centroid = _centroid(_target_foreground(ridges(img, edges=False), img, None)[3])
+    if centroid is None:
+        centroid = target_centroid(img)
     u, v = np.asarray(centroid, np.float64)
     h, w = img.shape
     du, dv = (w - 1) / 2 - u, (h - 1) / 2 - v
