@@ -218,6 +218,7 @@ def _eval_refined(args: argparse.Namespace) -> int:
         processes=args.processes,
         fallbacks=not args.no_fallbacks,
         centre=None if args.no_centre else CENTRE_BEYOND,
+        view=args.view,
     )
     e, esa = s["E_R_deg"], s["esa"]
     print(f"{args.dataset} [{args.split}, {s['images']} images, top-{s['top_k']} starts refined]:")
@@ -568,6 +569,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="with --refine: the classifier sees the images as they are (default: an off-centre target is moved "
         "onto the image's centre first, as its boresight-centred training images showed it)",
+    )
+    evaluate.add_argument(
+        "--view",
+        choices=["shift", "turn"],
+        default="shift",
+        help="with --refine: how an off-centre target is brought onto the centre: shift its pixels (default), or "
+        "turn the camera onto it (the image resampled as the turned camera sees it)",
     )
     evaluate.add_argument("--processes", type=_int_at_least(1), help="with --refine: worker processes (default: cores)")
     evaluate.add_argument(

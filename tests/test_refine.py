@@ -491,3 +491,46 @@ def test_centred_moves_an_off_centre_target_onto_the_centre_and_leaves_a_near_on
     assert centred(blank)[1] == (0, 0)
     with pytest.raises(ValueError, match="beyond must be"):
         centred(image, beyond=-1)
+
+
+def test_turned_view_is_the_render_of_the_camera_turned_onto_the_target(refiner):
+    """The view of a camera turned about its centre onto the target (and zoomed) sees the same rays: rendering the
+    pose that camera sees, with its focal length, gives the turned view up to resampling. The whole-pixel shift of
+    ``centred`` is further from that render on a target 13 deg off the boresight. The turn's axis is
+    perpendicular to the boresight and its angle is the centroid ray's off-axis angle (pinhole)."""
+    from jaxpose.pose.camera import Camera
+    from jaxpose.refine import centred, target_centroid, turned_view
+    from jaxpose.render import Renderer
+
+    cam = refiner.camera
+    q_true = _wxyz(Rotation.from_euler("xyz", [40, 10, -60], degrees=True))
+    t_true = np.array([1.3, -1.0, 7.0])
+    image = refiner.renderer.render(q_true[None], t_true[None])[0]
+    u, v = target_centroid(image)
+    ray = np.array([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, 1.0])
+    for zoom in (1.0, 1.3, 0.8):
+        view, turn = turned_view(image, cam, zoom=zoom)
+        r = Rotation.from_quat(turn[[1, 2, 3, 0]])
+        np.testing.assert_allclose(r.apply([0.0, 0.0, 1.0]), ray / np.linalg.norm(ray), atol=1e-9)
+        assert abs(r.as_rotvec()[2]) < 1e-9  # the least turn: about an axis in the image plane
+        seen_q = _wxyz(r.inv() * Rotation.from_quat(q_true[[1, 2, 3, 0]]))
+        seen_t = r.inv().apply(t_true)
+        zoomed = Camera(cam.width, cam.height, cam.fx * zoom, cam.fy * zoom, cam.cx, cam.cy)
+        with Renderer(refiner.model, zoomed, lighting=refiner.renderer.lighting, samples=4) as other:
+            expected = other.render(seen_q[None], seen_t[None])[0]
+        a, b = view > 5, expected > 5
+        iou = (a & b).sum() / (a | b).sum()
+        diff = np.abs(view.astype(float) - expected).mean()  # grey levels per pixel, of 255
+        assert iou > 0.93 and diff < 0.4, (zoom, iou, diff)  # measured 0.95-0.96 and 0.06-0.20
+        if zoom == 1.0:
+            shifted = centred(image, beyond=0.0)[0]
+            s = shifted > 5
+            assert (s & b).sum() / (s | b).sum() < iou and np.abs(shifted.astype(float) - expected).mean() > diff
+    # near the centre it is not turned; with zoom 1 it is the image itself
+    near = refiner.renderer.render(q_true[None], np.array([[0.0, 0.0, 7.0]]))[0]
+    same, turn = turned_view(near, cam)
+    assert same is near and np.array_equal(turn, [1.0, 0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="zoom must be"):
+        turned_view(image, cam, zoom=0.0)
+    with pytest.raises(ValueError, match="the camera is"):
+        turned_view(image[:100], cam)

@@ -249,7 +249,7 @@ def test_a_summary_measures_the_starts_of_the_view_its_records_came_from(tiny, t
     plain = run(tmp_path / "plain", "--no-centre")  # refined afresh from the images as they are
     shutil.copytree(folder, tmp_path / "b")
     lines = (tmp_path / "b" / "records.jsonl").read_text().splitlines()
-    old = [{k: v for k, v in json.loads(x).items() if k != "view_shift"} for x in lines]
+    old = [{k: v for k, v in json.loads(x).items() if k not in ("view", "view_shift", "view_turn")} for x in lines]
     (tmp_path / "b" / "records.jsonl").write_text("".join(json.dumps(r) + "\n" for r in old))
     older = run(tmp_path / "b")
     assert older["records_without_view"] == len(old) and older["centred_images"] == 0
@@ -264,6 +264,16 @@ def test_a_summary_measures_the_starts_of_the_view_its_records_came_from(tiny, t
     )
     assert run(tmp_path / "c")["starts"] == centred_summary["starts"]
     assert set(centred_summary["starts"]["label_attitudes"]) == set(centred_summary["starts"]) - {"label_attitudes"}
+    # the turned view: its records say so (each moved target's turn, a unit quaternion), and a folder of them
+    # resumed with the default shift keeps the turned view's numbers
+    turned = run(tmp_path / "turn", "--view", "turn")
+    assert turned["view"] == "turn" and centred_summary["view"] == "shift" and plain["view"] == "as-is"
+    recs = [json.loads(x) for x in (tmp_path / "turn" / "records.jsonl").read_text().splitlines()]
+    assert all(r["view"] == "turn" and r["view_shift"] is None for r in recs)
+    assert all(r["view_turn"] is None or abs(np.linalg.norm(r["view_turn"]) - 1) < 1e-9 for r in recs)
+    assert turned["centred_images"] == sum(1 for r in recs if r["view_turn"] and r["view_turn"][0] != 1.0) > 0
+    again = run(tmp_path / "turn")
+    assert again["starts"] == turned["starts"] and again["argmax"] == turned["argmax"] and again["view"] == "turn"
 
 
 def test_each_refine_command_of_the_report_resumes_its_records(tiny, capsys):

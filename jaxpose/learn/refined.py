@@ -77,26 +77,35 @@ def _refiner(ds: store.Dataset, model, fallbacks: bool):
 
 
 def _worker_init(
-    ds_path: str, model_path: str | None, k: int, fallbacks: bool = True, centre: float | None = None
+    ds_path: str,
+    model_path: str | None,
+    k: int,
+    fallbacks: bool = True,
+    centre: float | None = None,
+    view: str = "shift",
 ) -> None:
     import jax
 
     jax.config.update("jax_platforms", "cpu")
     ds = store.Dataset(ds_path)
-    _local_init(ds, dataset_model(ds, model_path), k, fallbacks, centre)
+    _local_init(ds, dataset_model(ds, model_path), k, fallbacks, centre, view)
 
 
 def _refine_one(job) -> dict:
-    from jaxpose.refine import centred, image_edges, starts_from_labels
+    from jaxpose.refine import centred, image_edges, starts_from_labels, turned_view
 
     image_id, q_label, r_label = job
     ds, refiner = _WORKER["ds"], _WORKER["refiner"]
     t0 = time.perf_counter()
     image = ds.images(np.array([image_id]))[0]
     feats = image_edges(image)
-    centre = _WORKER["centre"]
-    # the shift of the view the classifier saw (the same rule, on the same centroid, as Run.inputs applied)
-    shift = None if centre is None else list(centred(image, centre, feats.centroid)[1])
+    centre, view = _WORKER["centre"], _WORKER["view"]
+    # how the view the classifier saw was made (the same rule, on the same centroid, as Run.inputs applied)
+    shift, turn = None, None
+    if centre is not None and view == "shift":
+        shift = list(centred(image, centre, feats.centroid)[1])
+    elif centre is not None:
+        turn = [float(x) for x in turned_view(image, refiner.camera, centroid=feats.centroid, beyond=centre)[1]]
     if feats.found:
         q0, t0_ = starts_from_labels(q_label, r_label, feats.centroid, refiner.camera, refiner.centre)
         out = refiner.refine(image, q0, t0_, recentre=False, features=feats)
@@ -106,11 +115,33 @@ def _refine_one(job) -> dict:
     rec = {
         "id": int(image_id),
         **out.as_record(),
+        "view": "as-is" if centre is None else view,
         "view_shift": shift,
+        "view_turn": turn,
         "centroid": centroid,
         "seconds": time.perf_counter() - t0,
     }
     return rec
+
+
+def _record_view(rec: dict) -> str:
+    """How the classifier's view of a record's image was made: ``"as-is"``, ``"shift"`` or ``"turn"`` (records
+    written before the ``view`` key: a shift where they hold one, else the image as it is)."""
+    if "view" in rec:
+        return rec["view"]
+    return "shift" if isinstance(rec.get("view_shift"), list) else "as-is"
+
+
+def _common_view(records: list[dict]) -> str | None:
+    """The view every record came from (:func:`_record_view`), ``"mixed"`` when they differ, None for none."""
+    kinds = {_record_view(r) for r in records}
+    return kinds.pop() if len(kinds) == 1 else ("mixed" if kinds else None)
+
+
+def _moved(rec: dict) -> bool:
+    """Whether the classifier's view moved the record's target (a non-zero shift, or a turn)."""
+    turn = rec.get("view_turn")
+    return any(rec.get("view_shift") or ()) or (isinstance(turn, list) and turn[0] != 1.0)
 
 
 def _read_records(path: Path) -> dict[int, dict]:
@@ -201,17 +232,21 @@ def refine_split(
     progress: bool = True,
     fallbacks: bool = True,
     centre: float | None = CENTRE_BEYOND,
+    view: str = "shift",
 ) -> dict:
     """Refine the top-``k`` labels of run ``run`` on ``split`` of ``ds`` (a fixed random ``limit`` of its images
     when given, drawn with ``seed``) into folder ``out``; returns :func:`summarise` of every image done.
     ``fallbacks=False`` turns off the refiner's flip retry and global search (quick checks only). ``centre``: the
-    classifier sees each target that lies further than this share of the width off centre moved onto the centre
-    (:func:`jaxpose.refine.centred`; None: the images as they are, as the Type 2 tables see them)."""
-    from jaxpose.learn.run import load_run
+    classifier sees each target that lies further than this share of the width off centre brought onto the centre
+    (None: the images as they are, as the Type 2 tables see them); ``view``: how (``Run.inputs``: ``"shift"``,
+    :func:`jaxpose.refine.centred`; ``"turn"``, :func:`jaxpose.refine.turned_view`)."""
+    from jaxpose.learn.run import VIEWS, load_run
     from jaxpose.pose.posegrid import PoseGrid
 
     if not (isinstance(k, int) and k >= 1):
         raise ValueError(f"--top-k must be a positive integer, got {k!r}")
+    if view not in VIEWS:
+        raise ValueError(f"view must be one of {', '.join(VIEWS)}, got {view!r}")
     ds.check()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -220,7 +255,7 @@ def refine_split(
     ids = ds.split_ids(split)
     if limit is not None and limit < len(ids):
         ids = ids[np.sort(np.random.default_rng(seed).choice(len(ids), size=limit, replace=False))]
-    probs, ids, _ = r.predict(ds, ids=ids, centre=centre, progress=progress and centre is not None)
+    probs, ids, _ = r.predict(ds, ids=ids, centre=centre, view=view, progress=progress and centre is not None)
     grid = PoseGrid.preset(r.config.level)
     k = min(k, grid.attitudes_per_range)
     q_top, r_top, _ = (np.asarray(x, np.float64) for x in estimate.topk_attitudes(probs, grid, k))
@@ -236,13 +271,14 @@ def refine_split(
     bar = progress_bar(progress, total=len(ids), initial=len(ids) - len(jobs), unit="img", desc="refine")
     with open(path, "a") as f:
         if workers == 1 or len(jobs) < 8:
-            _local_init(ds, dataset_model(ds, model), k, fallbacks, centre)
+            _local_init(ds, dataset_model(ds, model), k, fallbacks, centre, view)
             results = map(_refine_one, jobs)
             pool = None
         else:
             import multiprocessing as mp
 
-            pool = mp.get_context("spawn").Pool(workers, _worker_init, (str(ds.path), model_path, k, fallbacks, centre))
+            setup = (str(ds.path), model_path, k, fallbacks, centre, view)
+            pool = mp.get_context("spawn").Pool(workers, _worker_init, setup)
             results = pool.imap_unordered(_refine_one, jobs, chunksize=4)
         try:
             for rec in results:
@@ -264,11 +300,14 @@ def refine_split(
     summary = summarise(wanted, ds)
     # the arg-max and the starts' coverage of the view each record's starts came from (records written before the
     # centred view, or with --no-centre, came from the images as they are)
-    centred_view = np.array([isinstance(done.get(int(i), {}).get("view_shift"), list) for i in ids])
-    other = centred_view != (centre is not None)
-    if other.any():
+    current = "as-is" if centre is None else view
+    views = np.array([_record_view(done[int(i)]) if int(i) in done else current for i in ids])
+    if np.any(views != current):
         probs = probs.copy()
-        probs[other] = r.predict(ds, ids=ids[other], centre=None if centre is not None else CENTRE_BEYOND)[0]
+        for kind in sorted(set(views) - {current}):
+            other = views == kind
+            seen = {"centre": None} if kind == "as-is" else {"centre": CENTRE_BEYOND, "view": kind}
+            probs[other] = r.predict(ds, ids=ids[other], **seen)[0]
         q_top = np.asarray(estimate.topk_attitudes(probs, grid, k)[0], np.float64)
     # the arg-max label's errors on the very same images: the column the refined errors are compared with
     q_arg, t_arg = (np.asarray(x, np.float64) for x in estimate.argmax_pose(probs, grid))
@@ -294,8 +333,10 @@ def refine_split(
             "records": str(path),
             "fallbacks": fallbacks,
             "centre": centre,
+            # the view the records' starts came from (resumed records keep theirs)
+            "view": _common_view(wanted),
             # records say how the classifier's view was made; ones without the key predate the centred view
-            "centred_images": sum(1 for r in wanted if any(r.get("view_shift") or ())),
+            "centred_images": sum(1 for r in wanted if _moved(r)),
             "records_without_view": sum(1 for r in wanted if "view_shift" not in r),
         }
     )
@@ -378,5 +419,7 @@ def start_coverage(q_true, q_starts, within_deg: float = START_WITHIN_DEG) -> di
     }
 
 
-def _local_init(ds: store.Dataset, model, k: int, fallbacks: bool = True, centre: float | None = None) -> None:
-    _WORKER.update(ds=ds, refiner=_refiner(ds, model, fallbacks), k=k, centre=centre)
+def _local_init(
+    ds: store.Dataset, model, k: int, fallbacks: bool = True, centre: float | None = None, view: str = "shift"
+) -> None:
+    _WORKER.update(ds=ds, refiner=_refiner(ds, model, fallbacks), k=k, centre=centre, view=view)

@@ -29,7 +29,10 @@ from jaxpose.learn.features import cached_features
 from jaxpose.learn.heads import build_model
 from jaxpose.learn.trunks import Trunk
 
-__all__ = ["Run", "RunFolder", "load_run", "predict"]
+__all__ = ["VIEWS", "Run", "RunFolder", "load_run", "predict"]
+
+#: How an off-centre target is brought onto the centre for the classifier (``Run.inputs``' ``view``).
+VIEWS = ("shift", "turn")
 
 
 def _normal(identity):
@@ -134,24 +137,39 @@ class Run:
         return (probs, np.asarray(h)) if hidden else probs
 
     def inputs(
-        self, ds: store.Dataset, ids: np.ndarray, progress: bool = False, centre: float | None = None
+        self,
+        ds: store.Dataset,
+        ids: np.ndarray,
+        progress: bool = False,
+        centre: float | None = None,
+        view: str = "shift",
     ) -> np.ndarray:
         """What the model reads for images ``ids`` of ``ds``: cached trunk features, or the images (end to end).
 
         With ``centre`` (a share of the image's width, such as :data:`jaxpose.refine.CENTRE_BEYOND`) each target
-        lying further than that from the image's centre is first moved onto it (:func:`jaxpose.refine.centred`):
-        the view a classifier trained on boresight-centred images knows. Those inputs are computed, not cached."""
+        lying further than that from the image's centre is first brought onto it: the view a classifier trained on
+        boresight-centred images knows. ``view`` says how: ``"shift"`` moves the pixels
+        (:func:`jaxpose.refine.centred`), ``"turn"`` resamples the image as the camera turned onto the target sees
+        it (:func:`jaxpose.refine.turned_view`). Those inputs are computed, not cached."""
+        if view not in VIEWS:
+            raise ValueError(f"view must be one of {', '.join(VIEWS)}, got {view!r}")
         if centre is None or len(ids) == 0:
             if self.config.train_trunk:
                 return ds.check().images(ids)
             return np.asarray(cached_features(ds, self.trunk, progress=progress)[ids])
-        from jaxpose.refine.features import centred
+        from jaxpose.refine.features import centred, turned_view
 
         ds.check()
+        camera = ds.camera()
+
+        def seen(im):
+            return centred(im, centre)[0] if view == "shift" else turned_view(im, camera, beyond=centre)[0]
+
         parts, chunk = [], 256
-        bar = progress_bar(progress, total=len(ids), unit="img", desc="centred views")
+        desc = "centred views" if view == "shift" else "turned views"
+        bar = progress_bar(progress, total=len(ids), unit="img", desc=desc)
         for s in range(0, len(ids), chunk):
-            images = np.stack([centred(im, centre)[0] for im in ds.images(ids[s : s + chunk])])
+            images = np.stack([seen(im) for im in ds.images(ids[s : s + chunk])])
             if not self.config.train_trunk:
                 images = in_batches(lambda x: (self.trunk.apply(x),), images, 16, 1)[0]
             parts.append(images)
@@ -168,11 +186,12 @@ class Run:
         *,
         ids: np.ndarray | None = None,
         centre: float | None = None,
+        view: str = "shift",
     ):
         """Probabilities (N, L), ids and penultimate activations (N, H) of a split of ``ds`` (or of images ``ids``);
-        ``centre``: see :meth:`inputs`."""
+        ``centre`` and ``view``: see :meth:`inputs`."""
         ids = ds.split_ids(split) if ids is None else np.asarray(ids, np.int64)
-        x = self.inputs(ds, ids, progress, centre)
+        x = self.inputs(ds, ids, progress, centre, view)
         probs, feats = in_batches(lambda xb: self.probs(xb, hidden=True), x, batch_size, 2)
         return probs, ids, feats
 

@@ -364,8 +364,11 @@ def _view_note(ref: dict) -> str:
     groups: dict[str, list[str]] = {}
     for name, sets in ref.items():
         for recipe, s in sets.items():
+            named = {"as-is": "the images as they are", "shift": "the centred view", "turn": "the turned view"}
             if s.get("records_without_view"):
                 kind = "the images as they are, in records made before the centred view"
+            elif "view" in s:  # the view the records came from
+                kind = named.get(s["view"], "views that differ from record to record")
             elif s.get("centre") is None:
                 kind = "the images as they are"
             else:
@@ -375,10 +378,16 @@ def _view_note(ref: dict) -> str:
     share = next((s["centre"] for sets in ref.values() for s in sets.values() if s.get("centre")), None)
     if share is None or list(groups) == ["the images as they are"]:
         return ""
+    turned = (
+        " (the turned view: the image resampled as the camera turned onto the target sees it, "
+        "`jaxpose.refine.turned_view`)"
+        if "the turned view" in groups
+        else ""
+    )
     return (
         f"The centred view shows the classifier each target lying more than {100 * share:.1f} % of the width off "
         "centre moved onto the centre (`jaxpose.refine.centred`: its training images had the target on the "
-        "boresight), the others as they are. Starts from "
+        f"boresight){turned}, the others as they are. Starts from "
         + "; from ".join(f"{kind}: {', '.join(names)}" for kind, names in groups.items())
         + ". "
     )

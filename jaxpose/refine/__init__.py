@@ -5,7 +5,16 @@ in JAX (jit, vmap over hypotheses); a depth render of each estimate (the moderng
 hidden. Needs ``pip install 'jaxpose[render]'``. See ``docs/refinement.md``.
 """
 
-from jaxpose.refine.features import CENTRE_BEYOND, ImageEdges, Ridges, centred, image_edges, ridges, target_centroid
+from jaxpose.refine.features import (
+    CENTRE_BEYOND,
+    ImageEdges,
+    Ridges,
+    centred,
+    image_edges,
+    ridges,
+    target_centroid,
+    turned_view,
+)
 from jaxpose.refine.refiner import DEFAULT_STAGES, Refinement, Refiner, refine, starts_from_labels
 
 __all__ = [
@@ -21,4 +30,5 @@ __all__ = [
     "ridges",
     "starts_from_labels",
     "target_centroid",
+    "turned_view",
 ]

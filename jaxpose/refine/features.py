@@ -43,6 +43,7 @@ __all__ = [
     "ridges",
     "smoothing_for",
     "target_centroid",
+    "turned_view",
 ]
 
 #: Direction bins of the nearest-edge maps (gradient directions over 360 degrees, so an edge's polarity, dark to
@@ -496,6 +497,59 @@ def target_centroid(image: np.ndarray) -> np.ndarray:
     if img.ndim != 2:
         raise ValueError(f"target_centroid needs one grayscale image (H, W), got shape {img.shape}")
     return _centroid(_target_foreground(ridges(img, edges=False), img, None)[3])
+
+
+def turned_view(
+    image: np.ndarray, camera, *, centroid=None, zoom: float = 1.0, beyond: float = CENTRE_BEYOND
+) -> tuple[np.ndarray, np.ndarray]:
+    """What the camera would see turned to look at the target, and with its focal length times ``zoom``: the
+    image resampled (bilinear, black outside) through the homography of a pure turn, the least one taking the
+    boresight onto the ray of the target's foreground centroid. A pinhole camera turned about its centre sees the
+    same rays, so this is the view of that camera exactly, up to resampling, where :func:`centred`'s shift is an
+    approximation that grows with the off-axis angle. Targets within ``beyond`` (a share of the width) of the
+    centre, and images where none is seen, are not turned (only zoomed).
+
+    Returns the view and the turn's quaternion (w, x, y, z; the identity when not turned): a pose ``(q, t)`` seen
+    in the view is ``(turn q, turn t)`` in the camera, with the range ``zoom`` times longer (a zoomed-in view shows
+    the target nearer than it is)."""
+    from scipy import ndimage
+
+    from jaxpose.refine.refiner import _quat_matrix, _rotation_between
+
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise ValueError(f"turned_view needs one grayscale image (H, W), got shape {img.shape}")
+    if not (isinstance(zoom, int | float) and math.isfinite(zoom) and zoom > 0):
+        raise ValueError(f"zoom must be a positive factor of the focal length, got {zoom!r}")
+    if not (isinstance(beyond, int | float) and beyond >= 0):
+        raise ValueError(f"beyond must be a share of the image's width >= 0, got {beyond!r}")
+    h, w = img.shape
+    if (camera.width, camera.height) != (w, h):
+        raise ValueError(f"the camera is {camera.width} x {camera.height} px, the image {w} x {h}")
+    u, v = np.asarray(target_centroid(img) if centroid is None else centroid, np.float64)
+    turn = np.array([1.0, 0.0, 0.0, 0.0])
+    if np.isfinite(u) and np.isfinite(v) and math.hypot((w - 1) / 2 - u, (h - 1) / 2 - v) > beyond * w:
+        ray = np.array([[(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0]])
+        turn = _rotation_between(np.array([[0.0, 0.0, 1.0]]), ray)[0]
+    if zoom == 1.0 and turn[0] == 1.0:
+        return img, turn
+    rot = np.asarray(_quat_matrix(turn[None]), np.float64)[0]
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+    fx, fy = camera.fx * zoom, camera.fy * zoom
+    rays = np.stack([(uu - camera.cx) / fx, (vv - camera.cy) / fy, np.ones_like(uu)], -1)
+    d = rays @ rot.T  # each view pixel's ray in the camera
+    ahead = d[..., 2] > 1e-9
+    z = np.where(ahead, d[..., 2], 1.0)
+    pu = np.where(ahead, camera.fx * d[..., 0] / z + camera.cx, -1e6)
+    pv = np.where(ahead, camera.fy * d[..., 1] / z + camera.cy, -1e6)
+    src = img.astype(np.float32)
+    if zoom < 1.0:  # shrinking: smooth first, so that the samples do not alias
+        src = ndimage.gaussian_filter(src, 0.5 * math.sqrt(1.0 / zoom**2 - 1.0))
+    out = ndimage.map_coordinates(src, [pv, pu], order=1, mode="constant", cval=0.0)
+    if np.issubdtype(img.dtype, np.integer):
+        info = np.iinfo(img.dtype)
+        out = np.clip(np.rint(out), info.min, info.max)
+    return out.astype(img.dtype), turn
 
 
 def centred(image: np.ndarray, beyond: float = CENTRE_BEYOND, centroid=None) -> tuple[np.ndarray, tuple[int, int]]:
