@@ -433,3 +433,36 @@ def test_the_report_names_rows_whose_starts_were_measured_on_the_label_attitudes
     note = _label_start_note({"net8": {"flight-1k": older, "clean-3k": turned}, "net7": {"clean-648": {}}})
     assert "net8 on flight-1k" in note and "clean-3k" not in note and "clean-648" not in note
     assert _label_start_note({"net8": {"clean-3k": turned}}) == ""
+
+
+def test_the_start_coverage_experiment_measures_what_the_refined_summary_does(tiny, tmp_path):
+    """experiments/start_coverage.py on the images a refined folder holds (the same seed-0 subset) gives the
+    summary's start coverage for the same view: the turned starts and the label attitudes alike."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "start_coverage", Path(__file__).parent.parent / "experiments" / "start_coverage.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    res = json.loads((tiny / "results.json").read_text())
+    s = res["refined"]["net8"]["flight-1k"]
+    got = mod.main(
+        [
+            str(tiny / "runs" / "net8"),
+            s["dataset"],
+            "--split",
+            s["split"],
+            "--limit",
+            str(s["limit"]),
+            "--k",
+            str(s["top_k"]),
+            "--out",
+            str(tmp_path / "c.json"),
+        ]
+    )
+    assert got["images"] == s["images"] and json.loads((tmp_path / "c.json").read_text()) == got
+    shift = got["views"]["shift"]
+    assert shift["starts"][f"top{s['top_k']}"] == pytest.approx(100 * s["starts"]["topk"])
+    assert shift["label_attitudes"][f"top{s['top_k']}"] == pytest.approx(100 * s["starts"]["label_attitudes"]["topk"])
+    assert set(got["views"]) == {"as-is", "shift", "turn"}
