@@ -14,7 +14,9 @@ can be shown (``jaxpose eval --refine`` offers the last two):
 each both for the solver's starts (the label attitudes turned onto the target's line of sight, as
 ``refine.starts_from_labels`` turns them) and for the label attitudes as they are. Then, for the solver's starts
 of each view: the top-5 share by true range (a flight-like set's ranges reach beyond the training grid's) and
-the distances of the images left without a start. Only the classifier runs: no refinement, a minute or two for
+the distances of the images left without a start. First, the grid's bound: the share of images with any label
+attitude (turned) within 20 deg of the truth, the most a classifier on that grid can reach (on the 3000-label
+grid, 96.4 % of uniformly random attitudes have one). Only the classifier runs: no refinement, a minute or two for
 1000 images on two cores.
 """
 
@@ -63,8 +65,27 @@ def main(argv=None) -> dict:
     centroids = np.stack([target_centroid(im) for im in ds.images(ids)])
     q_true = ds.poses["q"][ids]
     ranges = np.linalg.norm(ds.poses["t"][ids], axis=1)
-    print(f"{args.run} on {args.dataset} [{args.split}, {len(ids)} images]: truth within {START_WITHIN_DEG:g} deg")
-    out = {"run": args.run, "dataset": args.dataset, "split": args.split, "images": len(ids), "views": {}}
+    # the most any classifier on this grid can reach: the truth within the basin of its nearest (turned) label
+    q_all = np.asarray(grid.attitudes(), np.float64)
+    bound = np.array(
+        [
+            metrics.rotation_error_deg(q_true[j][None], turned_attitudes(q_all, centroids[j], camera)).min()
+            for j in range(len(ids))
+        ]
+    )
+    oracle = float(100 * np.mean(bound <= START_WITHIN_DEG))
+    print(
+        f"{args.run} on {args.dataset} [{args.split}, {len(ids)} images]: truth within {START_WITHIN_DEG:g} deg; "
+        f"the grid's bound (any label attitude, turned): {oracle:.1f} %"
+    )
+    out = {
+        "run": args.run,
+        "dataset": args.dataset,
+        "split": args.split,
+        "images": len(ids),
+        "grid_bound": oracle,
+        "views": {},
+    }
     for name, centre, view in VIEWS:
         probs = run.predict(ds, ids=ids, centre=centre, view=view)[0]
         q_label = np.asarray(estimate.topk_attitudes(probs, grid, args.k)[0], np.float64)

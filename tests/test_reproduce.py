@@ -466,3 +466,4 @@ def test_the_start_coverage_experiment_measures_what_the_refined_summary_does(ti
     assert shift["starts"][f"top{s['top_k']}"] == pytest.approx(100 * s["starts"]["topk"])
     assert shift["label_attitudes"][f"top{s['top_k']}"] == pytest.approx(100 * s["starts"]["label_attitudes"]["topk"])
     assert set(got["views"]) == {"as-is", "shift", "turn"}
+    assert all(v["starts"][f"top{s['top_k']}"] <= got["grid_bound"] for v in got["views"].values())
