@@ -29,16 +29,36 @@ import numpy as np
 
 from jaxpose.datasets import store
 from jaxpose.learn import metrics
+from jaxpose.learn.batching import in_batches
 from jaxpose.learn.refined import START_WITHIN_DEG, turned_attitudes
 from jaxpose.learn.run import load_run
 from jaxpose.pose import estimate
 from jaxpose.pose.posegrid import PoseGrid
-from jaxpose.refine import CENTRE_BEYOND, target_centroid
+from jaxpose.refine import CENTRE_BEYOND, centred, target_centroid, turned_view
+from jaxpose.refine.features import target_foreground
 
 #: (name, Run.predict's centre and view) of each view measured.
 VIEWS = (("as-is", None, "shift"), ("shift", CENTRE_BEYOND, "shift"), ("turn", CENTRE_BEYOND, "turn"))
 RANGE_BINS = (0.0, 7.0, 8.0, 10.0, 12.0, 13.0, np.inf)
 MISS_BINS = (20, 25, 30, 40, 60, 90, 180)
+
+
+def diameter(image: np.ndarray) -> float:
+    """The target's widest extent in pixels (over 16 directions) in its foreground mask (NaN: none seen)."""
+    vv, uu = np.nonzero(target_foreground(image))
+    if len(uu) == 0:
+        return float("nan")
+    angles = np.linspace(0, np.pi, 16, endpoint=False)
+    p = np.stack([uu, vv], 1) @ np.stack([np.cos(angles), np.sin(angles)])
+    return float((p.max(0) - p.min(0)).max())
+
+
+def size_constant(ds: store.Dataset, count: int = 400) -> float:
+    """Median of range x widest extent (m px) over ``count`` of a set's training images: range ~ it / extent."""
+    ids = ds.split_ids("train")
+    ids = np.sort(np.random.default_rng(0).choice(ids, size=min(count, len(ids)), replace=False))
+    ranges = np.linalg.norm(ds.poses["t"][ids], axis=1)
+    return float(np.nanmedian([diameter(im) * r for im, r in zip(ds.images(ids), ranges)]))
 
 
 def shares(nearest: np.ndarray, within: float = START_WITHIN_DEG) -> dict:
@@ -54,6 +74,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--limit", type=int, default=1000, help="a fixed random subset (seed 0) of this many images")
     ap.add_argument("--k", type=int, default=10)
     ap.add_argument("--out", help="write the numbers to this JSON file")
+    ap.add_argument(
+        "--range-from",
+        help="also the view 'shift+range': the shifted view zoomed so that the target looks as large as at the "
+        "nearest of the grid's ranges, its range estimated from its widest extent with the constant measured on "
+        "this dataset's training images (the run's training set)",
+    )
     args = ap.parse_args(argv)
     ds = store.Dataset(args.dataset)
     run = load_run(args.run, ds)
@@ -78,6 +104,19 @@ def main(argv=None) -> dict:
         f"{args.run} on {args.dataset} [{args.split}, {len(ids)} images]: truth within {START_WITHIN_DEG:g} deg; "
         f"the grid's bound (any label attitude, turned): {oracle:.1f} %"
     )
+    views = list(VIEWS)
+    zoom = None
+    if args.range_from:
+        k_size = size_constant(store.Dataset(args.range_from))
+        r_est = np.array([k_size / diameter(im) for im in ds.images(ids)])
+        lo, hi = min(grid.radii), max(grid.radii)
+        zoom = np.where(np.isfinite(r_est), r_est / np.clip(r_est, lo, hi), 1.0)
+        views.append(("shift+range", CENTRE_BEYOND, "shift"))
+        print(
+            f"  range estimate (extent constant {k_size:.1f} m px): estimate / truth p10 / p50 / p90 "
+            + " / ".join(f"{x:.2f}" for x in np.nanpercentile(r_est / ranges, [10, 50, 90]))
+            + f"; {int(np.sum(zoom != 1))} images zoomed into {lo:g}..{hi:g} m"
+        )
     out = {
         "run": args.run,
         "dataset": args.dataset,
@@ -86,8 +125,16 @@ def main(argv=None) -> dict:
         "grid_bound": oracle,
         "views": {},
     }
-    for name, centre, view in VIEWS:
-        probs = run.predict(ds, ids=ids, centre=centre, view=view)[0]
+    for name, centre, view in views:
+        if name == "shift+range":
+            seen = [
+                turned_view(centred(im, CENTRE_BEYOND, c)[0], camera, zoom=float(z), beyond=np.inf)[0]
+                for im, c, z in zip(ds.images(ids), centroids, zoom)
+            ]
+            x = in_batches(lambda b: (run.trunk.apply(b),), np.stack(seen), 16, 1)[0]
+            probs = in_batches(lambda b: (run.probs(b),), x, 64, 1)[0]
+        else:
+            probs = run.predict(ds, ids=ids, centre=centre, view=view)[0]
         q_label = np.asarray(estimate.topk_attitudes(probs, grid, args.k)[0], np.float64)
         q_start = np.stack([turned_attitudes(q_label[j], centroids[j], camera) for j in range(len(ids))])
         near_start = metrics.rotation_error_deg(q_true[:, None, :], q_start)

@@ -466,4 +466,21 @@ def test_the_start_coverage_experiment_measures_what_the_refined_summary_does(ti
     assert shift["starts"][f"top{s['top_k']}"] == pytest.approx(100 * s["starts"]["topk"])
     assert shift["label_attitudes"][f"top{s['top_k']}"] == pytest.approx(100 * s["starts"]["label_attitudes"]["topk"])
     assert set(got["views"]) == {"as-is", "shift", "turn"}
+    # with a range estimate calibrated on net8's training set, the shifted view zoomed into the grid's ranges too
+    ranged = mod.main(
+        [
+            str(tiny / "runs" / "net8"),
+            s["dataset"],
+            "--split",
+            s["split"],
+            "--limit",
+            str(s["limit"]),
+            "--k",
+            str(s["top_k"]),
+            "--range-from",
+            res["refined"]["net8"]["clean-3k"]["dataset"],
+        ]
+    )
+    assert set(ranged["views"]) == {"as-is", "shift", "turn", "shift+range"}
+    assert ranged["views"]["shift"] == got["views"]["shift"]
     assert all(v["starts"][f"top{s['top_k']}"] <= got["grid_bound"] for v in got["views"].values())

@@ -316,9 +316,9 @@ def refine_split(
         "E_T_m": metrics.summary(metrics.translation_error_m(ds.poses["t"][ids], t_arg)),
     }
     # the starts the solver was given: the label attitudes turned onto each target's line of sight
-    centroids = _centroids(ds, ids, done)
-    q_turned = np.stack([turned_attitudes(q_top[j], centroids[j], ds.camera()) for j in range(len(ids))])
-    summary["starts"] = start_coverage(ds.poses["q"][ids], q_turned.reshape(q_top.shape))
+    centroids, camera = _centroids(ds, ids, done), ds.camera()
+    q_turned = np.stack([turned_attitudes(q_top[j], centroids[j], camera) for j in range(len(ids))])
+    summary["starts"] = start_coverage(ds.poses["q"][ids], q_turned)
     summary["starts"]["label_attitudes"] = start_coverage(ds.poses["q"][ids], q_top)
     if r.config.level in ds.levels:
         summary["labels"] = refined_labels(wanted, ds, r.config.level, ids, probs.argmax(axis=1))

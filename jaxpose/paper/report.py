@@ -362,9 +362,9 @@ def _view_note(ref: dict) -> str:
     """What the classifier was shown for the starts, set by set: the centred view (and on how many images it moved
     the target), the images as they are, or records older than the centred view."""
     groups: dict[str, list[str]] = {}
+    named = {"as-is": "the images as they are", "shift": "the centred view", "turn": "the turned view"}
     for name, sets in ref.items():
         for recipe, s in sets.items():
-            named = {"as-is": "the images as they are", "shift": "the centred view", "turn": "the turned view"}
             if s.get("records_without_view"):
                 kind = "the images as they are, in records made before the centred view"
             elif "view" in s:  # the view the records came from

@@ -43,6 +43,7 @@ __all__ = [
     "ridges",
     "smoothing_for",
     "target_centroid",
+    "target_foreground",
     "turned_view",
 ]
 
@@ -489,14 +490,20 @@ def noise_gain(image: np.ndarray, mask: np.ndarray, sigma: float) -> float:
     return float(np.var(image[far])) / predicted
 
 
+def target_foreground(image: np.ndarray) -> np.ndarray:
+    """The target's foreground mask (H, W) bool of one grayscale image: :func:`image_edges`' ``mask``, without
+    the edge maps."""
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise ValueError(f"the target's foreground needs one grayscale image (H, W), got shape {img.shape}")
+    return _target_foreground(ridges(img, edges=False), img, None)[3]
+
+
 def target_centroid(image: np.ndarray) -> np.ndarray:
     """The ``(u, v)`` pixel centroid of one grayscale image's target foreground (NaN when no target is seen): the
     same as :func:`image_edges`' ``centroid``, without the edge maps. The ray through it is the line of sight that
     :func:`jaxpose.refine.starts_from_labels` turns a label's pose onto."""
-    img = np.asarray(image)
-    if img.ndim != 2:
-        raise ValueError(f"target_centroid needs one grayscale image (H, W), got shape {img.shape}")
-    return _centroid(_target_foreground(ridges(img, edges=False), img, None)[3])
+    return _centroid(target_foreground(image))
 
 
 def turned_view(
