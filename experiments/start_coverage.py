@@ -10,6 +10,8 @@ can be shown (``jaxpose eval --refine`` offers the last two):
 - ``as-is``: the images as they are;
 - ``shift``: each target more than 10 px off centre moved onto the centre by whole pixels (``refine.centred``);
 - ``turn``: the same targets seen by the camera turned onto them (``refine.turned_view``, exact for a pinhole);
+- ``shift+range`` (with ``--range-from``): the shifted view zoomed so that the target looks as large as at the
+  nearest of the grid's ranges, its range estimated from its widest extent;
 
 each both for the solver's starts (the label attitudes turned onto the target's line of sight, as
 ``refine.starts_from_labels`` turns them) and for the label attitudes as they are. Then, for the solver's starts
