@@ -445,8 +445,9 @@ def test_the_start_coverage_experiment_measures_what_the_refined_summary_does(ti
     )
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    res = json.loads((tiny / "results.json").read_text())
-    s = res["refined"]["net8"]["flight-1k"]
+    # the folders' own summaries (a later test of this module rewrites results.json with fewer nets)
+    s = json.loads((tiny / "refine" / "net8-flight-1k" / "summary.json").read_text())
+    clean = json.loads((tiny / "refine" / "net8-clean-3k" / "summary.json").read_text())["dataset"]
     got = mod.main(
         [
             str(tiny / "runs" / "net8"),
@@ -478,7 +479,7 @@ def test_the_start_coverage_experiment_measures_what_the_refined_summary_does(ti
             "--k",
             str(s["top_k"]),
             "--range-from",
-            res["refined"]["net8"]["clean-3k"]["dataset"],
+            clean,
         ]
     )
     assert set(ranged["views"]) == {"as-is", "shift", "turn", "shift+range"}
