@@ -448,40 +448,16 @@ def test_the_start_coverage_experiment_measures_what_the_refined_summary_does(ti
     # the folders' own summaries (a later test of this module rewrites results.json with fewer nets)
     s = json.loads((tiny / "refine" / "net8-flight-1k" / "summary.json").read_text())
     clean = json.loads((tiny / "refine" / "net8-clean-3k" / "summary.json").read_text())["dataset"]
-    got = mod.main(
-        [
-            str(tiny / "runs" / "net8"),
-            s["dataset"],
-            "--split",
-            s["split"],
-            "--limit",
-            str(s["limit"]),
-            "--k",
-            str(s["top_k"]),
-            "--out",
-            str(tmp_path / "c.json"),
-        ]
-    )
+    base = [str(tiny / "runs" / "net8"), s["dataset"], "--split", s["split"], "--limit", str(s["limit"])]
+    base += ["--k", str(s["top_k"])]
+    got = mod.main([*base, "--out", str(tmp_path / "c.json")])
     assert got["images"] == s["images"] and json.loads((tmp_path / "c.json").read_text()) == got
     shift = got["views"]["shift"]
     assert shift["starts"][f"top{s['top_k']}"] == pytest.approx(100 * s["starts"]["topk"])
     assert shift["label_attitudes"][f"top{s['top_k']}"] == pytest.approx(100 * s["starts"]["label_attitudes"]["topk"])
     assert set(got["views"]) == {"as-is", "shift", "turn"}
     # with a range estimate calibrated on net8's training set, the shifted view zoomed into the grid's ranges too
-    ranged = mod.main(
-        [
-            str(tiny / "runs" / "net8"),
-            s["dataset"],
-            "--split",
-            s["split"],
-            "--limit",
-            str(s["limit"]),
-            "--k",
-            str(s["top_k"]),
-            "--range-from",
-            clean,
-        ]
-    )
+    ranged = mod.main([*base, "--range-from", clean])
     assert set(ranged["views"]) == {"as-is", "shift", "turn", "shift+range"}
     assert ranged["views"]["shift"] == got["views"]["shift"]
     assert all(v["starts"][f"top{s['top_k']}"] <= got["grid_bound"] for v in got["views"].values())
