@@ -32,7 +32,7 @@ import numpy as np
 from jaxpose.datasets import store
 from jaxpose.learn import metrics
 from jaxpose.learn.batching import in_batches
-from jaxpose.learn.refined import START_WITHIN_DEG, turned_attitudes
+from jaxpose.learn.refined import START_WITHIN_DEG, subset_ids, turned_attitudes
 from jaxpose.learn.run import load_run
 from jaxpose.pose import estimate
 from jaxpose.pose.posegrid import PoseGrid
@@ -85,12 +85,11 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     ds = store.Dataset(args.dataset)
     run = load_run(args.run, ds)
-    ids = ds.split_ids(args.split)
-    if args.limit < len(ids):
-        ids = ids[np.sort(np.random.default_rng(0).choice(len(ids), size=args.limit, replace=False))]
+    ids = subset_ids(ds.split_ids(args.split), args.limit)
     grid = PoseGrid.preset(run.config.level)
     camera = ds.camera()
-    centroids = np.stack([target_centroid(im) for im in ds.images(ids)])
+    images = ds.images(ids)
+    centroids = np.stack([target_centroid(im) for im in images])
     q_true = ds.poses["q"][ids]
     ranges = np.linalg.norm(ds.poses["t"][ids], axis=1)
     # the most any classifier on this grid can reach: the truth within the basin of its nearest (turned) label
@@ -110,7 +109,7 @@ def main(argv=None) -> dict:
     zoom = None
     if args.range_from:
         k_size = size_constant(store.Dataset(args.range_from))
-        r_est = np.array([k_size / diameter(im) for im in ds.images(ids)])
+        r_est = np.array([k_size / diameter(im) for im in images])
         lo, hi = min(grid.radii), max(grid.radii)
         zoom = np.where(np.isfinite(r_est), r_est / np.clip(r_est, lo, hi), 1.0)
         views.append(("shift+range", CENTRE_BEYOND, "shift"))
@@ -131,7 +130,7 @@ def main(argv=None) -> dict:
         if name == "shift+range":
             seen = [
                 turned_view(centred(im, CENTRE_BEYOND, c)[0], camera, zoom=float(z), beyond=np.inf)[0]
-                for im, c, z in zip(ds.images(ids), centroids, zoom)
+                for im, c, z in zip(images, centroids, zoom)
             ]
             x = in_batches(lambda b: (run.trunk.apply(b),), np.stack(seen), 16, 1)[0]
             probs = in_batches(lambda b: (run.probs(b),), x, 64, 1)[0]

@@ -24,7 +24,15 @@ from jaxpose.learn import metrics
 from jaxpose.pose import estimate
 from jaxpose.refine.features import CENTRE_BEYOND
 
-__all__ = ["refine_split", "refined_labels", "summarise", "dataset_camera", "dataset_lighting", "dataset_model"]
+__all__ = [
+    "refine_split",
+    "refined_labels",
+    "subset_ids",
+    "summarise",
+    "dataset_camera",
+    "dataset_lighting",
+    "dataset_model",
+]
 
 RECORDS = "records.jsonl"
 SUMMARY = "summary.json"
@@ -92,7 +100,8 @@ def _worker_init(
 
 
 def _refine_one(job) -> dict:
-    from jaxpose.refine import centred, image_edges, starts_from_labels, turned_view
+    from jaxpose.refine import centred, image_edges, starts_from_labels
+    from jaxpose.refine.features import view_turn
 
     image_id, q_label, r_label = job
     ds, refiner = _WORKER["ds"], _WORKER["refiner"]
@@ -105,7 +114,7 @@ def _refine_one(job) -> dict:
     if centre is not None and view == "shift":
         shift = list(centred(image, centre, feats.centroid)[1])
     elif centre is not None:
-        turn = [float(x) for x in turned_view(image, refiner.camera, centroid=feats.centroid, beyond=centre)[1]]
+        turn = [float(x) for x in view_turn(feats.centroid, refiner.camera, centre)]
     if feats.found:
         q0, t0_ = starts_from_labels(q_label, r_label, feats.centroid, refiner.camera, refiner.centre)
         out = refiner.refine(image, q0, t0_, recentre=False, features=feats)
@@ -218,6 +227,14 @@ def summarise(records: list[dict], ds: store.Dataset) -> dict:
     return out
 
 
+def subset_ids(ids: np.ndarray, limit: int | None, seed: int = 0) -> np.ndarray:
+    """A fixed random ``limit`` of image ids ``ids`` (drawn with ``seed``, in their order): the images
+    ``jaxpose eval --refine --limit`` refines; all of them when ``limit`` is None or not smaller."""
+    if limit is None or limit >= len(ids):
+        return ids
+    return ids[np.sort(np.random.default_rng(seed).choice(len(ids), size=limit, replace=False))]
+
+
 def refine_split(
     run: str | Path,
     ds: store.Dataset,
@@ -252,9 +269,7 @@ def refine_split(
     out.mkdir(parents=True, exist_ok=True)
     dataset_model(ds, model)  # a wrong model stops here, before any prediction
     r = load_run(run, ds)
-    ids = ds.split_ids(split)
-    if limit is not None and limit < len(ids):
-        ids = ids[np.sort(np.random.default_rng(seed).choice(len(ids), size=limit, replace=False))]
+    ids = subset_ids(ds.split_ids(split), limit, seed)
     probs, ids, _ = r.predict(ds, ids=ids, centre=centre, view=view, progress=progress and centre is not None)
     grid = PoseGrid.preset(r.config.level)
     k = min(k, grid.attitudes_per_range)

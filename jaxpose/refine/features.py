@@ -45,6 +45,7 @@ __all__ = [
     "target_centroid",
     "target_foreground",
     "turned_view",
+    "view_turn",
 ]
 
 #: Direction bins of the nearest-edge maps (gradient directions over 360 degrees, so an edge's polarity, dark to
@@ -506,6 +507,20 @@ def target_centroid(image: np.ndarray) -> np.ndarray:
     return _centroid(target_foreground(image))
 
 
+def view_turn(centroid, camera, beyond: float = CENTRE_BEYOND) -> np.ndarray:
+    """The turn (w, x, y, z) that :func:`turned_view` applies for a target whose foreground centroid is
+    ``centroid`` (u, v): the least rotation taking the boresight onto the centroid's ray, or the identity for a
+    target within ``beyond`` (a share of the width) of the centre or none seen (NaN), without resampling."""
+    from jaxpose.refine.refiner import _rotation_between
+
+    u, v = np.asarray(centroid, np.float64)
+    w, h = camera.width, camera.height
+    if not (np.isfinite(u) and np.isfinite(v) and math.hypot((w - 1) / 2 - u, (h - 1) / 2 - v) > beyond * w):
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    ray = np.array([[(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0]])
+    return _rotation_between(np.array([[0.0, 0.0, 1.0]]), ray)[0]
+
+
 def turned_view(
     image: np.ndarray, camera, *, centroid=None, zoom: float = 1.0, beyond: float = CENTRE_BEYOND
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -521,7 +536,7 @@ def turned_view(
     the target nearer than it is)."""
     from scipy import ndimage
 
-    from jaxpose.refine.refiner import _quat_matrix, _rotation_between
+    from jaxpose.refine.refiner import _quat_matrix
 
     img = np.asarray(image)
     if img.ndim != 2:
@@ -533,11 +548,7 @@ def turned_view(
     h, w = img.shape
     if (camera.width, camera.height) != (w, h):
         raise ValueError(f"the camera is {camera.width} x {camera.height} px, the image {w} x {h}")
-    u, v = np.asarray(target_centroid(img) if centroid is None else centroid, np.float64)
-    turn = np.array([1.0, 0.0, 0.0, 0.0])
-    if np.isfinite(u) and np.isfinite(v) and math.hypot((w - 1) / 2 - u, (h - 1) / 2 - v) > beyond * w:
-        ray = np.array([[(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0]])
-        turn = _rotation_between(np.array([[0.0, 0.0, 1.0]]), ray)[0]
+    turn = view_turn(target_centroid(img) if centroid is None else centroid, camera, beyond)
     if zoom == 1.0 and turn[0] == 1.0:
         return img, turn
     rot = np.asarray(_quat_matrix(turn[None]), np.float64)[0]
