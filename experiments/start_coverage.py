@@ -5,21 +5,22 @@
 For a run (for example ``results/paper/runs/net8``) on a dataset's split (a fixed random ``--limit`` of its
 images, drawn with seed 0 as ``jaxpose eval --refine --limit`` draws them), it prints the share of images whose
 true attitude lies within 20 deg of one of the top-1, top-5 and top-10 attitudes, for each view the classifier
-can be shown (``jaxpose eval --refine`` offers the last two):
+can be shown (``jaxpose eval --refine --view`` offers all but the first):
 
 - ``as-is``: the images as they are;
 - ``shift``: each target more than 10 px off centre moved onto the centre by whole pixels (``refine.centred``);
 - ``turn``: the same targets seen by the camera turned onto them (``refine.turned_view``, exact for a pinhole);
-- ``shift+range`` (with ``--range-from``): the shifted view zoomed so that the target looks as large as at the
-  nearest of the grid's ranges, its range estimated from its widest extent;
+- ``shift+range`` and ``turn+range``: those views zoomed so that the target looks as large as at the nearest of
+  the grid's ranges, its range estimated from its widest extent (``refine.ranging``, the constant measured on
+  renders of the model);
 
 each both for the solver's starts (the label attitudes turned onto the target's line of sight, as
 ``refine.starts_from_labels`` turns them) and for the label attitudes as they are. Then, for the solver's starts
 of each view: the top-5 share by true range (a flight-like set's ranges reach beyond the training grid's) and
 the distances of the images left without a start. First, the grid's bound: the share of images with any label
 attitude (turned) within 20 deg of the truth, the most a classifier on that grid can reach (on the 3000-label
-grid, 96.4 % of uniformly random attitudes have one). Only the classifier runs: no refinement, a minute or two for
-1000 images on two cores.
+grid, 96.4 % of uniformly random attitudes have one), and how well the range estimate behind ``+range`` reads
+the true ranges. Only the classifier runs: no refinement, a few minutes for 1000 images on two cores.
 """
 
 from __future__ import annotations
@@ -31,36 +32,14 @@ import numpy as np
 
 from jaxpose.datasets import store
 from jaxpose.learn import metrics
-from jaxpose.learn.batching import in_batches
-from jaxpose.learn.refined import START_WITHIN_DEG, subset_ids, turned_attitudes
+from jaxpose.learn.refined import START_WITHIN_DEG, range_constant, subset_ids, turned_attitudes
 from jaxpose.learn.run import load_run
 from jaxpose.pose import estimate
 from jaxpose.pose.posegrid import PoseGrid
-from jaxpose.refine import CENTRE_BEYOND, centred, target_centroid, turned_view
-from jaxpose.refine.features import target_foreground
+from jaxpose.refine import CENTRE_BEYOND, VIEWS, target_centroid, target_extent
 
-#: (name, Run.predict's centre and view) of each view measured.
-VIEWS = (("as-is", None, "shift"), ("shift", CENTRE_BEYOND, "shift"), ("turn", CENTRE_BEYOND, "turn"))
 RANGE_BINS = (0.0, 7.0, 8.0, 10.0, 12.0, 13.0, np.inf)
 MISS_BINS = (20, 25, 30, 40, 60, 90, 180)
-
-
-def diameter(image: np.ndarray) -> float:
-    """The target's widest extent in pixels (over 16 directions) in its foreground mask (NaN: none seen)."""
-    vv, uu = np.nonzero(target_foreground(image))
-    if len(uu) == 0:
-        return float("nan")
-    angles = np.linspace(0, np.pi, 16, endpoint=False)
-    p = np.stack([uu, vv], 1) @ np.stack([np.cos(angles), np.sin(angles)])
-    return float((p.max(0) - p.min(0)).max())
-
-
-def size_constant(ds: store.Dataset, count: int = 400) -> float:
-    """Median of range x widest extent (m px) over ``count`` of a set's training images: range ~ it / extent."""
-    ids = ds.split_ids("train")
-    ids = np.sort(np.random.default_rng(0).choice(ids, size=min(count, len(ids)), replace=False))
-    ranges = np.linalg.norm(ds.poses["t"][ids], axis=1)
-    return float(np.nanmedian([diameter(im) * r for im, r in zip(ds.images(ids), ranges)]))
 
 
 def shares(nearest: np.ndarray, within: float = START_WITHIN_DEG) -> dict:
@@ -76,12 +55,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--limit", type=int, default=1000, help="a fixed random subset (seed 0) of this many images")
     ap.add_argument("--k", type=int, default=10)
     ap.add_argument("--out", help="write the numbers to this JSON file")
-    ap.add_argument(
-        "--range-from",
-        help="also the view 'shift+range': the shifted view zoomed so that the target looks as large as at the "
-        "nearest of the grid's ranges, its range estimated from its widest extent with the constant measured on "
-        "this dataset's training images (the run's training set)",
-    )
+    ap.add_argument("--model", help="the model file the dataset was rendered from (default Tango)")
     args = ap.parse_args(argv)
     ds = store.Dataset(args.dataset)
     run = load_run(args.run, ds)
@@ -105,37 +79,28 @@ def main(argv=None) -> dict:
         f"{args.run} on {args.dataset} [{args.split}, {len(ids)} images]: truth within {START_WITHIN_DEG:g} deg; "
         f"the grid's bound (any label attitude, turned): {oracle:.1f} %"
     )
-    views = list(VIEWS)
-    zoom = None
-    if args.range_from:
-        k_size = size_constant(store.Dataset(args.range_from))
-        r_est = np.array([k_size / diameter(im) for im in images])
-        lo, hi = min(grid.radii), max(grid.radii)
-        zoom = np.where(np.isfinite(r_est), r_est / np.clip(r_est, lo, hi), 1.0)
-        views.append(("shift+range", CENTRE_BEYOND, "shift"))
-        print(
-            f"  range estimate (extent constant {k_size:.1f} m px): estimate / truth p10 / p50 / p90 "
-            + " / ".join(f"{x:.2f}" for x in np.nanpercentile(r_est / ranges, [10, 50, 90]))
-            + f"; {int(np.sum(zoom != 1))} images zoomed into {lo:g}..{hi:g} m"
-        )
+    constant = range_constant(ds, run.config.level, args.model)
+    r_est = constant / np.array([target_extent(im) for im in images])
+    lo, hi = min(grid.radii), max(grid.radii)
+    outside = int(np.sum((r_est < lo) | (r_est > hi)))
+    print(
+        f"  range estimate (extent constant {constant:.1f} m px, from renders): estimate / truth p10 / p50 / p90 "
+        + " / ".join(f"{x:.2f}" for x in np.nanpercentile(r_est / ranges, [10, 50, 90]))
+        + f"; {outside} images estimated outside {lo:g}..{hi:g} m (zoomed by the +range views)"
+    )
     out = {
         "run": args.run,
         "dataset": args.dataset,
         "split": args.split,
         "images": len(ids),
         "grid_bound": oracle,
+        "range_constant": constant,
+        "range_estimate_over_truth_p10_p50_p90": np.nanpercentile(r_est / ranges, [10, 50, 90]).tolist(),
         "views": {},
     }
-    for name, centre, view in views:
-        if name == "shift+range":
-            seen = [
-                turned_view(centred(im, CENTRE_BEYOND, c)[0], camera, zoom=float(z), beyond=np.inf)[0]
-                for im, c, z in zip(images, centroids, zoom)
-            ]
-            x = in_batches(lambda b: (run.trunk.apply(b),), np.stack(seen), 16, 1)[0]
-            probs = in_batches(lambda b: (run.probs(b),), x, 64, 1)[0]
-        else:
-            probs = run.predict(ds, ids=ids, centre=centre, view=view)[0]
+    for name in ("as-is", *VIEWS):
+        seen = {"centre": None} if name == "as-is" else {"centre": CENTRE_BEYOND, "view": name}
+        probs = run.predict(ds, ids=ids, range_constant=constant, **seen)[0]
         q_label = np.asarray(estimate.topk_attitudes(probs, grid, args.k)[0], np.float64)
         q_start = np.stack([turned_attitudes(q_label[j], centroids[j], camera) for j in range(len(ids))])
         near_start = metrics.rotation_error_deg(q_true[:, None, :], q_start)
@@ -156,17 +121,17 @@ def main(argv=None) -> dict:
         out["views"][name] = row
         st, lab = row["starts"], row["label_attitudes"]
         print(
-            f"  {name:6s} starts: "
+            f"  {name:11s} starts: "
             + " / ".join(f"{k} {v:.1f} %" for k, v in st.items())
             + "; label attitudes: "
             + " / ".join(f"{k} {v:.1f} %" for k, v in lab.items())
         )
         print(
-            "         top-5 by range: "
+            "              top-5 by range: "
             + ", ".join(f"{k} {v[1]:.1f} % ({v[0]})" for k, v in row["top5_by_range"].items() if v[1] is not None)
         )
         print(
-            "         misses (nearest top-5 start): "
+            "              misses (nearest top-5 start): "
             + ", ".join(f"{k} {v}" for k, v in row["misses_by_distance"].items())
         )
     if args.out:

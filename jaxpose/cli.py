@@ -241,6 +241,11 @@ def _eval_refined(args: argparse.Namespace) -> int:
         f"{100 * st['topk']:.1f} % (the label attitudes as they are: {100 * st['label_attitudes']['top5']:.1f} / "
         f"{100 * st['label_attitudes']['topk']:.1f} %)"
     )
+    if s["view"] is not None and "+range" in s["view"]:
+        print(
+            f"  view {s['view']}: {s['zoomed_images']} images zoomed to the grid's ranges (extent constant "
+            f"{s['range_constant']:.1f} m px, from renders of the model)"
+        )
     if "labels" in s:
         lab = s["labels"]
         print(
@@ -572,10 +577,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument(
         "--view",
-        choices=["shift", "turn"],
+        choices=["shift", "turn", "shift+range", "turn+range"],
         default="shift",
         help="with --refine: how an off-centre target is brought onto the centre: shift its pixels (default), or "
-        "turn the camera onto it (the image resampled as the turned camera sees it)",
+        "turn the camera onto it (the image resampled as the turned camera sees it); with +range the view is then "
+        "zoomed so that the target looks as large as at the nearest of the grid's ranges (its range estimated "
+        "from its extent), and the starts' ranges are the labels' times the zoom",
     )
     evaluate.add_argument("--processes", type=_int_at_least(1), help="with --refine: worker processes (default: cores)")
     evaluate.add_argument(

@@ -274,6 +274,28 @@ def test_a_summary_measures_the_starts_of_the_view_its_records_came_from(tiny, t
     assert turned["centred_images"] == sum(1 for r in recs if r["view_turn"] and r["view_turn"][0] != 1.0) > 0
     again = run(tmp_path / "turn")
     assert again["starts"] == turned["starts"] and again["argmax"] == turned["argmax"] and again["view"] == "turn"
+    # the shifted view zoomed to the grid's ranges: each record's zoom is its estimated range over the nearest grid
+    # range, which the truth bears out where the target lies well outside them (on 24 images, so that some do);
+    # resumed, the numbers stay
+    ranged = run(tmp_path / "range", "--view", "shift+range", "--limit", "24")
+    assert ranged["view"] == "shift+range" and ranged["range_constant"] > 0
+    assert centred_summary["range_constant"] is None and centred_summary["zoomed_images"] == 0
+    from jaxpose.datasets import store
+
+    recs = [json.loads(x) for x in (tmp_path / "range" / "records.jsonl").read_text().splitlines()]
+    ds = store.Dataset(ranged["dataset"])
+    true_range = {i: float(np.linalg.norm(ds.poses["t"][i])) for i in (r["id"] for r in recs)}
+    assert all(isinstance(r["view_shift"], list) and r["view_turn"] is None for r in recs)
+    far = [r for r in recs if not 7.0 < true_range[r["id"]] < 13.0]
+    zoomed = [r for r in far if r["view_zoom"] != 1.0]
+    assert far and len(zoomed) >= 0.7 * len(far), (len(zoomed), len(far))
+    ratio = [r["view_zoom"] / (true_range[r["id"]] / min(max(true_range[r["id"]], 8.0), 12.0)) for r in zoomed]
+    assert np.all(np.abs(np.array(ratio) - 1) < 0.3) and abs(np.median(ratio) - 1) < 0.1, ratio
+    assert ranged["centred_images"] == sum(1 for r in recs if any(r["view_shift"]) or r["view_zoom"] != 1.0)
+    again = run(tmp_path / "range", "--limit", "24")
+    assert ranged["zoomed_images"] == sum(1 for r in recs if r["view_zoom"] != 1.0) >= len(zoomed)
+    assert again["starts"] == ranged["starts"] and again["argmax"] == ranged["argmax"]
+    assert again["view"] == "shift+range"
 
 
 def test_each_refine_command_of_the_report_resumes_its_records(tiny, capsys):
@@ -447,7 +469,6 @@ def test_the_start_coverage_experiment_measures_what_the_refined_summary_does(ti
     spec.loader.exec_module(mod)
     # the folders' own summaries (a later test of this module rewrites results.json with fewer nets)
     s = json.loads((tiny / "refine" / "net8-flight-1k" / "summary.json").read_text())
-    clean = json.loads((tiny / "refine" / "net8-clean-3k" / "summary.json").read_text())["dataset"]
     base = [str(tiny / "runs" / "net8"), s["dataset"], "--split", s["split"], "--limit", str(s["limit"])]
     base += ["--k", str(s["top_k"])]
     got = mod.main([*base, "--out", str(tmp_path / "c.json")])
@@ -455,9 +476,8 @@ def test_the_start_coverage_experiment_measures_what_the_refined_summary_does(ti
     shift = got["views"]["shift"]
     assert shift["starts"][f"top{s['top_k']}"] == pytest.approx(100 * s["starts"]["topk"])
     assert shift["label_attitudes"][f"top{s['top_k']}"] == pytest.approx(100 * s["starts"]["label_attitudes"]["topk"])
-    assert set(got["views"]) == {"as-is", "shift", "turn"}
-    # with a range estimate calibrated on net8's training set, the shifted view zoomed into the grid's ranges too
-    ranged = mod.main([*base, "--range-from", clean])
-    assert set(ranged["views"]) == {"as-is", "shift", "turn", "shift+range"}
-    assert ranged["views"]["shift"] == got["views"]["shift"]
+    assert set(got["views"]) == {"as-is", "shift", "turn", "shift+range", "turn+range"}
     assert all(v["starts"][f"top{s['top_k']}"] <= got["grid_bound"] for v in got["views"].values())
+    # the range estimate behind +range reads the set's true ranges (6-14 m; test_ranging measures it on more images)
+    lo, mid, hi = got["range_estimate_over_truth_p10_p50_p90"]
+    assert 0.7 < lo <= mid <= hi < 1.45

@@ -25,6 +25,7 @@ from jaxpose.pose import estimate
 from jaxpose.refine.features import CENTRE_BEYOND
 
 __all__ = [
+    "range_constant",
     "refine_split",
     "refined_labels",
     "subset_ids",
@@ -91,17 +92,17 @@ def _worker_init(
     fallbacks: bool = True,
     centre: float | None = None,
     view: str = "shift",
+    ranging: tuple | None = None,
 ) -> None:
     import jax
 
     jax.config.update("jax_platforms", "cpu")
     ds = store.Dataset(ds_path)
-    _local_init(ds, dataset_model(ds, model_path), k, fallbacks, centre, view)
+    _local_init(ds, dataset_model(ds, model_path), k, fallbacks, centre, view, ranging)
 
 
 def _refine_one(job) -> dict:
-    from jaxpose.refine import centred, image_edges, starts_from_labels
-    from jaxpose.refine.features import view_turn
+    from jaxpose.refine import image_edges, starts_from_labels, view_change
 
     image_id, q_label, r_label = job
     ds, refiner = _WORKER["ds"], _WORKER["refiner"]
@@ -110,11 +111,14 @@ def _refine_one(job) -> dict:
     feats = image_edges(image)
     centre, view = _WORKER["centre"], _WORKER["view"]
     # how the view the classifier saw was made (the same rule, on the same centroid, as Run.inputs applied)
-    shift, turn = None, None
-    if centre is not None and view == "shift":
-        shift = list(centred(image, centre, feats.centroid)[1])
-    elif centre is not None:
-        turn = [float(x) for x in view_turn(feats.centroid, refiner.camera, centre)]
+    change = None
+    if centre is not None:
+        constant, radii = _WORKER["ranging"] or (None, None)
+        change = view_change(
+            image, refiner.camera, view, beyond=centre, constant=constant, radii=radii, centroid=feats.centroid
+        )
+        # a zoomed view showed the target `zoom` times nearer than it is: the label's range, times the zoom
+        r_label = r_label * change.zoom
     if feats.found:
         q0, t0_ = starts_from_labels(q_label, r_label, feats.centroid, refiner.camera, refiner.centre)
         out = refiner.refine(image, q0, t0_, recentre=False, features=feats)
@@ -124,9 +128,10 @@ def _refine_one(job) -> dict:
     rec = {
         "id": int(image_id),
         **out.as_record(),
-        "view": "as-is" if centre is None else view,
-        "view_shift": shift,
-        "view_turn": turn,
+        "view": "as-is" if change is None else view,
+        "view_shift": None if change is None or change.shift is None else list(change.shift),
+        "view_turn": None if change is None or change.turn is None else list(change.turn),
+        "view_zoom": 1.0 if change is None else change.zoom,
         "centroid": centroid,
         "seconds": time.perf_counter() - t0,
     }
@@ -134,7 +139,8 @@ def _refine_one(job) -> dict:
 
 
 def _record_view(rec: dict) -> str:
-    """How the classifier's view of a record's image was made: ``"as-is"``, ``"shift"`` or ``"turn"`` (records
+    """How the classifier's view of a record's image was made: ``"as-is"`` or one of
+    :data:`jaxpose.refine.VIEWS` (records
     written before the ``view`` key: a shift where they hold one, else the image as it is)."""
     if "view" in rec:
         return rec["view"]
@@ -148,9 +154,10 @@ def _common_view(records: list[dict]) -> str | None:
 
 
 def _moved(rec: dict) -> bool:
-    """Whether the classifier's view moved the record's target (a non-zero shift, or a turn)."""
+    """Whether the classifier's view moved the record's target (a non-zero shift, a turn or a zoom)."""
     turn = rec.get("view_turn")
-    return any(rec.get("view_shift") or ()) or (isinstance(turn, list) and turn[0] != 1.0)
+    moved = any(rec.get("view_shift") or ()) or (isinstance(turn, list) and turn[0] != 1.0)
+    return moved or rec.get("view_zoom", 1.0) != 1.0
 
 
 def _read_records(path: Path) -> dict[int, dict]:
@@ -256,7 +263,9 @@ def refine_split(
     ``fallbacks=False`` turns off the refiner's flip retry and global search (quick checks only). ``centre``: the
     classifier sees each target that lies further than this share of the width off centre brought onto the centre
     (None: the images as they are, as the Type 2 tables see them); ``view``: how (``Run.inputs``: ``"shift"``,
-    :func:`jaxpose.refine.centred`; ``"turn"``, :func:`jaxpose.refine.turned_view`)."""
+    :func:`jaxpose.refine.centred`; ``"turn"``, :func:`jaxpose.refine.turned_view`; with ``"+range"`` zoomed to
+    the grid's ranges, the constant from :func:`range_constant`, and each start's range the label's times the
+    zoom)."""
     from jaxpose.learn.run import VIEWS, load_run
     from jaxpose.pose.posegrid import PoseGrid
 
@@ -269,9 +278,25 @@ def refine_split(
     out.mkdir(parents=True, exist_ok=True)
     dataset_model(ds, model)  # a wrong model stops here, before any prediction
     r = load_run(run, ds)
-    ids = subset_ids(ds.split_ids(split), limit, seed)
-    probs, ids, _ = r.predict(ds, ids=ids, centre=centre, view=view, progress=progress and centre is not None)
     grid = PoseGrid.preset(r.config.level)
+    constants = {}
+
+    def constant(kind: str) -> float | None:  # the extent constant of a +range view, rendered once
+        if "+range" not in kind:
+            return None
+        if "value" not in constants:
+            constants["value"] = range_constant(ds, r.config.level, model)
+        return constants["value"]
+
+    ids = subset_ids(ds.split_ids(split), limit, seed)
+    probs, ids, _ = r.predict(
+        ds,
+        ids=ids,
+        centre=centre,
+        view=view,
+        range_constant=None if centre is None else constant(view),
+        progress=progress and centre is not None,
+    )
     k = min(k, grid.attitudes_per_range)
     q_top, r_top, _ = (np.asarray(x, np.float64) for x in estimate.topk_attitudes(probs, grid, k))
     path = out / RECORDS
@@ -283,16 +308,17 @@ def refine_split(
     workers = max(1, min(processes or len(os.sched_getaffinity(0)), len(jobs)))
     if model is not None and model_path is None:
         workers = 1  # a Model object does not travel to worker processes; a path does
+    ranging = None if centre is None or constant(view) is None else (constant(view), grid.radii)
     bar = progress_bar(progress, total=len(ids), initial=len(ids) - len(jobs), unit="img", desc="refine")
     with open(path, "a") as f:
         if workers == 1 or len(jobs) < 8:
-            _local_init(ds, dataset_model(ds, model), k, fallbacks, centre, view)
+            _local_init(ds, dataset_model(ds, model), k, fallbacks, centre, view, ranging)
             results = map(_refine_one, jobs)
             pool = None
         else:
             import multiprocessing as mp
 
-            setup = (str(ds.path), model_path, k, fallbacks, centre, view)
+            setup = (str(ds.path), model_path, k, fallbacks, centre, view, ranging)
             pool = mp.get_context("spawn").Pool(workers, _worker_init, setup)
             results = pool.imap_unordered(_refine_one, jobs, chunksize=4)
         try:
@@ -321,7 +347,9 @@ def refine_split(
         probs = probs.copy()
         for kind in sorted(set(views) - {current}):
             other = views == kind
-            seen = {"centre": None} if kind == "as-is" else {"centre": CENTRE_BEYOND, "view": kind}
+            seen = {"centre": None}
+            if kind != "as-is":
+                seen = {"centre": CENTRE_BEYOND, "view": kind, "range_constant": constant(kind)}
             probs[other] = r.predict(ds, ids=ids[other], **seen)[0]
         q_top = np.asarray(estimate.topk_attitudes(probs, grid, k)[0], np.float64)
     # the arg-max label's errors on the very same images: the column the refined errors are compared with
@@ -350,8 +378,11 @@ def refine_split(
             "centre": centre,
             # the view the records' starts came from (resumed records keep theirs)
             "view": _common_view(wanted),
+            # the extent constant (m px) of a +range view's zoom (None: no +range view)
+            "range_constant": constants.get("value"),
             # records say how the classifier's view was made; ones without the key predate the centred view
             "centred_images": sum(1 for r in wanted if _moved(r)),
+            "zoomed_images": sum(1 for r in wanted if r.get("view_zoom", 1.0) != 1.0),
             "records_without_view": sum(1 for r in wanted if "view_shift" not in r),
         }
     )
@@ -435,6 +466,23 @@ def start_coverage(q_true, q_starts, within_deg: float = START_WITHIN_DEG) -> di
 
 
 def _local_init(
-    ds: store.Dataset, model, k: int, fallbacks: bool = True, centre: float | None = None, view: str = "shift"
+    ds: store.Dataset,
+    model,
+    k: int,
+    fallbacks: bool = True,
+    centre: float | None = None,
+    view: str = "shift",
+    ranging: tuple | None = None,
 ) -> None:
-    _WORKER.update(ds=ds, refiner=_refiner(ds, model, fallbacks), k=k, centre=centre, view=view)
+    _WORKER.update(ds=ds, refiner=_refiner(ds, model, fallbacks), k=k, centre=centre, view=view, ranging=ranging)
+
+
+def range_constant(ds: store.Dataset, level: str, model=None) -> float:
+    """The extent constant (m px) of the ``+range`` views of a dataset's images for a classifier of ``level``:
+    :func:`jaxpose.refine.extent_constant` on renders of the dataset's model, camera and lighting at the level's
+    grid ranges (the images' truth is not used)."""
+    from jaxpose.pose.posegrid import PoseGrid
+    from jaxpose.refine import extent_constant
+
+    radii = PoseGrid.preset(level).radii
+    return extent_constant(dataset_model(ds, model), ds.camera(), radii, lighting=dataset_lighting(ds))

@@ -28,11 +28,9 @@ from jaxpose.learn.config import TrainConfig, TrainingError
 from jaxpose.learn.features import cached_features
 from jaxpose.learn.heads import build_model
 from jaxpose.learn.trunks import Trunk
+from jaxpose.refine.ranging import VIEWS
 
 __all__ = ["VIEWS", "Run", "RunFolder", "load_run", "predict"]
-
-#: How an off-centre target is brought onto the centre for the classifier (``Run.inputs``' ``view``).
-VIEWS = ("shift", "turn")
 
 
 def _normal(identity):
@@ -143,31 +141,37 @@ class Run:
         progress: bool = False,
         centre: float | None = None,
         view: str = "shift",
+        range_constant: float | None = None,
     ) -> np.ndarray:
         """What the model reads for images ``ids`` of ``ds``: cached trunk features, or the images (end to end).
 
         With ``centre`` (a share of the image's width, such as :data:`jaxpose.refine.CENTRE_BEYOND`) each target
         lying further than that from the image's centre is first brought onto it: the view a classifier trained on
-        boresight-centred images knows. ``view`` says how: ``"shift"`` moves the pixels
-        (:func:`jaxpose.refine.centred`), ``"turn"`` resamples the image as the camera turned onto the target sees
-        it (:func:`jaxpose.refine.turned_view`). Those inputs are computed, not cached."""
+        boresight-centred images knows. ``view`` says how (:func:`jaxpose.refine.classifier_view`): ``"shift"``
+        moves the pixels (:func:`jaxpose.refine.centred`), ``"turn"`` resamples the image as the camera turned onto
+        the target sees it (:func:`jaxpose.refine.turned_view`); ``"shift+range"`` and ``"turn+range"`` then zoom
+        the view so that the target looks as large as at the nearest of the run's grid ranges, its range estimated
+        from its extent with ``range_constant`` (:func:`jaxpose.refine.extent_constant`). Those inputs are
+        computed, not cached."""
         if view not in VIEWS:
             raise ValueError(f"view must be one of {', '.join(VIEWS)}, got {view!r}")
+        if "+range" in view and range_constant is None:
+            raise ValueError(f"view {view!r} needs range_constant (jaxpose.refine.extent_constant)")
         if centre is None or len(ids) == 0:
             if self.config.train_trunk:
                 return ds.check().images(ids)
             return np.asarray(cached_features(ds, self.trunk, progress=progress)[ids])
-        from jaxpose.refine.features import centred, turned_view
+        from jaxpose.pose.posegrid import PoseGrid
+        from jaxpose.refine.ranging import classifier_view
 
         ds.check()
-        camera = ds.camera()
+        camera, radii = ds.camera(), PoseGrid.preset(self.config.level).radii
 
         def seen(im):
-            return centred(im, centre)[0] if view == "shift" else turned_view(im, camera, beyond=centre)[0]
+            return classifier_view(im, camera, view, beyond=centre, constant=range_constant, radii=radii)[0]
 
         parts, chunk = [], 256
-        desc = "centred views" if view == "shift" else "turned views"
-        bar = progress_bar(progress, total=len(ids), unit="img", desc=desc)
+        bar = progress_bar(progress, total=len(ids), unit="img", desc=f"{view} views")
         for s in range(0, len(ids), chunk):
             images = np.stack([seen(im) for im in ds.images(ids[s : s + chunk])])
             if not self.config.train_trunk:
@@ -187,11 +191,12 @@ class Run:
         ids: np.ndarray | None = None,
         centre: float | None = None,
         view: str = "shift",
+        range_constant: float | None = None,
     ):
         """Probabilities (N, L), ids and penultimate activations (N, H) of a split of ``ds`` (or of images ``ids``);
-        ``centre`` and ``view``: see :meth:`inputs`."""
+        ``centre``, ``view`` and ``range_constant``: see :meth:`inputs`."""
         ids = ds.split_ids(split) if ids is None else np.asarray(ids, np.int64)
-        x = self.inputs(ds, ids, progress, centre, view)
+        x = self.inputs(ds, ids, progress, centre, view, range_constant)
         probs, feats = in_batches(lambda xb: self.probs(xb, hidden=True), x, batch_size, 2)
         return probs, ids, feats
 

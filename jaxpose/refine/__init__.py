@@ -15,6 +15,15 @@ from jaxpose.refine.features import (
     target_centroid,
     turned_view,
 )
+from jaxpose.refine.ranging import (
+    VIEWS,
+    ViewChange,
+    classifier_view,
+    extent_constant,
+    range_zoom,
+    target_extent,
+    view_change,
+)
 from jaxpose.refine.refiner import DEFAULT_STAGES, Refinement, Refiner, refine, starts_from_labels
 
 __all__ = [
@@ -24,11 +33,18 @@ __all__ = [
     "Ridges",
     "Refinement",
     "Refiner",
+    "VIEWS",
+    "ViewChange",
     "centred",
+    "classifier_view",
+    "extent_constant",
     "image_edges",
     "refine",
+    "range_zoom",
     "ridges",
     "starts_from_labels",
     "target_centroid",
+    "target_extent",
     "turned_view",
+    "view_change",
 ]
