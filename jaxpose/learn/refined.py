@@ -139,9 +139,8 @@ def _refine_one(job) -> dict:
 
 
 def _record_view(rec: dict) -> str:
-    """How the classifier's view of a record's image was made: ``"as-is"`` or one of
-    :data:`jaxpose.refine.VIEWS` (records
-    written before the ``view`` key: a shift where they hold one, else the image as it is)."""
+    """How the classifier's view of a record's image was made: ``"as-is"`` or one of :data:`jaxpose.refine.VIEWS`
+    (records written before the ``view`` key: a shift where they hold one, else the image as it is)."""
     if "view" in rec:
         return rec["view"]
     return "shift" if isinstance(rec.get("view_shift"), list) else "as-is"
