@@ -160,8 +160,9 @@ SCALES: dict[str, Scale] = {
         {"default": 0.25, "clean-18": 0.4, "clean-648": 0.1, "clean-3k": 0.04},
         epochs=40,
         trunk="efficientnet",
-        # efficientnet-zoom (the paper scale has it) would add 83 s: 14.0 min for the main job from an empty cache
-        compare_trunks=("alexnet-torchvision", "pixels"),
+        # the random AlexNet (its features and net6 on them: 2.6 min of a 16.6 min main job from an empty cache on
+        # 2026-12-18) and efficientnet-zoom (83 s) are left to the paper scale, which compares both
+        compare_trunks=("pixels",),
         # 15000 labels on 3000 training images (0.2 per label) teach nothing and cost most of the time budget; the
         # soft-label variants would add 2.5 min to the main job (the paper scale has them)
         skip=("net8-15000", "net7-soft", "net8-soft"),  # net5-noise is cheap (six-label features): it runs
