@@ -108,7 +108,7 @@ def test_the_zoomed_view_is_the_render_at_the_range_it_stands_for(renderer, cons
         if any(change.shift):  # both with the target's centroid on the centre; the shift stands for a 7 deg turn
             expected = centred(expected, 0.0)[0]
             assert iou(view, expected) > 0.8 and iou(view, expected) > iou(centred(image)[0], expected)
-        else:  # measured 0.97 and 0.91, against 0.4 to 0.7 for the image as it is
+        else:  # measured 0.97 and 0.91, against 0.64 and 0.63 for the image as it is
             assert iou(view, expected) > 0.88 and iou(view, expected) > iou(image, expected) + 0.15
     inside = renderer.render(q[None], np.array([[0.0, 0.0, 10.0]]))[0]
     same, change = classifier_view(inside, cam, "shift+range", constant=constant, radii=RADII)
