@@ -183,6 +183,7 @@ def _train(args: argparse.Namespace) -> int:
         weight_decay=args.weight_decay,
         flip=flip,
         soft_deg=args.soft_deg,
+        factored=args.factored,
         train_trunk=args.train_trunk,
         tune_blocks=args.tune_blocks,
         tune_lr_scale=args.tune_lr_scale,
@@ -539,6 +540,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=train_defaults["soft_deg"],
         help="soft pose labels: each image's target spread over its 5 nearest label attitudes, Gaussian of this "
         "width in degrees (default 0: one-hot, the paper's)",
+    )
+    train.add_argument(
+        "--factored",
+        action="store_true",
+        help="factored label layer: a logit per range plus one per attitude for each label (R + A units, not "
+        "R x A; default: one per label, the paper's)",
     )
     train.add_argument(
         "--max-train", type=_count, nargs="*", help="at most this many training images per dataset ('all': no limit)"

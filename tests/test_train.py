@@ -275,6 +275,43 @@ def test_the_papers_head_has_no_layernorm_and_computes_fc_relu_layers(tiny, tmp_
     np.testing.assert_allclose(np.asarray(r.logits_and_hidden(x)[0]), logits, rtol=1e-4, atol=1e-4)
 
 
+def test_a_factored_head_is_a_range_softmax_times_an_attitude_softmax(tiny, tmp_path):
+    """--factored trains a label layer of R + A units (level 18: 3 ranges, 6 attitudes); from its saved weights
+    (NumPy) each label's probability is p(range) * p(attitude), the label's range and attitude read from the grid's
+    own label table (LabelPoses), and it learns."""
+    from flax import nnx
+
+    from jaxpose.learn.heads import Head
+    from jaxpose.pose.posegrid import PoseGrid
+
+    run = tmp_path / "factored"
+    base = ["train", str(tiny.path), "--trunk", "pixels", "--epochs", "8", "--batch-size", "16", "--hidden", "16"]
+    assert main([*base, "--factored", "--out", str(run)]) == 0
+    assert json.loads((run / "run.json").read_text())["config"]["factored"] is True
+    hist = _losses(run)
+    assert len(hist) == 8 and hist[-1][1] < hist[0][1]
+    w = _saved_params(run)
+    assert w["out"]["kernel"]["value"].shape == (16, 3 + 6)
+    r = learn.load_run(run, tiny)
+    x = r.inputs(tiny, tiny.split_ids("test")[:5])
+    logits, hidden = (np.asarray(a, np.float64) for a in r.logits_and_hidden(x))
+    z = hidden @ w["out"]["kernel"]["value"] + w["out"]["bias"]["value"]
+
+    def softmax(a):
+        e = np.exp(a - a.max(-1, keepdims=True))
+        return e / e.sum(-1, keepdims=True)
+
+    lab = PoseGrid.preset("18").labels()
+    attitude = lab.point_index * PoseGrid.preset("18").m + lab.roll_index
+    expected = softmax(z[:, :3])[:, lab.range_index] * softmax(z[:, 3:])[:, attitude]
+    assert logits.shape == (5, 18)
+    np.testing.assert_allclose(softmax(logits), expected, rtol=1e-4, atol=1e-6)
+    with pytest.raises(ValueError, match=r"factors \(4, 6\) are not ranges x attitudes of 18 labels"):
+        Head(8, (4,), 18, 0.0, factors=(4, 6), rngs=nnx.Rngs(0))
+    with pytest.raises(ValueError, match="factored must be True or False"):
+        learn.TrainConfig(factored="yes")
+
+
 def test_a_run_written_before_a_config_field_existed_is_still_the_same_run(tiny, tmp_path):
     """run.json from an older jaxpose (no 'norm' field) resumes and loads: a missing field is its default."""
     run = tmp_path / "old"

@@ -57,6 +57,9 @@ class TrainConfig:
     # of the angle with this width (SPN's and UrsoNet's soft orientation classes): the output becomes a
     # distribution over nearby poses, whose top-k mean can fall below the grid's floor.
     soft_deg: float = 0.0
+    # A factored label layer (Head's ``factors``): a logit per range and one per attitude, summed for each label, in
+    # place of one per label (5 + 3000 units at 15,000 labels, not 15,000). Off: the paper's one unit per label.
+    factored: bool = False
     train_trunk: bool = False
     # Partial fine-tuning (efficientnet trunks): the last this-many MBConv blocks before the pooled stage train with
     # the head, from their ImageNet weights (batch norm statistics kept); the cache holds the map before them.
@@ -83,8 +86,9 @@ class TrainConfig:
             raise ValueError(f"TrainConfig dropout must be in [0, 1), got {self.dropout!r}")
         if not (self.learning_rate > 0 and math.isfinite(self.learning_rate)):
             raise ValueError(f"TrainConfig learning_rate must be positive, got {self.learning_rate!r}")
-        if not isinstance(self.norm, bool):
-            raise ValueError(f"TrainConfig norm must be True or False, got {self.norm!r}")
+        for name in ("norm", "factored"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"TrainConfig {name} must be True or False, got {getattr(self, name)!r}")
         if self.trunk not in TRUNKS:
             raise ValueError(f"unknown trunk {self.trunk!r}; choose one of {', '.join(TRUNKS)}")
         if not (isinstance(self.soft_deg, int | float) and math.isfinite(self.soft_deg) and self.soft_deg >= 0):

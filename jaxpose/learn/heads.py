@@ -13,19 +13,40 @@ from jaxpose.learn.alexnet import AlexNet
 from jaxpose.learn.config import TrainConfig, TrainingError
 from jaxpose.learn.trunks import Trunk, make_trunk
 
-__all__ = ["EndToEnd", "Head", "Tuned", "build_model", "num_classes"]
+__all__ = ["EndToEnd", "Head", "Tuned", "build_model", "label_factors", "num_classes"]
 
 
 class Head(nnx.Module):
-    """Fully connected classifier: LayerNorm (``norm``), ``hidden`` ReLU layers with dropout, then the logits."""
+    """Fully connected classifier: LayerNorm (``norm``), ``hidden`` ReLU layers with dropout, then the logits.
+
+    ``factors=(R, A)``: the ``R * A`` labels are (range, attitude) pairs in the grids' order (label ``r * A + a``),
+    and the label layer has ``R + A`` units, a logit per range and one per attitude: label ``r * A + a`` gets their
+    sum, so its softmax is the product of a softmax over the ranges and one over the attitudes (the range and the
+    attitude independent given the image). At 15,000 labels (5 ranges, 3000 attitudes) the layer shrinks from
+    30.7 million weights to 6.2 million, and each attitude's units learn from the images of all five ranges.
+    """
 
     def __init__(
-        self, in_dim: int, hidden: Sequence[int], num_classes: int, dropout: float, *, norm: bool = True, rngs: nnx.Rngs
+        self,
+        in_dim: int,
+        hidden: Sequence[int],
+        num_classes: int,
+        dropout: float,
+        *,
+        norm: bool = True,
+        factors: tuple[int, int] | None = None,
+        rngs: nnx.Rngs,
     ):
         dims = [in_dim, *hidden]
+        if factors is not None:
+            ranges, attitudes = (int(f) for f in factors)
+            if ranges < 1 or attitudes < 1 or ranges * attitudes != num_classes:
+                raise ValueError(f"Head factors {tuple(factors)} are not ranges x attitudes of {num_classes} labels")
+            factors = (ranges, attitudes)
+        self.factors = factors
         self.norm = nnx.LayerNorm(in_dim, rngs=rngs) if norm else None
         self.layers = nnx.List([nnx.Linear(a, b, rngs=rngs) for a, b in zip(dims[:-1], dims[1:], strict=True)])
-        self.out = nnx.Linear(dims[-1], num_classes, rngs=rngs)
+        self.out = nnx.Linear(dims[-1], num_classes if factors is None else sum(factors), rngs=rngs)
         self.rate = dropout
 
     def _drop(self, x, key):
@@ -39,15 +60,20 @@ class Head(nnx.Module):
             x = self.norm(x)
         for i, layer in enumerate(self.layers):
             x = self._drop(jax.nn.relu(layer(x)), None if key is None else jax.random.fold_in(key, i))
-        return (self.out(x), x) if return_hidden else self.out(x)
+        logits = self.out(x)
+        if self.factors is not None:
+            r = self.factors[0]
+            pair = logits[..., :r, None] + logits[..., None, r:]  # (..., R, A): range logit + attitude logit
+            logits = pair.reshape(*pair.shape[:-2], -1)
+        return (logits, x) if return_hidden else logits
 
 
 class EndToEnd(nnx.Module):
     """AlexNet's convolutional trunk and a :class:`Head`, trained together from gray images."""
 
-    def __init__(self, num_classes: int, hidden, dropout, *, norm: bool = True, rngs: nnx.Rngs):
+    def __init__(self, num_classes: int, hidden, dropout, *, norm: bool = True, factors=None, rngs: nnx.Rngs):
         self.trunk = AlexNet("original", num_classes=1, hidden=1, rngs=rngs)
-        self.head = Head(9216, hidden, num_classes, dropout, norm=norm, rngs=rngs)
+        self.head = Head(9216, hidden, num_classes, dropout, norm=norm, factors=factors, rngs=rngs)
 
     def __call__(self, images, key=None, return_hidden=False):
         f = self.trunk.features_gray(images)
@@ -75,13 +101,27 @@ def build_model(config: TrainConfig, first: store.Dataset) -> tuple[int, Trunk |
         else make_trunk(config.trunk, config.trunk_weights, config.seed, first.image_shape, config.tune_blocks)
     )
     rngs = nnx.Rngs(config.seed)
+    factors = label_factors(config.level, classes) if config.factored else None
     if config.train_trunk:
-        model = EndToEnd(classes, config.hidden, config.dropout, norm=config.norm, rngs=rngs)
+        model = EndToEnd(classes, config.hidden, config.dropout, norm=config.norm, factors=factors, rngs=rngs)
     else:
-        model = Head(trunk.head_dim, config.hidden, classes, config.dropout, norm=config.norm, rngs=rngs)
+        model = Head(
+            trunk.head_dim, config.hidden, classes, config.dropout, norm=config.norm, factors=factors, rngs=rngs
+        )
         if trunk.tail is not None:
             model = Tuned(trunk.tail(), model)
     return classes, trunk, model
+
+
+def label_factors(level: str, classes: int) -> tuple[int, int]:
+    """``(ranges, attitudes per range)`` of ``level``'s grid, whose ``classes`` labels are their pairs."""
+    from jaxpose.pose.posegrid import PoseGrid
+
+    grid = PoseGrid.preset(level)
+    factors = (len(grid.radii), grid.attitudes_per_range)
+    if factors[0] * factors[1] != classes:
+        raise TrainingError(f"level {level}: {classes} labels are not its grid's {factors[0]} x {factors[1]}")
+    return factors
 
 
 def num_classes(ds: store.Dataset, level: str) -> int:
