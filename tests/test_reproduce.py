@@ -26,6 +26,11 @@ def _table(report: str, header_start: str, after: str = "") -> list[list[str]]:
     return rows
 
 
+#: How far a cell printed to one decimal may be from its number: half its last digit, and float error on top
+#: (an accuracy of 11.75 % is 11.7500...01 in binary, so it prints as 11.8).
+HALF_TENTH = 0.05 + 1e-9
+
+
 def _num(cell: str) -> float:
     return float("nan") if cell == "-" else float(cell)
 
@@ -52,7 +57,7 @@ def test_report_files_exist(tiny):
     for name in NETS:  # each run's own training time, read from its metrics file
         epochs = (tiny / "runs" / name / "metrics.jsonl").read_text().splitlines()
         assert res["epoch_seconds"][name]["epochs"] == len(epochs) == int(rows[name][1])
-        assert float(rows[name][2]) == pytest.approx(sum(json.loads(e)["seconds"] for e in epochs), abs=0.05)
+        assert float(rows[name][2]) == pytest.approx(sum(json.loads(e)["seconds"] for e in epochs), abs=HALF_TENTH)
     assert "stand-in" in report and "not available on this machine" in report
 
 
@@ -70,9 +75,9 @@ def test_report_numbers_are_the_json_numbers(tiny):
         )
     for r in rows:
         for cell, recipe in zip(r[1:], TYPE1_TESTS, strict=True):
-            assert _num(cell) == pytest.approx(100 * res["type1"][r[0]][recipe]["accuracy"], abs=0.05)
+            assert _num(cell) == pytest.approx(100 * res["type1"][r[0]][recipe]["accuracy"], abs=HALF_TENTH)
     net6 = _table(report, "| | jaxpose | paper |")
-    assert _num(net6[0][1]) == pytest.approx(100 * res["type2"]["net6"]["clean-18"]["accuracy"], abs=0.05)
+    assert _num(net6[0][1]) == pytest.approx(100 * res["type2"]["net6"]["clean-18"]["accuracy"], abs=HALF_TENTH)
     assert net6[0][2] == "99.4"
     type2 = _table(report, "| net on set |")
     assert [r[0] for r in type2] == [
@@ -83,13 +88,16 @@ def test_report_numbers_are_the_json_numbers(tiny):
             ("net8-15000", "clean-3k"),
             ("net7-soft", "clean-648"),
             ("net8-soft", "clean-3k"),
+            ("net8-factored", "clean-3k"),
+            ("net8-15000-factored", "clean-3k"),
         )
     ]
     for r in type2:
         name, recipe = r[0].split(" on ")
         j = res["type2"][name][recipe]
         assert res["runs"][name]["config"]["soft_deg"] == NETS[name].soft_deg  # each variant trained as it says
-        assert _num(r[3]) == pytest.approx(100 * j["accuracy"], abs=0.05)
+        assert res["runs"][name]["config"]["factored"] is NETS[name].factored
+        assert _num(r[3]) == pytest.approx(100 * j["accuracy"], abs=HALF_TENTH)
         assert _num(r[4]) == pytest.approx(j["argmax"]["E_R_deg"]["mean"], abs=0.005)
         assert _num(r[5]) == pytest.approx(j["top5"]["E_R_deg"]["mean"], abs=0.005)
         assert _num(r[6]) == pytest.approx(j["argmax"]["E_T_m"]["mean"], abs=0.0005)
@@ -98,7 +106,7 @@ def test_report_numbers_are_the_json_numbers(tiny):
     assert _num(imitation["net8 argmax"][1]) == pytest.approx(j["argmax"]["E_R_deg"]["mean"], abs=0.005)
     assert _num(imitation["net8 argmax"][4]) == pytest.approx(j["argmax"]["E_R_deg"]["std"], abs=0.005)
     hc = imitation["net8 argmax, high confidence"]
-    assert _num(hc[-1]) == pytest.approx(100 * j["confidence"]["high_fraction"], abs=0.05)
+    assert _num(hc[-1]) == pytest.approx(100 * j["confidence"]["high_fraction"], abs=HALF_TENTH)
     assert imitation["paper net8 (real flight images, not rerun)"][1] == "30.75"
     assert np.isfinite(res["steps_seconds"]["datasets"])
 
@@ -138,7 +146,7 @@ def test_the_refined_table_shows_the_json_numbers(tiny):
         assert _num(r[8]) == pytest.approx(j["E_T_m"]["mean"], abs=0.0005)
         assert _num(r[10]) == pytest.approx(j["esa"]["spec2019"]["score"], abs=5e-5)
         top5, topk = (float(x) for x in r[12].split(" / "))
-        assert (top5, topk) == pytest.approx((100 * j["starts"]["top5"], 100 * j["starts"]["topk"]), abs=0.05)
+        assert (top5, topk) == pytest.approx((100 * j["starts"]["top5"], 100 * j["starts"]["topk"]), abs=HALF_TENTH)
     assert "What E_T measures here" in report and "Not like-for-like" in report
     assert "imitation_refined.png" in res["figures"] and (tiny / "imitation_refined.png").stat().st_size > 0
 
@@ -373,6 +381,8 @@ def test_the_floors_and_shared_attitudes_are_recomputed_by_brute_force(tiny):
     assert _num(rows["net8 on clean-3k"][2]) == pytest.approx(res["floors"]["clean-3k"]["3000"], abs=0.005)
     assert _num(rows["net8-15000 on clean-3k"][2]) == pytest.approx(res["floors"]["clean-3k"]["15000"], abs=0.005)
     assert _num(rows["net8-soft on clean-3k"][2]) == pytest.approx(res["floors"]["clean-3k"]["3000"], abs=0.005)
+    f15000 = rows["net8-15000-factored on clean-3k"][2]
+    assert _num(f15000) == pytest.approx(res["floors"]["clean-3k"]["15000"], abs=0.005)
     assert _num(rows["net7-soft on clean-648"][2]) == pytest.approx(res["floors"]["clean-648"]["648"], abs=0.005)
     assert "is a reinterpretation" in report and "0.50 m for the paper's net7" in report  # (1 - 0.833) x 3 m
 
@@ -400,8 +410,8 @@ def test_the_flight_rows_and_heads_are_labelled_as_what_they_are(tiny):
     head6 = {r[0]: r for r in _table(report, "| net | clean |", after="## Heads compared")}
     for n, r in head6.items():
         mine, paper = r[1].split(" / ")
-        assert _num(mine) == pytest.approx(100 * res["type1"][n]["clean"]["accuracy"], abs=0.05)
-        assert _num(paper) == pytest.approx(100 * res["heads"][n]["sets"]["clean"]["paper"]["accuracy"], abs=0.05)
+        assert _num(mine) == pytest.approx(100 * res["type1"][n]["clean"]["accuracy"], abs=HALF_TENTH)
+        assert _num(paper) == pytest.approx(100 * res["heads"][n]["sets"]["clean"]["paper"]["accuracy"], abs=HALF_TENTH)
     for r in _table(report, "| net | test set | accuracy [%] |"):
         v = res["heads"][r[0]]["sets"][r[1]]
         assert _num(r[3].split(" / ")[1]) == pytest.approx(v["paper"]["E_R_deg"], abs=0.005)

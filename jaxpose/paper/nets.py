@@ -14,8 +14,9 @@ net8   3000    75000 clean-3k (its whole 60 % split)       clean-3k, imitation-2
 =====  ======  ==========================================  =========================================
 
 jaxpose's variants, each reported next to the net it varies: ``net8-15000`` (the 3000-label row read literally),
-``net7-soft`` and ``net8-soft`` (soft pose labels) and ``net5-noise`` (net5 with 436 images of each test noise,
-gaussian-1, -5 and -10, beside its 873 clean ones).
+``net7-soft`` and ``net8-soft`` (soft pose labels), ``net8-factored`` and ``net8-15000-factored`` (a factored label
+layer: a logit per range plus one per attitude, ``TrainConfig.factored``) and ``net5-noise`` (net5 with 436 images
+of each test noise, gaussian-1, -5 and -10, beside its 873 clean ones).
 
 At a smaller scale the datasets shrink (``Scale.dataset_scale``) and each training count shrinks with its
 dataset's train split, so net1..net4 keep the paper's ratios (91 %, 76 %, 61 %, 45 % of clean's train split).
@@ -48,6 +49,7 @@ class Net:
     flip: bool
     tests: tuple[str, ...]
     soft_deg: float = 0.0  # soft pose labels (TrainConfig.soft_deg); 0: one-hot, the paper's protocol
+    factored: bool = False  # a range logit plus an attitude logit per label (TrainConfig.factored); the paper's: off
 
 
 TYPE1_TESTS = ("clean", "gaussian-1", "gaussian-5", "gaussian-10", "uncentered-1", "uncentered-2", "uncentered-3")
@@ -70,6 +72,10 @@ NETS: dict[str, Net] = {
     # angle over the 5 nearest label attitudes, about the grid's arg-max floor wide: 7.3 and 13.9 deg)
     "net7-soft": Net("net7-soft", "648", (("clean-648", None),), False, NET7_TESTS, soft_deg=8.0),
     "net8-soft": Net("net8-soft", "3000", (("clean-3k", None),), False, NET8_TESTS, soft_deg=15.0),
+    # net8 and net8-15000 with a factored label layer: 5 range units and 600 (3000) attitude units, each attitude's
+    # units trained by the images of all five ranges (at small scale net8 23.5 % -> 88.5 %, README)
+    "net8-factored": Net("net8-factored", "3000", (("clean-3k", None),), False, NET8_TESTS, factored=True),
+    "net8-15000-factored": Net("net8-15000-factored", "15000", (("clean-3k", None),), False, NET8_TESTS, factored=True),
     # net5's protocol with the noise of every test set in training: its clean images and gaussian-1's, and as many
     # of gaussian-5's and gaussian-10's train splits (other poses than the test splits'); selected on clean's val
     "net5-noise": Net(
@@ -81,7 +87,7 @@ NETS: dict[str, Net] = {
     ),
 }
 #: The variants that are not the paper's protocol (each reported next to the net it varies).
-VARIANTS = ("net8-15000", "net7-soft", "net8-soft", "net5-noise")
+VARIANTS = ("net8-15000", "net7-soft", "net8-soft", "net8-factored", "net8-15000-factored", "net5-noise")
 
 #: Sets whose every image is a test image (the flight-like sets: nothing trains on them).
 WHOLE_SETS = ("imitation-25", "flight-1k")
@@ -165,7 +171,7 @@ SCALES: dict[str, Scale] = {
         compare_trunks=("pixels",),
         # 15000 labels on 3000 training images (0.2 per label) teach nothing and cost most of the time budget; the
         # soft-label variants would add 2.5 min to the main job (the paper scale has them)
-        skip=("net8-15000", "net7-soft", "net8-soft"),  # net5-noise is cheap (six-label features): it runs
+        skip=("net8-15000", "net7-soft", "net8-soft", "net8-15000-factored"),  # net5-noise, net8-factored: cheap
         # the paper's head on 648 and 3000 labels would add about 10 min to the main job, and on net2..net5 (subsets
         # of net1's data, or net1's plus noise) 1.7 min; net1 and net6 show it at 6 and 18 labels (the paper scale
         # has every net)

@@ -195,6 +195,8 @@ TYPE2_ROWS = (
     ("net8-15000", "clean-3k", "net8_clean3k", "the literal 15,000-label reading"),
     ("net7-soft", "clean-648", "net7_clean648", "648 labels, soft pose labels"),
     ("net8-soft", "clean-3k", "net8_clean3k", "the 3000-label reading, soft pose labels"),
+    ("net8-factored", "clean-3k", "net8_clean3k", "the 3000-label reading, a factored label layer"),
+    ("net8-15000-factored", "clean-3k", "net8_clean3k", "the literal 15,000-label reading, a factored label layer"),
 )
 
 

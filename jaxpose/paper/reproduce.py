@@ -63,6 +63,7 @@ def _train_net(
         batch_size=scale_cfg.batch_size,
         flip=net.flip,
         soft_deg=net.soft_deg,
+        factored=net.factored,
         **shape,
     )
     summary = learn.train(sources, [(sources[0][0], None)], config, run_dir, progress=progress)
@@ -76,6 +77,7 @@ def _train_net(
         + f"--max-train {counts}"
         + (" --flip" if net.flip else "")
         + (f" --soft-deg {net.soft_deg:g}" if net.soft_deg else "")
+        + (" --factored" if net.factored else "")
         # the model is selected on the first training set's val split (net5: clean, not gaussian-1)
         + (f" --val {_cached(sources[0][0].path)}" if len(sources) > 1 else "")
         + f" --out {run_dir}"
