@@ -169,8 +169,9 @@ SCALES: dict[str, Scale] = {
         # the random AlexNet (its features and net6 on them: 2.6 min of a 16.6 min main job from an empty cache on
         # 2026-12-18) and efficientnet-zoom (83 s) are left to the paper scale, which compares both
         compare_trunks=("pixels",),
-        # 15000 labels on 3000 training images (0.2 per label) teach nothing and cost most of the time budget; the
-        # soft-label variants would add 2.5 min to the main job (the paper scale has them)
+        # 15000 labels on 3000 training images (0.2 per label) teach a one-unit-per-label head nothing and cost most
+        # of the time budget; the factored one learns them (83.9 %, README) but would add about 2.5 min to the main
+        # job, as would the soft-label variants (the paper scale has them all)
         skip=("net8-15000", "net7-soft", "net8-soft", "net8-15000-factored"),  # net5-noise, net8-factored: cheap
         # the paper's head on 648 and 3000 labels would add about 10 min to the main job, and on net2..net5 (subsets
         # of net1's data, or net1's plus noise) 1.7 min; net1 and net6 show it at 6 and 18 labels (the paper scale
