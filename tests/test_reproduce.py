@@ -111,6 +111,21 @@ def test_report_numbers_are_the_json_numbers(tiny):
     assert np.isfinite(res["steps_seconds"]["datasets"])
 
 
+def test_the_settings_say_what_each_net_was_trained_with(tiny):
+    """The settings line names only what every run shares; a setting that differs between runs (factored,
+    soft_deg) is in each run's own row, as that run's run.json has it."""
+    res = json.loads((tiny / "results.json").read_text())
+    report = (tiny / "report.md").read_text()
+    every = next(ln for ln in report.splitlines() if ln.startswith("Every net: "))
+    assert "factored" not in every and "soft_deg" not in every and "epochs = 3" in every
+    rows = {r[0]: r for r in _table(report, "| net | labels | training images |")}
+    assert set(rows) == set(res["runs"])
+    for name, row in rows.items():
+        config = json.loads((tiny / "runs" / name / "run.json").read_text())["config"]
+        assert f"factored = {config['factored']}" in row[-1] and f"soft_deg = {config['soft_deg']}" in row[-1]
+    assert "factored = True" in rows["net8-factored"][-1] and "factored = False" in rows["net8"][-1]
+
+
 def test_each_train_command_of_the_report_finds_its_own_run(tiny, capsys):
     """Rerun through the CLI, every ``jaxpose train`` line of the report names the same config and data as the run
     in its --out folder (train refuses a folder holding another run), so it resumes there: no epoch is left."""

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 
 import numpy as np
@@ -605,17 +606,26 @@ def _datasets(res: dict) -> list[str]:
 
 
 def _settings(res: dict) -> list[str]:
-    first = next(iter(res["runs"].values()))["config"]
+    """The settings every run shares in one line, and each run's own (those that differ between runs) in its row."""
+    configs = {n: r["config"] for n, r in res["runs"].items()}
+    keys = [k for k in next(iter(configs.values())) if k not in ("level", "flip")]
+    shared = [k for k in keys if len({json.dumps(c.get(k)) for c in configs.values()}) == 1]
+    own = [k for k in keys if k not in shared]
+    first = next(iter(configs.values()))
     rows = [
         [n, r["num_classes"], r["train_images"], r["best_epoch"], _pct(r["best_val_accuracy"])]
+        + ([", ".join(f"{k} = {configs[n].get(k)}" for k in own)] if own else [])
         for n, r in res["runs"].items()
     ]
+    header = ["net", "labels", "training images", "best epoch", "best val accuracy [%]"]
     return [
         "\n## Settings\n",
         "Every net: "
-        + ", ".join(f"{k} = {v}" for k, v in first.items() if k not in ("level", "flip"))
-        + "; flip augmentation for net1..net5 only. Per-net training images:\n",
-        table(["net", "labels", "training images", "best epoch", "best val accuracy [%]"], rows),
+        + ", ".join(f"{k} = {first[k]}" for k in shared)
+        + "; flip augmentation for net1..net5 only. Per-net training images"
+        + (" and the settings that differ between nets" if own else "")
+        + ":\n",
+        table(header + (["its own settings"] if own else []), rows),
     ]
 
 
