@@ -101,7 +101,7 @@ def build_model(config: TrainConfig, first: store.Dataset) -> tuple[int, Trunk |
         else make_trunk(config.trunk, config.trunk_weights, config.seed, first.image_shape, config.tune_blocks)
     )
     rngs = nnx.Rngs(config.seed)
-    factors = label_factors(config.level, classes) if config.factored else None
+    factors = label_factors(config.level) if config.factored else None
     if config.train_trunk:
         model = EndToEnd(classes, config.hidden, config.dropout, norm=config.norm, factors=factors, rngs=rngs)
     else:
@@ -113,15 +113,13 @@ def build_model(config: TrainConfig, first: store.Dataset) -> tuple[int, Trunk |
     return classes, trunk, model
 
 
-def label_factors(level: str, classes: int) -> tuple[int, int]:
-    """``(ranges, attitudes per range)`` of ``level``'s grid, whose ``classes`` labels are their pairs."""
+def label_factors(level: str) -> tuple[int, int]:
+    """``(ranges, attitudes per range)`` of ``level``'s grid, whose labels are their pairs (:class:`Head` checks
+    that they multiply to the dataset's label count)."""
     from jaxpose.pose.posegrid import PoseGrid
 
     grid = PoseGrid.preset(level)
-    factors = (len(grid.radii), grid.attitudes_per_range)
-    if factors[0] * factors[1] != classes:
-        raise TrainingError(f"level {level}: {classes} labels are not its grid's {factors[0]} x {factors[1]}")
-    return factors
+    return len(grid.radii), grid.attitudes_per_range
 
 
 def num_classes(ds: store.Dataset, level: str) -> int:

@@ -608,10 +608,10 @@ def _datasets(res: dict) -> list[str]:
 def _settings(res: dict) -> list[str]:
     """The settings every run shares in one line, and each run's own (those that differ between runs) in its row."""
     configs = {n: r["config"] for n, r in res["runs"].items()}
-    keys = [k for k in next(iter(configs.values())) if k not in ("level", "flip")]
+    first = next(iter(configs.values()))
+    keys = [k for k in first if k not in ("level", "flip")]
     shared = [k for k in keys if len({json.dumps(c.get(k)) for c in configs.values()}) == 1]
     own = [k for k in keys if k not in shared]
-    first = next(iter(configs.values()))
     rows = [
         [n, r["num_classes"], r["train_images"], r["best_epoch"], _pct(r["best_val_accuracy"])]
         + ([", ".join(f"{k} = {configs[n].get(k)}" for k in own)] if own else [])
