@@ -98,6 +98,9 @@ REFINED = {
     # roll and the row would measure the global search alone (about 4 s an image), not net7's starts
     "net7": ("clean-648", "imitation-25"),
     "net8": ("clean-3k", "imitation-25", "flight-1k"),
+    # its top-5 holds the truth within 20 deg on more flight-1k images than net8's (95.3 against 88.3 %,
+    # README "The factored label layer"): the same sets, so that the rows compare the starts like for like
+    "net8-15000-factored": ("clean-3k", "imitation-25", "flight-1k"),
 }
 
 #: Refined sets whose classifier sees the images as they are (``jaxpose eval --refine --no-centre``), not the

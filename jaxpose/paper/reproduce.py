@@ -408,8 +408,9 @@ def _cached(path: Path) -> str:
 
 
 def _refine_nets(nets, ds, out: Path, results: dict, commands: list[str], scale_cfg: Scale, progress: bool) -> None:
-    """Stage 4: the top-k labels of net7 and net8 refined into continuous poses (jaxpose.refine) on their own test
-    split (a fixed random subset at most ``refine_limit`` large) and on the flight-like sets; the outline montage."""
+    """Stage 4: the top-k labels of the nets of :data:`REFINED` refined into continuous poses (jaxpose.refine) on
+    their own test split (a fixed random subset at most ``refine_limit`` large) and on the flight-like sets; the
+    outline montage."""
     from jaxpose.learn.refined import refine_split
     from jaxpose.refine import CENTRE_BEYOND
 
