@@ -506,3 +506,43 @@ def test_the_start_coverage_experiment_measures_what_the_refined_summary_does(ti
     # the range estimate behind +range reads the set's true ranges (6-14 m; test_ranging measures it on more images)
     lo, mid, hi = got["range_estimate_over_truth_p10_p50_p90"]
     assert 0.7 < lo <= mid <= hi < 1.45
+
+
+def test_the_paired_comparison_counts_what_scipy_measures(tiny, tmp_path):
+    """experiments/compare_refined.py on two folders of the same flight-1k images (net8's and
+    net8-15000-factored's starts): each image's error from scipy's Rotation, counted by hand; A and B swap."""
+    import importlib.util
+
+    from scipy.spatial.transform import Rotation
+
+    from jaxpose.datasets import store
+
+    spec = importlib.util.spec_from_file_location(
+        "compare_refined", Path(__file__).parent.parent / "experiments" / "compare_refined.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    a, b = tiny / "refine" / "net8-flight-1k", tiny / "refine" / "net8-15000-factored-flight-1k"
+    s = json.loads((a / "summary.json").read_text())
+    ds = store.Dataset(s["dataset"])
+    recs = {f: {r["id"]: r for r in map(json.loads, (f / "records.jsonl").read_text().splitlines())} for f in (a, b)}
+    ids = sorted(set(recs[a]) & set(recs[b]))
+    assert len(ids) == s["images"] == 2
+
+    def deg(r):  # wxyz -> scipy's xyzw
+        q, q_true = np.roll(np.asarray(r["q"]), -1), np.roll(ds.poses["q"][r["id"]], -1)
+        return np.degrees((Rotation.from_quat(q) * Rotation.from_quat(q_true).inv()).magnitude())
+
+    within = 30.0  # the tiny scale's answers are rough: a wide bound (the counts must hold for any)
+    good = {f: np.array([deg(recs[f][i]) < within for i in ids]) for f in (a, b)}
+    got = mod.main([str(a), str(b), s["dataset"], "--within", str(within)])
+    assert got["images"] == len(ids)
+    assert got["A_only"] == int(np.sum(good[a] & ~good[b])) and got["B_only"] == int(np.sum(good[b] & ~good[a]))
+    assert got["both"] == int(np.sum(good[a] & good[b])) and got["neither"] == int(np.sum(~good[a] & ~good[b]))
+    assert got["mean_deg"]["A"] == pytest.approx(np.mean([deg(recs[a][i]) for i in ids]), abs=1e-6)
+    assert sum(got["source"]["B"].values()) == len(ids)
+    swapped = mod.main([str(b), str(a), s["dataset"], "--within", str(within)])
+    assert (swapped["A_only"], swapped["B_only"]) == (got["B_only"], got["A_only"])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit, match="no records"):
+        mod.main([str(a), str(tmp_path / "empty"), s["dataset"]])
