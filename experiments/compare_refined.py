@@ -18,21 +18,22 @@ import numpy as np
 
 from jaxpose.datasets import store
 from jaxpose.learn import metrics
-from jaxpose.learn.refined import RECORDS, _read_records
+from jaxpose.learn.refined import RECORDS, _answers, _read_records
 
 SOURCES = ("starts", "flips", "search")
 
 
 def compare(a: dict, b: dict, q_true: np.ndarray, within: float = 2.0) -> dict:
     """Paired counts for records ``a`` and ``b`` (id -> record) against the true attitudes ``q_true`` (N, 4),
-    indexed by id: on the ids both hold."""
+    indexed by id: on the ids both hold. An image without an answer (NaN pose) counts as 180 deg off."""
     ids = np.array(sorted(set(a) & set(b)), dtype=np.int64)
     if not len(ids):
         raise SystemExit("compare_refined: the two folders share no image")
-    err = {
-        name: metrics.rotation_error_deg(q_true[ids], np.array([recs[i]["q"] for i in ids], np.float64))
-        for name, recs in (("A", a), ("B", b))
-    }
+    err = {}
+    for name, recs in (("A", a), ("B", b)):
+        _, q, _, found = _answers([recs[i] for i in ids])
+        # an image without an answer is the worst answer, as the refined summary scores it
+        err[name] = np.where(found, metrics.rotation_error_deg(q_true[ids], q), 180.0)
     good_a, good_b = err["A"] < within, err["B"] < within
     return {
         "images": int(len(ids)),

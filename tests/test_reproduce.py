@@ -546,3 +546,8 @@ def test_the_paired_comparison_counts_what_scipy_measures(tiny, tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(SystemExit, match="no records"):
         mod.main([str(a), str(tmp_path / "empty"), s["dataset"]])
+    # an image that B left without an answer is B's worst, as the refined summary scores it
+    lost = {**recs[b], ids[0]: {**recs[b][ids[0]], "q": [float("nan")] * 4}}
+    worse = mod.compare(recs[a], lost, ds.poses["q"], within)
+    assert worse["beyond_20_deg"]["B"] == 1 + int(sum(deg(recs[b][i]) > 20 for i in ids[1:]))
+    assert worse["mean_deg"]["B"] == pytest.approx(np.mean([180.0] + [deg(recs[b][i]) for i in ids[1:]]), abs=1e-6)
