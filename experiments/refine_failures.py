@@ -20,7 +20,7 @@ import numpy as np
 
 from jaxpose.datasets import store
 from jaxpose.learn import metrics
-from jaxpose.learn.refined import RECORDS, _read_records, dataset_camera, dataset_lighting, dataset_model
+from jaxpose.learn.refined import RECORDS, _answers, _read_records, dataset_camera, dataset_lighting, dataset_model
 from jaxpose.pose import so3
 from jaxpose.refine import Refiner, image_edges
 
@@ -35,8 +35,9 @@ def worst(folder: Path, dataset: Path, n: int, prog: str = "refine_failures"):
         ds = store.Dataset(dataset)
     except store.StoreError as e:
         raise SystemExit(f"{prog}: error: {e}") from None
-    ids = np.array([r["id"] for r in records])
-    err = metrics.rotation_error_deg(ds.poses["q"][ids], np.array([r["q"] for r in records]))
+    ids, q, _, found = _answers(records)
+    # an image without an answer (NaN pose) is the worst, as the refined summary scores it: not dropped by a NaN
+    err = np.where(found, metrics.rotation_error_deg(ds.poses["q"][ids], q), 180.0)
     order = np.argsort(-err)[:n]
     return ds, ids[order], err[order], [records[i] for i in order]
 
