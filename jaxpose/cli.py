@@ -81,6 +81,9 @@ def _synth(args: argparse.Namespace) -> int:
     # Everything that can be wrong is checked before any sphere is solved or image rendered: the recipe, the camera
     # and the scale here; the camera locations, memory and disk by synthesize, before it computes a pose.
     recipe = datasets.get_recipe(args.recipe, n=args.n, m=args.m, radii=args.radii)
+    if (args.images is not None or args.trajectories is not None) and not recipe.trajectory:
+        raise ValueError(f"--images and --trajectories size a trajectory recipe; {recipe.name} is a pose grid (--n)")
+    recipe = datasets.get_recipe(recipe, trajectory=args.images, trajectories=args.trajectories)
     camera = Camera.from_fov(args.size, args.size, args.fov)
     datasets.check_scale(args.scale)
     if args.num_shards < 1 or not (0 <= args.shard < args.num_shards):
@@ -469,6 +472,12 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--n", type=int, help="override the recipe's camera locations per sphere")
     synth.add_argument("--m", type=int, help="override the recipe's rolls per location")
     synth.add_argument("--radii", type=float, nargs="+", help="override the recipe's ranges (m)")
+    synth.add_argument(
+        "--images", type=_int_at_least(1), help="override a trajectory recipe's image count (flight-1k, flight-train)"
+    )
+    synth.add_argument(
+        "--trajectories", type=_int_at_least(1), help="override a trajectory recipe's number of rendezvous"
+    )
     _camera_options(synth)
     synth.add_argument("--msaa", type=_MSAA, default=4, help="MSAA samples (default %(default)s; 0: none)")
     synth.add_argument("--sun", type=_number(), nargs=3, default=list(light["sun"]), help="direction toward the sun")

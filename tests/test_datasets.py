@@ -142,6 +142,34 @@ def test_flight_1k_recipe_and_old_manifests():
         datasets.get_recipe("imitation-25", trajectories=26)
 
 
+def test_the_flight_training_set_draws_other_rendezvous_with_the_target_centred():
+    """flight-train is flight-1k's recipe on its own random stream: the same range band and free roll, the body
+    origin on the boresight, and no pose of flight-1k among its poses (nor a near one: within 5 cm and 1 deg)."""
+    test = flight_set_poses(1000, seed=0)
+    r = datasets.get_recipe("flight-train", trajectory=2000, trajectories=100)
+    assert r.fields()["training"] is True and "training" not in datasets.get_recipe("flight-1k").fields()
+    train = datasets.recipe_poses(r)
+    assert train["labels"].keys() == {"3000", "15000"} and sorted(set(train["split"])) == ["test", "train", "val"]
+    np.testing.assert_allclose(train["t"][:, :2], 0.0, atol=1e-9)  # on the boresight: x = y = 0 in the camera
+    rng_m = np.linalg.norm(train["t"], axis=1)
+    assert 6.0 <= rng_m.min() < 7.0 and 13.0 < rng_m.max() <= 14.0
+    # no pose of the test set: nearest translation within 5 cm whose attitude is also within 1 deg
+    d = np.linalg.norm(train["t"][:, None] - test["t"][None], axis=-1)
+    cos = np.abs(train["q"] @ test["q"].T)
+    assert not np.any((d < 0.05) & (cos > np.cos(np.deg2rad(0.5)))), "a flight-1k pose in the training set"
+    # free roll and attitudes spread over SO(3): the camera's roll about the boresight seen from the body
+    roll = Rotation.from_quat(train["q"][:, [1, 2, 3, 0]]).as_euler("ZYX")[:, 0]
+    assert np.histogram(roll, bins=8, range=(-np.pi, np.pi))[0].min() > 0.08 * len(roll)
+    # stream 0 is flight-1k's draws, unchanged; pointing errors off gives a centred copy of other orbits
+    np.testing.assert_array_equal(flight_set_poses(1000, seed=0, stream=0)["t"], test["t"])
+    with pytest.raises(ValueError, match="max_pointing_deg must be in 0..90"):
+        flight_set_poses(10, trajectories=2, max_pointing_deg=-1.0)
+    with pytest.raises(ValueError, match="stream must be a non-negative integer"):
+        flight_set_poses(10, trajectories=2, stream=-1)
+    with pytest.raises(ValueError, match="training draws simulated rendezvous"):
+        datasets.get_recipe("imitation-25", training=True)
+
+
 @pytest.fixture(scope="module")
 def clean_and_noisy(tmp_path_factory):
     root = tmp_path_factory.mktemp("sets")

@@ -11,11 +11,15 @@ gaussian-1/5/10  clean + white noise of variance 0.01/0.05/0.1  6         1601
 uncentered-1/2/3 clean attitudes, t = [0.2,0,3]/[0,0.2,3]/...   6         1601
 imitation-25   flight-like trajectory (stand-in, see trajectory) 3000     25
 flight-1k      50 simulated rendezvous, 6-14 m, off-centre      3000     1000
+flight-train   2500 other rendezvous, 6-14 m, target centred    3000     50000
 =============  ===============================================  ========  ========
 
 ``flight-1k`` is jaxpose's own test set, not the paper's: no pose on a label grid (continuous ranges, free roll,
 pointing errors up to a fifth of the image), so its E_T measures a translation estimate and not only the range
-class.
+class. ``flight-train`` is jaxpose's too: flight-1k's recipe on other orbits (its own random stream, so none of
+flight-1k's rendezvous), with the target on the boresight, as the classifier sees a flight image once it is
+centred (``jaxpose eval --refine``'s default view). It is a training set for classifiers that should start the
+refinement on flight-like images; ``jaxpose synth --images --trajectories`` sizes it.
 
 ``scale`` shrinks the number of camera locations ``n`` (never the ranges, rolls or label grids). Every image
 carries its pose and its label at every level of the recipe (Algorithm 1, ``posegrid.assign_labels``), and
@@ -66,6 +70,7 @@ class Recipe:
     offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     trajectory: int = 0  # > 0: this many flight-like poses instead of a grid
     trajectories: int = 1  # > 1: spread them over this many simulated rendezvous (trajectory.flight_set_poses)
+    training: bool = False  # rendezvous for training: other orbits than flight-1k's, the target on the boresight
 
     def __post_init__(self):
         if not (math.isfinite(self.noise_variance) and self.noise_variance >= 0):
@@ -83,13 +88,20 @@ class Recipe:
                 f"recipe {self.name}: trajectories must be an integer from 1 to the image count, "
                 f"got {self.trajectories!r}"
             )
+        if self.training and self.trajectories < 2:
+            raise ValueError(
+                f"recipe {self.name}: training draws simulated rendezvous, so it needs trajectories >= 2, "
+                f"got {self.trajectories!r}"
+            )
 
     def fields(self) -> dict:
-        """The recipe as JSON for a manifest; ``trajectories`` only when it is not 1 (manifests written before
-        the field existed stay valid)."""
+        """The recipe as JSON for a manifest; ``trajectories`` only when it is not 1 and ``training`` only when
+        it is set (manifests written before the fields existed stay valid)."""
         out = as_json(self)
         if self.trajectories == 1:
             out.pop("trajectories")
+        if not self.training:
+            out.pop("training")
         return out
 
     def image_count(self, scale: float = 1.0) -> int:
@@ -131,6 +143,9 @@ RECIPES: dict[str, Recipe] = {
     "uncentered-3": dataclasses.replace(_CLEAN, name="uncentered-3", offset=(0.2, 0.2, 0.0)),
     "imitation-25": Recipe("imitation-25", radii=(), n=0, levels=("648", "3000", "15000"), trajectory=25),
     "flight-1k": Recipe("flight-1k", radii=(), n=0, levels=("648", "3000", "15000"), trajectory=1000, trajectories=50),
+    "flight-train": Recipe(
+        "flight-train", radii=(), n=0, levels=("3000", "15000"), trajectory=50000, trajectories=2500, training=True
+    ),
 }
 #: The paper's table calls the off-centre sets "Centered-1..3" and its text "Uncentered-1..3": same sets.
 ALIASES = {f"centered-{k}": f"uncentered-{k}" for k in (1, 2, 3)}
@@ -167,7 +182,11 @@ def recipe_poses(recipe: Recipe, scale: float = 1.0, seed: int = 0) -> dict[str,
     if recipe.trajectory:
         from jaxpose.datasets.trajectory import flight_like_poses, flight_set_poses
 
-        if recipe.trajectories > 1:
+        if recipe.training:  # stream 1: never flight-1k's orbits; centred, as the classifier's views are
+            poses = flight_set_poses(
+                recipe.trajectory, seed=seed, trajectories=recipe.trajectories, max_pointing_deg=0.0, stream=1
+            )
+        elif recipe.trajectories > 1:
             poses = flight_set_poses(recipe.trajectory, seed=seed, trajectories=recipe.trajectories)
         else:
             poses = flight_like_poses(recipe.trajectory, seed=seed)

@@ -120,19 +120,33 @@ FLIGHT_SET = {
 }
 
 
-def flight_set_poses(count: int = 1000, seed: int = 0, trajectories: int = FLIGHT_SET["trajectories"]) -> dict:
+def flight_set_poses(
+    count: int = 1000,
+    seed: int = 0,
+    trajectories: int = FLIGHT_SET["trajectories"],
+    *,
+    max_pointing_deg: float = FLIGHT_SET["max_pointing_deg"],
+    stream: int = 0,
+) -> dict:
     """``count`` poses from ``trajectories`` simulated rendezvous, none on a label grid (the ``flight-1k`` set).
 
     Each relative orbit draws its own HCW ellipse (radial amplitude 2-6 m, cross-track 0-7 m, along-track offset
     within 7 m, its own phases), its own tumbling target (a random attitude spinning at 0.5-3 deg/s about a random
     body axis) and its images at random times over one orbit whose range falls in 6-14 m. The camera's roll is
-    free and its pointing error is uniform in direction and in angle up to 6.4 deg. Deterministic in ``seed``.
+    free and its pointing error is uniform in direction and in angle up to ``max_pointing_deg`` (6.4; 0 puts the
+    target's origin on the boresight). Deterministic in ``seed`` and ``stream``: stream 0 is the ``flight-1k``
+    test set's, and another stream draws other orbits from the same seed (the ``flight-train`` set's is 1).
     Returns ``q`` (N, 4), ``t`` (N, 3), ``time_s`` and ``trajectory`` (N,) the orbit each image comes from."""
     if not isinstance(count, int) or count < 1:
         raise ValueError(f"count must be a positive integer, got {count!r}")
     if not isinstance(trajectories, int) or not (1 <= trajectories <= count):
         raise ValueError(f"trajectories must be an integer in 1..count, got {trajectories!r}")
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1000]))
+    if not (math.isfinite(max_pointing_deg) and 0 <= max_pointing_deg <= 90):
+        raise ValueError(f"max_pointing_deg must be in 0..90 deg, got {max_pointing_deg!r}")
+    if not isinstance(stream, int) or stream < 0:
+        raise ValueError(f"stream must be a non-negative integer, got {stream!r}")
+    key = [int(seed), 1000] + ([stream] if stream else [])  # stream 0: the flight-1k set's draws, unchanged
+    rng = np.random.default_rng(np.random.SeedSequence(key))
     lo, hi = FLIGHT_SET["range_m"]
     per = np.full(trajectories, count // trajectories)
     per[: count % trajectories] += 1
@@ -167,7 +181,7 @@ def flight_set_poses(count: int = 1000, seed: int = 0, trajectories: int = FLIGH
         los = -p / np.linalg.norm(p, axis=1, keepdims=True)
         direction -= np.einsum("ti,ti->t", direction, los)[:, None] * los
         direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-        angle = np.deg2rad(FLIGHT_SET["max_pointing_deg"]) * rng.uniform(0.0, 1.0, size=n_k)
+        angle = np.deg2rad(max_pointing_deg) * rng.uniform(0.0, 1.0, size=n_k)
         q, t = _camera_poses(
             p, r_lb, Rotation.from_rotvec(direction * angle[:, None]), rng.uniform(0, 2 * math.pi, n_k)
         )
