@@ -194,7 +194,30 @@ def test_the_zoom_trunk_is_the_whole_images_features_then_the_zoomed_views(tmp_p
     assert zoom.identity != plain.identity and zoom.name == "efficientnet-zoom"
 
 
-@pytest.mark.parametrize("name", ["efficientnet", "efficientnet-zoom"])
+def test_the_centred_trunk_is_the_plain_trunk_on_the_centred_view(tmp_path):
+    """``efficientnet-centred``: the plain trunk's features of each image moved so that its target's centroid lies
+    on the centre, under a cache identity of its own; the same target at two places gives the same features."""
+    from jaxpose import learn
+    from jaxpose.learn.trunks import centroid_centred
+
+    sd = _random_state_dict()
+    path = tmp_path / "effl0.pth"
+    torch.save(sd, path)
+    plain = learn.make_trunk("efficientnet", str(path), image_shape=(99, 99))
+    centred = learn.make_trunk("efficientnet-centred", str(path), image_shape=(99, 99))
+    images = np.zeros((3, 99, 99), np.uint8)
+    images[0, 40:52, 30:45] = 90
+    images[0, 44:48, 33:38] = 160
+    images[1] = np.roll(images[0], (25, 31), axis=(0, 1))  # the same target elsewhere
+    images[2, 10:20, 60:90] = 200
+    got = np.asarray(centred.apply(images))
+    want = np.asarray(plain.apply(np.asarray(centroid_centred(images))))
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5 * np.abs(want).max())
+    np.testing.assert_allclose(got[0], got[1], rtol=1e-4, atol=1e-5 * np.abs(want).max())
+    assert centred.dim == plain.dim and centred.identity != plain.identity
+
+
+@pytest.mark.parametrize("name", ["efficientnet", "efficientnet-zoom", "efficientnet-centred"])
 @pytest.mark.parametrize("tune_blocks", [1, 3])
 def test_a_cut_trunk_and_its_tail_give_the_uncut_trunks_features(tmp_path, name, tune_blocks):
     """``tune_blocks``: the cache holds each view's map before the last blocks (and the scale code); the tail
@@ -221,7 +244,13 @@ def test_a_cut_trunk_and_its_tail_give_the_uncut_trunks_features(tmp_path, name,
     assert cut.dim == views * map_size + (whole.dim - views * 1792) and cut.head_dim == whole.dim
     assert cut.identity == f"{whole.identity}-cut{kept}"
     rows = np.asarray(cut.apply(images))
-    before = np.asarray(model.through_block(E.preprocess(images), kept)).reshape(3, -1)  # eager, XLA's convolutions
+    if name == "efficientnet-centred":  # the centred trunk's blocks read the centred view
+        from jaxpose.learn.trunks import centroid_centred
+
+        seen = np.asarray(centroid_centred(images))
+    else:
+        seen = images
+    before = np.asarray(model.through_block(E.preprocess(seen), kept)).reshape(3, -1)  # eager, XLA's convolutions
     np.testing.assert_allclose(rows[:, :map_size], before, rtol=1e-4, atol=1e-5 * np.abs(before).max())
     tail = cut.tail()
     want = np.asarray(whole.apply(images))

@@ -1,4 +1,5 @@
-"""The target-centred view of the ``efficientnet-zoom`` trunk, against the box and scale worked out by hand."""
+"""The target-centred views of the ``efficientnet-zoom`` and ``efficientnet-centred`` trunks, against the boxes,
+scales and shifts worked out by hand."""
 
 import numpy as np
 import pytest
@@ -55,3 +56,41 @@ def test_the_scale_code_peaks_at_the_zoomed_squares_size_and_moves_one_octave_pe
     peak = int(np.argmin(np.abs(np.asarray(SCALE_CENTRES) - want)))
     assert int(np.argmax(a)) == peak and int(np.argmax(b)) == peak + 4  # centres a quarter octave apart
     assert a[peak] == pytest.approx(SCALE_HEIGHT * np.exp(-0.5 * ((want - SCALE_CENTRES[peak]) / 0.25) ** 2))
+
+
+def test_centroid_centring_moves_a_rectangle_by_the_whole_pixels_worked_out_by_hand():
+    from jaxpose.learn.trunks import centroid_centred
+
+    image = np.zeros((2, 99, 99), np.uint8)
+    image[0, 40:51, 10:31] = 90  # rows 40..50, centroid 45; columns 10..30, centroid 20: to (49, 49) by (4, 29)
+    image[1, 0:3, 90:99] = 7  # against a corner, centroid (1, 94): moved by (48, -45), nothing falls off
+    out = np.asarray(centroid_centred(image))
+    want = np.zeros_like(image)
+    want[0, 44:55, 39:60] = 90
+    want[1, 48:51, 45:54] = 7
+    np.testing.assert_array_equal(out, want)
+    # a level at or below ZOOM_LEVEL is not the target's: an image of only such pixels stays as it is
+    dim = np.zeros((1, 99, 99), np.uint8)
+    dim[0, 5:9, 5:9] = ZOOM_LEVEL
+    np.testing.assert_array_equal(np.asarray(centroid_centred(dim)), dim)
+
+
+def test_centroid_centring_gives_one_view_wherever_the_target_lies():
+    """A render of the Tango moved by whole pixels (all of it still in the frame) has the same centred view as
+    the render itself: what the head reads does not depend on where the target was."""
+    from jaxpose.learn.trunks import centroid_centred
+    from jaxpose.pose.camera import PAPER_CAMERA
+    from jaxpose.render import Renderer, scene
+
+    with Renderer(scene.tango(), PAPER_CAMERA) as r:
+        image = r.render(np.array([[0.9, 0.1, -0.3, 0.3]]) / np.linalg.norm([0.9, 0.1, -0.3, 0.3]), [[0, 0, 9.0]])
+    ys, xs = np.nonzero(image[0] > ZOOM_LEVEL)
+    assert 20 < ys.min() and ys.max() < 206 and 20 < xs.min() and xs.max() < 206  # room to move it 20 px
+    views = [
+        np.asarray(centroid_centred(np.roll(image, (dv, du), axis=(1, 2))))[0]
+        for dv, du in [(0, 0), (17, -9), (-20, 20), (3, 0)]
+    ]
+    for v in views[1:]:
+        np.testing.assert_array_equal(v, views[0])
+    vv, uu = np.nonzero(views[0] > ZOOM_LEVEL)
+    assert abs(vv.mean() - 113) <= 0.5 and abs(uu.mean() - 113) <= 0.5

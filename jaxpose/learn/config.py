@@ -7,16 +7,28 @@ import math
 
 from jaxpose._files import as_json
 
-__all__ = ["HEADS", "SOFT_NEIGHBOURS", "TRUNKS", "TUNABLE_BLOCKS", "TrainConfig", "TrainingError"]
+__all__ = [
+    "EFFICIENTNET_TRUNKS",
+    "HEADS",
+    "SOFT_NEIGHBOURS",
+    "TRUNKS",
+    "TUNABLE_BLOCKS",
+    "TrainConfig",
+    "TrainingError",
+]
 
 #: With ``soft_deg``: how many labels each training image's target spreads over (its own and the nearest others).
 SOFT_NEIGHBOURS = 5
 
 #: Frozen trunks: EfficientNet-Lite0 (ImageNet weights); the same with a second, target-centred and brightened view
 #: of each image and its scale (``efficientnet-zoom``, :func:`jaxpose.learn.trunks.zoomed` and ``zoom_scale``: twice
-#: the features and 21 more, meant for noise-free images); AlexNet as the paper draws it (random or a weights
-#: file), torchvision's AlexNet layout, and raw 32 x 32 pixels (a baseline).
-TRUNKS = ("efficientnet", "efficientnet-zoom", "alexnet", "alexnet-torchvision", "pixels")
+#: the features and 21 more, meant for noise-free images); the same on each image shifted so that its target's
+#: centroid lies on the centre (``efficientnet-centred``, :func:`jaxpose.learn.trunks.centroid_centred`: a view
+#: that does not depend on where the target was, for off-centre flight images; noise-free images too); AlexNet as
+#: the paper draws it (random or a weights file), torchvision's AlexNet layout, and raw 32 x 32 pixels (a baseline).
+TRUNKS = ("efficientnet", "efficientnet-zoom", "efficientnet-centred", "alexnet", "alexnet-torchvision", "pixels")
+#: The trunks built on EfficientNet-Lite0 (their last blocks can train: ``tune_blocks``).
+EFFICIENTNET_TRUNKS = ("efficientnet", "efficientnet-zoom", "efficientnet-centred")
 
 #: How many EfficientNet-Lite0 blocks lie before the end of stage 5, whose map the efficientnet trunks pool: the
 #: most ``tune_blocks`` can train (stage 5 itself has 3).
@@ -106,7 +118,7 @@ class TrainConfig:
             isinstance(self.tune_lr_scale, int | float) and math.isfinite(self.tune_lr_scale) and self.tune_lr_scale > 0
         ):
             raise ValueError(f"TrainConfig tune_lr_scale must be finite and > 0, got {self.tune_lr_scale!r}")
-        if self.tune_blocks and self.trunk not in ("efficientnet", "efficientnet-zoom"):
+        if self.tune_blocks and self.trunk not in EFFICIENTNET_TRUNKS:
             raise ValueError(
                 f"TrainConfig tune_blocks={self.tune_blocks} fine-tunes EfficientNet blocks; trunk {self.trunk!r} "
                 "has none (use efficientnet or efficientnet-zoom, or train_trunk for AlexNet)"
