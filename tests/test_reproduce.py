@@ -551,3 +551,44 @@ def test_the_paired_comparison_counts_what_scipy_measures(tiny, tmp_path):
     worse = mod.compare(recs[a], lost, ds.poses["q"], within)
     assert worse["beyond_20_deg"]["B"] == 1 + int(sum(deg(recs[b][i]) > 20 for i in ids[1:]))
     assert worse["mean_deg"]["B"] == pytest.approx(np.mean([180.0] + [deg(recs[b][i]) for i in ids[1:]]), abs=1e-6)
+
+
+def test_the_centring_gap_renders_the_poses_the_turned_camera_sees(tiny):
+    """experiments/centring_gap.py: the centred poses put the body origin on the principal point at its range,
+    keep the angle between any two body points' rays (a camera turned about its centre), and the script's
+    shares are those of its own per-image counts."""
+    import importlib.util
+
+    from scipy.spatial.transform import Rotation
+
+    from jaxpose.datasets import store
+    from jaxpose.pose.camera import PAPER_CAMERA as cam
+
+    spec = importlib.util.spec_from_file_location(
+        "centring_gap", Path(__file__).parent.parent / "experiments" / "centring_gap.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    ds_path = json.loads((tiny / "refine" / "net8-flight-1k" / "summary.json").read_text())["dataset"]
+    ds = store.Dataset(ds_path)
+    q, t = ds.poses["q"][:50], ds.poses["t"][:50]
+    q2, t2 = mod.centred_poses(q, t)
+    np.testing.assert_allclose(t2[:, :2], 0.0, atol=1e-9)
+    np.testing.assert_allclose(t2[:, 2], np.linalg.norm(t, axis=1), rtol=1e-12)
+    points = np.array([[0.4, 0.0, 0.0], [0.0, -0.3, 0.2], [0.5, 0.5, -0.1]])  # body points (m)
+
+    def rays(qq, tt):  # unit rays (N, P, 3) in the camera to the body points, through scipy's Rotation
+        r = Rotation.from_quat(qq[:, [1, 2, 3, 0]])
+        x = np.stack([r.apply(p) for p in points], axis=1) + tt[:, None, :]
+        return x / np.linalg.norm(x, axis=-1, keepdims=True)
+
+    a, b = rays(q, t), rays(q2, t2)
+    np.testing.assert_allclose(np.einsum("npi,nqi->npq", a, a), np.einsum("npi,nqi->npq", b, b), atol=1e-12)
+    origin_off = np.hypot(cam.fx * t[:, 0] / t[:, 2], cam.fy * t[:, 1] / t[:, 2])
+    got = mod.main([str(tiny / "runs" / "net8"), ds_path, "--limit", "8"])
+    assert got["images"] == 8 and 0 <= got["top5_view"] <= 100 and 0 <= got["top5_turned_renders"] <= 100
+    rows = got["by_origin_offset_px"].values()
+    assert sum(r[0] for r in rows) == 8
+    assert sum(r[0] * r[1] for r in rows) / 8 == pytest.approx(got["top5_view"])
+    assert sum(r[0] * r[2] for r in rows) / 8 == pytest.approx(got["top5_turned_renders"])
+    assert origin_off.max() > 10  # flight-1k's targets lie off centre: the set is the one the script is for
