@@ -26,7 +26,7 @@ PAPER_COUNTS = {
     "imitation-25": 25,
 }
 #: jaxpose's own sets, beyond the paper's ten and imitation-25.
-OWN_COUNTS = {"flight-1k": 1000}
+OWN_COUNTS = {"flight-1k": 1000, "flight-train": 50000}
 
 
 def test_paper_scale_image_counts():
@@ -52,6 +52,8 @@ def _nearest_label_brute_force(q, r, grid):
 @pytest.mark.parametrize("name", list(datasets.RECIPES))
 def test_recipe_poses_splits_and_labels(name):
     recipe = datasets.RECIPES[name]
+    if recipe.training:  # a trajectory set ignores the scale: fewer of its rendezvous, the same recipe
+        recipe = datasets.get_recipe(recipe, trajectory=1000, trajectories=50)
     scale = 0.01 if name in ("clean-648", "clean-3k") else 0.05
     poses = datasets.recipe_poses(recipe, scale=scale, seed=0)
     n = recipe.image_count(scale)
