@@ -121,7 +121,7 @@ class TrainConfig:
         if self.tune_blocks and self.trunk not in EFFICIENTNET_TRUNKS:
             raise ValueError(
                 f"TrainConfig tune_blocks={self.tune_blocks} fine-tunes EfficientNet blocks; trunk {self.trunk!r} "
-                "has none (use efficientnet or efficientnet-zoom, or train_trunk for AlexNet)"
+                "has none (use one of " + ", ".join(EFFICIENTNET_TRUNKS) + ", or train_trunk for AlexNet)"
             )
 
     @property
