@@ -50,13 +50,10 @@ def centred_poses(q: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     """Poses (N, 4) wxyz, (N, 3) of the targets ``q``, ``t`` seen by the camera turned (about its centre) onto
     each target's body origin: the least rotation taking the origin's direction onto the boresight, applied to
     the attitude and the translation, so the origin lies at (0, 0, range)."""
+    from jaxpose.refine.refiner import _rotation_between  # the least turn the refiner's starts use too
+
     t = np.asarray(t, np.float64)
-    los = t / np.linalg.norm(t, axis=1, keepdims=True)
-    axis = np.cross(los, [0.0, 0.0, 1.0])
-    s = np.linalg.norm(axis, axis=1)
-    angle = np.arctan2(s, los[:, 2])
-    axis = np.where(s[:, None] > 1e-12, axis / np.maximum(s, 1e-12)[:, None], [[1.0, 0.0, 0.0]])
-    turn = Rotation.from_rotvec(axis * angle[:, None])
+    turn = Rotation.from_quat(_rotation_between(t, np.broadcast_to([0.0, 0.0, 1.0], t.shape))[:, [1, 2, 3, 0]])
     r = turn * Rotation.from_quat(np.asarray(q, np.float64)[:, [1, 2, 3, 0]])
     q2 = r.as_quat()[:, [3, 0, 1, 2]]
     q2 *= np.where(q2[:, :1] < 0, -1.0, 1.0)
@@ -100,8 +97,8 @@ def main(argv=None) -> dict:
         images = r.render(q2, t2)
     feats = in_batches(lambda x: (run.trunk.apply(x),), images, 16, 1)[0]
     turned = hits(in_batches(lambda x: (run.probs(x),), feats, 64, 1)[0], q2)
-    origin_off = np.hypot(camera.fx * t[:, 0] / t[:, 2], camera.fy * t[:, 1] / t[:, 2])
-    u0, v0 = camera.cx + camera.fx * t[:, 0] / t[:, 2], camera.cy + camera.fy * t[:, 1] / t[:, 2]
+    u0, v0 = camera.cx + camera.fx * t[:, 0] / t[:, 2], camera.cy + camera.fy * t[:, 1] / t[:, 2]  # origin's image
+    origin_off = np.hypot(u0 - camera.cx, v0 - camera.cy)
     centroid_off = np.hypot(centroids[:, 0] - u0, centroids[:, 1] - v0)
     out = {
         "run": args.run,
