@@ -94,3 +94,22 @@ def test_centroid_centring_gives_one_view_wherever_the_target_lies():
         np.testing.assert_array_equal(v, views[0])
     vv, uu = np.nonzero(views[0] > ZOOM_LEVEL)
     assert abs(vv.mean() - 113) <= 0.5 and abs(uu.mean() - 113) <= 0.5
+
+
+def test_the_centred_pixels_trunk_reads_a_moved_target_as_the_same_target_at_the_centre():
+    """``pixels-centred`` (the tiny scale's centred trunk): a rectangle anywhere in the frame gives the raw-pixel
+    features of the same rectangle drawn by hand at the centre, and an identity of its own in the feature cache."""
+    from jaxpose.learn import make_trunk
+
+    plain, centred = make_trunk("pixels"), make_trunk("pixels-centred")
+    at_centre = np.zeros((1, 99, 99), np.uint8)
+    at_centre[0, 44:55, 39:60] = 90  # rows 44..54 and columns 39..59: centroid (49, 49), the frame's centre
+    moved = np.zeros((2, 99, 99), np.uint8)
+    moved[0, 40:51, 10:31] = 90  # the same rectangle, off centre by (-4, -29)
+    moved[1, 70:81, 60:81] = 90  # and by (+26, +21)
+    want = np.asarray(plain.apply(at_centre))[0]
+    got = np.asarray(centred.apply(moved))
+    for row in got:
+        np.testing.assert_allclose(row, want, atol=1e-6)
+    assert not np.allclose(np.asarray(plain.apply(moved))[0], want)  # the plain trunk sees where it lies
+    assert centred.identity != plain.identity and centred.dim == plain.dim

@@ -8,6 +8,7 @@ import math
 from jaxpose._files import as_json
 
 __all__ = [
+    "CENTRED_TRUNKS",
     "EFFICIENTNET_TRUNKS",
     "HEADS",
     "SOFT_NEIGHBOURS",
@@ -25,8 +26,20 @@ SOFT_NEIGHBOURS = 5
 #: the features and 21 more, meant for noise-free images); the same on each image shifted so that its target's
 #: centroid lies on the centre (``efficientnet-centred``, :func:`jaxpose.learn.trunks.centroid_centred`: a view
 #: that does not depend on where the target was, for off-centre flight images; noise-free images too); AlexNet as
-#: the paper draws it (random or a weights file), torchvision's AlexNet layout, and raw 32 x 32 pixels (a baseline).
-TRUNKS = ("efficientnet", "efficientnet-zoom", "efficientnet-centred", "alexnet", "alexnet-torchvision", "pixels")
+#: the paper draws it (random or a weights file), torchvision's AlexNet layout, and raw 32 x 32 pixels (a baseline),
+#: as they are or centred the same way (``pixels-centred``).
+TRUNKS = (
+    "efficientnet",
+    "efficientnet-zoom",
+    "efficientnet-centred",
+    "alexnet",
+    "alexnet-torchvision",
+    "pixels",
+    "pixels-centred",
+)
+#: Each trunk that has a centred view, and the trunk that is that view (the same network on each image moved so
+#: that its target's centroid lies on the centre, :func:`jaxpose.learn.trunks.centroid_centred`).
+CENTRED_TRUNKS = {"efficientnet": "efficientnet-centred", "pixels": "pixels-centred"}
 #: The trunks built on EfficientNet-Lite0 (their last blocks can train: ``tune_blocks``).
 EFFICIENTNET_TRUNKS = ("efficientnet", "efficientnet-zoom", "efficientnet-centred")
 

@@ -206,14 +206,15 @@ def make_trunk(
 def _make_trunk(name: str, weights: str | None, _key, seed: int, image_shape, tune_blocks: int = 0) -> Trunk:
     if tune_blocks and name not in EFFICIENTNET_TRUNKS:
         raise ValueError(f"tune_blocks={tune_blocks}: trunk {name!r} has no blocks to fine-tune")
-    if name == "pixels":
-        side = 32
+    if name in ("pixels", "pixels-centred"):
+        side, centre = 32, name == "pixels-centred"
 
         def apply(images):
-            x = jnp.asarray(images, jnp.float32) / 255.0
+            x = jnp.asarray(centroid_centred(images) if centre else images, jnp.float32) / 255.0
             return jax.image.resize(x, (x.shape[0], side, side), "linear").reshape(x.shape[0], -1)
 
-        return Trunk("pixels", "pixels32", "none (raw 32 x 32 pixels)", jax.jit(apply), side * side)
+        ident = f"pixels{side}" + (f"c{ZOOM_LEVEL}h" if centre else "")
+        return Trunk(name, ident, "none (raw 32 x 32 pixels)", jax.jit(apply), side * side)
     if name in EFFICIENTNET_TRUNKS:
         from jaxpose.learn import efficientnet as E
 
