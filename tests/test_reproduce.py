@@ -90,6 +90,7 @@ def test_report_numbers_are_the_json_numbers(tiny):
             ("net8-soft", "clean-3k"),
             ("net8-factored", "clean-3k"),
             ("net8-15000-factored", "clean-3k"),
+            ("net8-15000-factored-centred", "clean-3k"),
         )
     ]
     for r in type2:
@@ -97,6 +98,7 @@ def test_report_numbers_are_the_json_numbers(tiny):
         j = res["type2"][name][recipe]
         assert res["runs"][name]["config"]["soft_deg"] == NETS[name].soft_deg  # each variant trained as it says
         assert res["runs"][name]["config"]["factored"] is NETS[name].factored
+        assert res["runs"][name]["config"]["trunk"] == ("pixels-centred" if NETS[name].centred else "pixels")
         assert _num(r[3]) == pytest.approx(100 * j["accuracy"], abs=HALF_TENTH)
         assert _num(r[4]) == pytest.approx(j["argmax"]["E_R_deg"]["mean"], abs=0.005)
         assert _num(r[5]) == pytest.approx(j["top5"]["E_R_deg"]["mean"], abs=0.005)
@@ -453,6 +455,21 @@ def test_a_subset_of_nets_says_what_did_not_run(tiny):
     assert "--nets net7" in res["commands"][0]
     with pytest.raises(ValueError, match="unknown network"):
         reproduce("tiny", tiny, nets=("net9",), progress=False)
+
+
+def test_the_centred_variant_runs_only_on_a_trunk_that_has_a_centred_view(tmp_path):
+    """By default a trunk without a centred view (AlexNet) leaves net8-15000-factored-centred out and runs the
+    rest; named, the net is refused before any work, with the trunks that have one."""
+    from jaxpose.paper.reproduce import default_nets
+
+    paper = SCALES["paper"]
+    assert "net8-15000-factored-centred" in default_nets(paper, "efficientnet")
+    left = set(default_nets(paper, "efficientnet")) - set(default_nets(paper, "alexnet"))
+    assert left == {"net8-15000-factored-centred"}
+    assert "net8-15000-factored-centred" not in default_nets(SCALES["small"], "efficientnet")  # the scale's skip
+    with pytest.raises(ValueError, match="centred view.*alexnet.*efficientnet, pixels"):
+        reproduce("tiny", tmp_path, trunk="alexnet", nets=("net8", "net8-15000-factored-centred"), progress=False)
+    assert not any(tmp_path.iterdir())  # refused before any dataset or run
 
 
 def test_the_trunk_table_shows_the_zoom_variant_and_says_it_is_not_the_papers():

@@ -15,8 +15,9 @@ net8   3000    75000 clean-3k (its whole 60 % split)       clean-3k, imitation-2
 
 jaxpose's variants, each reported next to the net it varies: ``net8-15000`` (the 3000-label row read literally),
 ``net7-soft`` and ``net8-soft`` (soft pose labels), ``net8-factored`` and ``net8-15000-factored`` (a factored label
-layer: a logit per range plus one per attitude, ``TrainConfig.factored``) and ``net5-noise`` (net5 with 436 images
-of each test noise, gaussian-1, -5 and -10, beside its 873 clean ones).
+layer: a logit per range plus one per attitude, ``TrainConfig.factored``), ``net8-15000-factored-centred`` (the
+latter on the trunk's centred view, ``Net.centred``) and ``net5-noise`` (net5 with 436 images of each test noise,
+gaussian-1, -5 and -10, beside its 873 clean ones).
 
 At a smaller scale the datasets shrink (``Scale.dataset_scale``) and each training count shrinks with its
 dataset's train split, so net1..net4 keep the paper's ratios (91 %, 76 %, 61 %, 45 % of clean's train split).
@@ -50,6 +51,7 @@ class Net:
     tests: tuple[str, ...]
     soft_deg: float = 0.0  # soft pose labels (TrainConfig.soft_deg); 0: one-hot, the paper's protocol
     factored: bool = False  # a range logit plus an attitude logit per label (TrainConfig.factored); the paper's: off
+    centred: bool = False  # the trunk's centred view (CENTRED_TRUNKS: each target's centroid moved onto the centre)
 
 
 TYPE1_TESTS = ("clean", "gaussian-1", "gaussian-5", "gaussian-10", "uncentered-1", "uncentered-2", "uncentered-3")
@@ -76,6 +78,11 @@ NETS: dict[str, Net] = {
     # units trained by the images of all five ranges (at small scale net8 23.5 % -> 88.5 %, README)
     "net8-factored": Net("net8-factored", "3000", (("clean-3k", None),), False, NET8_TESTS, factored=True),
     "net8-15000-factored": Net("net8-15000-factored", "15000", (("clean-3k", None),), False, NET8_TESTS, factored=True),
+    # net8-15000-factored on the trunk's centred view, in training and after: a flight image's target off centre
+    # looks as a boresight training target does (README, "Flight-like training images and a centred view")
+    "net8-15000-factored-centred": Net(
+        "net8-15000-factored-centred", "15000", (("clean-3k", None),), False, NET8_TESTS, factored=True, centred=True
+    ),
     # net5's protocol with the noise of every test set in training: its clean images and gaussian-1's, and as many
     # of gaussian-5's and gaussian-10's train splits (other poses than the test splits'); selected on clean's val
     "net5-noise": Net(
@@ -87,7 +94,15 @@ NETS: dict[str, Net] = {
     ),
 }
 #: The variants that are not the paper's protocol (each reported next to the net it varies).
-VARIANTS = ("net8-15000", "net7-soft", "net8-soft", "net8-factored", "net8-15000-factored", "net5-noise")
+VARIANTS = (
+    "net8-15000",
+    "net7-soft",
+    "net8-soft",
+    "net8-factored",
+    "net8-15000-factored",
+    "net8-15000-factored-centred",
+    "net5-noise",
+)
 
 #: Sets whose every image is a test image (the flight-like sets: nothing trains on them).
 WHOLE_SETS = ("imitation-25", "flight-1k")
@@ -101,6 +116,8 @@ REFINED = {
     # its top-5 holds the truth within 20 deg on more flight-1k images than net8's (95.3 against 88.3 %,
     # README "The factored label layer"): the same sets, so that the rows compare the starts like for like
     "net8-15000-factored": ("clean-3k", "imitation-25", "flight-1k"),
+    # the same net on the centred view: the same sets again, so that its rows compare with the two above
+    "net8-15000-factored-centred": ("clean-3k", "imitation-25", "flight-1k"),
 }
 
 #: Refined sets whose classifier sees the images as they are (``jaxpose eval --refine --no-centre``), not the
@@ -175,7 +192,8 @@ SCALES: dict[str, Scale] = {
         # 15000 labels on 3000 training images (0.2 per label) teach a one-unit-per-label head nothing and cost most
         # of the time budget; the factored one learns them (83.9 %, README) but would add about 2.5 min to the main
         # job, as would the soft-label variants (the paper scale has them all)
-        skip=("net8-15000", "net7-soft", "net8-soft", "net8-15000-factored"),  # net5-noise, net8-factored: cheap
+        # (net5-noise and net8-factored are cheap and stay)
+        skip=("net8-15000", "net7-soft", "net8-soft", "net8-15000-factored", "net8-15000-factored-centred"),
         # the paper's head on 648 and 3000 labels would add about 10 min to the main job, and on net2..net5 (subsets
         # of net1's data, or net1's plus noise) 1.7 min; net1 and net6 show it at 6 and 18 labels (the paper scale
         # has every net)

@@ -40,7 +40,7 @@ def _header(res: dict) -> list[str]:
         f"Date {res['date']}; {res['versions']['platform']}; devices {', '.join(res['versions']['devices'])}.\n",
         f"**Trunk:** `{t}` with weights: {weights}. The paper's ImageNet AlexNet weights are not available on this "
         "machine (no model hub), so every number below comes from this trunk, not from the paper's AlexNet; "
-        "the trunk comparison at the end shows the others that ran.\n",
+        "the trunk comparison at the end shows the others that ran." + _centred_note(res) + "\n",
         "**Data:** rendered by jaxpose (procedural Tango, moderngl EGL), not the paper's renderer; "
         "`imitation-25` is a stand-in for the PRISMA flight images (simulated HCW trajectory).\n",
         "**Definitions.** Accuracy: the share of test images whose most probable label is their true label "
@@ -49,6 +49,18 @@ def _header(res: dict) -> list[str]:
         "(its EPnP maximum of 215.9 deg needs that form). E_T: |t_est - t_true| in metres; what it measures "
         "depends on the test set, and each section says what.\n",
     ]
+
+
+def _centred_note(res: dict) -> str:
+    """The nets trained on the trunk's centred view, and that view's trunk, named (none: empty)."""
+    own = {n: r["config"]["trunk"] for n, r in res["runs"].items() if NETS.get(n) and NETS[n].centred}
+    if not own:
+        return ""
+    return (
+        f" {', '.join(own)} {'runs' if len(own) == 1 else 'run'} on the same network's centred view "
+        f"(`{'`, `'.join(sorted(set(own.values())))}`: each image moved by whole pixels so that its target's "
+        "centroid lies on the centre, in training and after), a variant, not the paper's protocol."
+    )
 
 
 def _type1(res: dict) -> list[str]:
@@ -198,6 +210,12 @@ TYPE2_ROWS = (
     ("net8-soft", "clean-3k", "net8_clean3k", "the 3000-label reading, soft pose labels"),
     ("net8-factored", "clean-3k", "net8_clean3k", "the 3000-label reading, a factored label layer"),
     ("net8-15000-factored", "clean-3k", "net8_clean3k", "the literal 15,000-label reading, a factored label layer"),
+    (
+        "net8-15000-factored-centred",
+        "clean-3k",
+        "net8_clean3k",
+        "the literal 15,000-label reading, a factored label layer, the trunk's centred view",
+    ),
 )
 
 

@@ -20,6 +20,7 @@ from jaxpose import datasets, learn
 from jaxpose._files import atomic_write_bytes
 from jaxpose.datasets import store
 from jaxpose.learn import metrics
+from jaxpose.learn.config import CENTRED_TRUNKS
 from jaxpose.paper import figures
 from jaxpose.paper.nets import (
     NETS,
@@ -53,6 +54,7 @@ def _train_net(
     :data:`~jaxpose.learn.config.HEADS` (None: jaxpose's head at the scale's widths)."""
     from jaxpose.learn.config import HEADS
 
+    trunk = CENTRED_TRUNKS[trunk] if net.centred else trunk
     sources = [(ds[r], _count_at_scale(r, c, ds[r])) for r, c in net.train]
     shape = {"hidden": scale_cfg.hidden} if head is None else {**HEADS[head], "hidden": scale_cfg.paper_head}
     config = learn.TrainConfig(
@@ -281,6 +283,12 @@ def _epoch_seconds(runs_dir: Path) -> dict:
     return {k: {"epochs": len(v), "seconds": sum(r["seconds"] for r in v)} for k, v in rows.items() if v}
 
 
+def default_nets(scale_cfg: Scale, trunk: str) -> tuple[str, ...]:
+    """The nets a reproduction at ``scale_cfg`` runs unless told which: all but the scale's ``skip``, and a net on
+    the centred view only where ``trunk`` has one (:data:`~jaxpose.learn.config.CENTRED_TRUNKS`; named, it must)."""
+    return tuple(n for n in NETS if n not in scale_cfg.skip and (not NETS[n].centred or trunk in CENTRED_TRUNKS))
+
+
 def reproduce(
     scale: str | Scale = "small",
     out: str | Path = "results/small",
@@ -302,12 +310,18 @@ def reproduce(
     out.mkdir(parents=True, exist_ok=True)
     trunk = trunk or scale_cfg.trunk
     chosen = bool(nets)
-    nets = nets or tuple(n for n in NETS if n not in scale_cfg.skip)
+    nets = nets or default_nets(scale_cfg, trunk)
     heads = tuple(n for n in nets if n not in scale_cfg.paper_head_skip) if paper_head is None else paper_head
     refined = tuple(n for n in REFINED if n in nets and (refine is None or n in refine))
     unknown = [n for n in (*nets, *heads, *(refine or ())) if n not in NETS]
     if unknown:
         raise ValueError(f"unknown network(s) {', '.join(unknown)}; choose from {', '.join(NETS)}")
+    uncentred = [n for n in (*nets, *heads) if NETS[n].centred and trunk not in CENTRED_TRUNKS]
+    if uncentred:
+        raise ValueError(
+            f"{', '.join(dict.fromkeys(uncentred))} train on a trunk's centred view, and trunk {trunk!r} has none "
+            f"(those that have: {', '.join(CENTRED_TRUNKS)})"
+        )
     steps: dict[str, float] = {}
     commands = [
         f"jaxpose reproduce --scale {scale_cfg.name} --out {out}"
