@@ -427,7 +427,7 @@ def _camera_options(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from jaxpose.learn.config import HEADS, TRUNKS, TUNABLE_BLOCKS, TrainConfig
-    from jaxpose.paper.nets import NETS, SCALES
+    from jaxpose.paper.nets import NETS, REFINED, SCALES
     from jaxpose.pose.posegrid import PRESETS
     from jaxpose.render.gl import Lighting
 
@@ -626,7 +626,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--refine-nets",
         nargs="*",
         choices=list(NETS),
-        help="the nets whose top-k labels are refined (default: net1, net7, net8; none given: no refinement)",
+        help=f"the nets whose top-k labels are refined (default: those of {', '.join(REFINED)} that run; none "
+        "given: no refinement)",
     )
     reproduce.set_defaults(func=_reproduce)
 

@@ -75,3 +75,16 @@ def test_montage_captions_are_inside_the_picture_and_clear_of_the_next_row(tmp_p
         for k, end in enumerate(ends):
             stop = starts[k + 1] if k + 1 < len(starts) else len(g)
             assert _text_lines(g[end + 1 : stop]) == 2, f"row {k}: a caption line is cut off or covered"
+
+
+def test_reproduce_help_names_the_nets_it_refines_by_default(capsys):
+    """The --refine-nets help says which nets are refined when it is not given: every net of REFINED, none other."""
+    from jaxpose.paper.nets import NETS, REFINED
+
+    with pytest.raises(SystemExit):
+        main(["reproduce", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    start = text.rindex("--refine-nets")  # the option's own entry, after the usage line
+    said = text[start : text.index("no refinement", start)]
+    named = {n for n in NETS if f" {n}," in said or f" {n} " in said}
+    assert named == set(REFINED)
