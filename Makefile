@@ -37,6 +37,7 @@ bench: $(VENV)/.installed $(VENV)/.torch
 	$(PY) bench/bench_thomson.py
 	PYOPENGL_PLATFORM=egl $(PY) bench/bench_render.py
 	$(PY) bench/bench_train.py
+	$(PY) bench/bench_head.py
 	$(PY) bench/bench_trunk_layers.py
 
 clean:

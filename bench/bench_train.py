@@ -24,10 +24,10 @@ from pathlib import Path
 import jax
 import numpy as np
 import torch
+from bench_head import jax_step, torch_head, torch_step  # bench/ is the script's folder, first on sys.path
 
 from jaxpose import datasets, learn
 from jaxpose.datasets import store
-from jaxpose.learn import loop
 
 
 def torch_alexnet_trunk():
@@ -39,13 +39,6 @@ def torch_alexnet_trunk():
         nn.Conv2d(384, 256, 3, padding=1), nn.ReLU(),
         nn.Conv2d(256, 256, 3, padding=1), nn.ReLU(), nn.MaxPool2d(3, 2),
     ).eval()  # fmt: skip
-
-
-def torch_head(num_classes):
-    nn = torch.nn
-    return nn.Sequential(
-        nn.LayerNorm(9216), nn.Linear(9216, 1024), nn.ReLU(), nn.Dropout(0.5), nn.Linear(1024, num_classes)
-    )
 
 
 MEAN = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
@@ -71,7 +64,7 @@ def rate(fn, n, repeat=3):
 def torch_run(ds, epochs, batch=64):
     """The usual loop: frozen trunk (requires_grad False) recomputed every batch, head trained with AdamW."""
     torch.manual_seed(0)
-    trunk, head = torch_alexnet_trunk(), torch_head(18)
+    trunk, head = torch_alexnet_trunk(), torch_head(18, None, (1024,), 0.5, True, 9216)
     for p in trunk.parameters():
         p.requires_grad_(False)
     opt = torch.optim.AdamW(head.parameters(), lr=1e-3, weight_decay=1e-4)
@@ -162,36 +155,10 @@ def main() -> None:
 
     print("\n| head training on features (9216 -> 1024 -> 18, batch 64) | samples/s |")
     print("|---|---|")
-    from flax import nnx
-
-    head = learn.Head(9216, (1024,), 18, 0.5, rngs=nnx.Rngs(0))
-    graphdef, params, other_state = nnx.split(head, nnx.Param, ...)
-    import optax
-
-    tx = optax.adamw(1e-3, weight_decay=1e-4)
-    opt_state = tx.init(params)
-    step, _ = loop.make_steps(graphdef, tx, other_state)
     x = np.random.default_rng(1).normal(size=(64, 9216)).astype(np.float32)
     y = np.random.default_rng(2).integers(0, 18, 64).astype(np.int32)
-    w = np.ones(64, np.float32)
-    state = {"p": params, "o": opt_state}
-
-    def jstep():
-        state["p"], state["o"], loss, _ = step(state["p"], state["o"], x, y, w, jax.random.key(0))
-        float(loss)
-
-    r_j = rate(jstep, 64, repeat=30)
-    th = torch_head(18)
-    topt = torch.optim.AdamW(th.parameters(), lr=1e-3, weight_decay=1e-4)
-    tx_, ty_ = torch.from_numpy(x), torch.from_numpy(y.astype(np.int64))
-
-    def tstep():
-        loss = torch.nn.functional.cross_entropy(th(tx_), ty_)
-        topt.zero_grad()
-        loss.backward()
-        topt.step()
-
-    r_t = rate(tstep, 64, repeat=30)
+    r_j = rate(jax_step(18, None, (1024,), 0.5, True, x, y), 64, repeat=30)
+    r_t = rate(torch_step(18, None, (1024,), 0.5, True, x, y), 64, repeat=30)
     print(f"| jaxpose jit step | {r_j:.0f} |\n| PyTorch loop | {r_t:.0f} |")
 
     root = Path(tempfile.mkdtemp(prefix="jaxpose-bench-"))
