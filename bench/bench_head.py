@@ -34,7 +34,7 @@ from flax import nnx
 from jaxpose import learn
 from jaxpose.learn import loop
 
-DIM = 1792  # EfficientNet-Lite0's features with their 8 x 8 map pooled (the default trunk's head_dim)
+DIM = 1792  # EfficientNet-Lite0's stage-5 map (112 channels) pooled to 4 x 4: the default trunk's head_dim
 EPOCHS = 40  # the paper scale's epochs
 CLEAN_648, CLEAN_3K = 24_581, 75_000  # the training splits at paper scale (60 % of 40,968 and of 125,000 images)
 
