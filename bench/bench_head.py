@@ -9,8 +9,8 @@ one 2048-unit ReLU layer, dropout 0.1) and the paper's (2048, 2048, dropout 0.5,
 
 First table, each head's arithmetic: the flops of one sample's forward and backward passes (2 per multiply-add;
 the optimiser's update, once per batch, left out) and the time 40 epochs of its split would take at this machine's
-dense matmul rate (a 2048 x 2048 float32 product, the better of jax and PyTorch, measured first): the least time
-any implementation could take on these cores.
+dense matmul rate (a 2048 x 2048 float32 product, the better of jax and PyTorch, measured first): a floor on what
+a training loop at that rate would take on these cores.
 
 Second table, for each head and batch size: one training step's rate in samples/s for jaxpose
 (``jaxpose.learn.loop.make_steps``, the step every ``jaxpose train`` runs) and for PyTorch (the same layers,
@@ -48,35 +48,35 @@ HEADS = (
 )
 
 
-def torch_head(classes, factors, hidden, dropout, norm, dim=DIM):
-    """The PyTorch twin of :class:`jaxpose.learn.Head` (the factored label layer's outer sum included)."""
-    nn = torch.nn
-    layers, d = ([nn.LayerNorm(dim)] if norm else []), dim
-    for h in hidden:
-        layers += [nn.Linear(d, h), nn.ReLU(), nn.Dropout(dropout)]
-        d = h
-    layers.append(nn.Linear(d, classes if factors is None else sum(factors)))
-    net = nn.Sequential(*layers)
-    if factors is None:
-        return net
-    r = factors[0]
+class TorchHead(torch.nn.Module):
+    """The PyTorch twin of :class:`jaxpose.learn.Head`: LayerNorm (``norm``), ReLU layers with dropout, the label
+    layer, and with ``factors=(R, A)`` its R + A units summed pairwise into R * A logits."""
 
-    def factored(x):
-        z = net(x)
+    def __init__(self, classes, factors, hidden, dropout, norm, dim=DIM):
+        super().__init__()
+        nn = torch.nn
+        layers, d = ([nn.LayerNorm(dim)] if norm else []), dim
+        for h in hidden:
+            layers += [nn.Linear(d, h), nn.ReLU(), nn.Dropout(dropout)]
+            d = h
+        layers.append(nn.Linear(d, classes if factors is None else sum(factors)))
+        self.net, self.factors = nn.Sequential(*layers), factors
+
+    def forward(self, x):
+        z = self.net(x)
+        if self.factors is None:
+            return z
+        r = self.factors[0]
         return (z[:, :r, None] + z[:, None, r:]).reshape(len(x), -1)
 
-    factored.parameters = net.parameters
-    return factored
 
-
-def rate(step, batch, steps):
-    """Samples/s of ``step`` over at least ``steps`` samples, after one warm-up call (the compile)."""
-    step()
-    n = max(steps // batch, 3)
+def rate(fn, n, repeat=3):
+    """Items/s of ``fn``, which handles ``n`` items a call, over ``repeat`` calls after a warm-up call (the compile)."""
+    fn()
     t0 = time.perf_counter()
-    for _ in range(n):
-        step()
-    return n * batch / (time.perf_counter() - t0)
+    for _ in range(repeat):
+        fn()
+    return repeat * n / (time.perf_counter() - t0)
 
 
 def flops_per_sample(classes, factors, hidden, norm) -> float:
@@ -124,7 +124,7 @@ def jax_step(classes, factors, hidden, dropout, norm, x, y):
 def torch_step(classes, factors, hidden, dropout, norm, x, y):
     """The same step in PyTorch: the head's twin, AdamW at the same settings, the loss read back."""
     torch.manual_seed(0)
-    head = torch_head(classes, factors, hidden, dropout, norm, x.shape[1])
+    head = TorchHead(classes, factors, hidden, dropout, norm, x.shape[1])
     opt = torch.optim.AdamW(head.parameters(), lr=1e-3, weight_decay=1e-4)
     tx, ty = torch.from_numpy(x), torch.from_numpy(y.astype(np.int64))
 
@@ -162,8 +162,9 @@ def main() -> None:
         for b in args.batches:
             x = rng.normal(size=(b, DIM)).astype(np.float32)
             y = rng.integers(0, classes, b).astype(np.int32)
-            r_j = rate(jax_step(classes, factors, hidden, dropout, norm, x, y), b, args.steps)
-            r_t = rate(torch_step(classes, factors, hidden, dropout, norm, x, y), b, args.steps)
+            calls = max(args.steps // b, 3)  # at least --steps samples a timing
+            r_j = rate(jax_step(classes, factors, hidden, dropout, norm, x, y), b, calls)
+            r_t = rate(torch_step(classes, factors, hidden, dropout, norm, x, y), b, calls)
             minutes = EPOCHS * images / r_j / 60
             print(f"| {name} | {b} | {r_j:.0f} | {r_t:.0f} | {r_j / r_t:.2f}x | {minutes:.0f} min |", flush=True)
 

@@ -24,7 +24,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import torch
-from bench_head import jax_step, torch_head, torch_step  # bench/ is the script's folder, first on sys.path
+from bench_head import TorchHead, jax_step, rate, torch_step  # bench/ is the script's folder, first on sys.path
 
 from jaxpose import datasets, learn
 from jaxpose.datasets import store
@@ -53,18 +53,10 @@ def torch_input(images: np.ndarray) -> torch.Tensor:
 BATCHES = (16, 32, 64)
 
 
-def rate(fn, n, repeat=3):
-    fn()
-    t0 = time.perf_counter()
-    for _ in range(repeat):
-        fn()
-    return repeat * n / (time.perf_counter() - t0)
-
-
 def torch_run(ds, epochs, batch=64):
     """The usual loop: frozen trunk (requires_grad False) recomputed every batch, head trained with AdamW."""
     torch.manual_seed(0)
-    trunk, head = torch_alexnet_trunk(), torch_head(18, None, (1024,), 0.5, True, 9216)
+    trunk, head = torch_alexnet_trunk(), TorchHead(18, None, (1024,), 0.5, True, 9216)
     for p in trunk.parameters():
         p.requires_grad_(False)
     opt = torch.optim.AdamW(head.parameters(), lr=1e-3, weight_decay=1e-4)
