@@ -110,9 +110,27 @@ def test_sphere_points_any_n_is_well_spread(n):
     np.fill_diagonal(d, np.inf)
     nn = d.min(axis=1)
     assert nn.min() > 0.8 * np.median(nn)
-    # Same seed, same bytes (also through the disk cache).
-    np.testing.assert_array_equal(pts, sphere.sphere_points(n, seed=0))
-    np.testing.assert_array_equal(pts, sphere.sphere_points(n, seed=0, cache=False))
+
+
+def test_sphere_points_are_the_same_bytes_read_back_from_the_disk_cache_and_recomputed(tmp_path, monkeypatch):
+    """n = 500 takes the path of every large n that is not an icosphere count (1601 too): a seeded spiral, relaxed.
+    Read back from the disk cache (nothing recomputed) and computed again without it, the bytes are the same."""
+    monkeypatch.setenv("JAXPOSE_CACHE", str(tmp_path))
+    sphere._sphere_points_cached.cache_clear()
+    first = sphere.sphere_points(500, seed=3)
+    (entry,) = (tmp_path / "sphere").glob("points_n500_seed3_*.npy")
+    sphere._sphere_points_cached.cache_clear()
+    real = sphere._compute_sphere_points
+
+    def refuse(n, seed):
+        raise AssertionError(f"recomputed n = {n}, seed = {seed} although the disk cache holds it")
+
+    monkeypatch.setattr(sphere, "_compute_sphere_points", refuse)
+    np.testing.assert_array_equal(sphere.sphere_points(500, seed=3), first)
+    monkeypatch.setattr(sphere, "_compute_sphere_points", real)
+    np.testing.assert_array_equal(sphere.sphere_points(500, seed=3, cache=False), first)
+    np.testing.assert_array_equal(np.load(entry), first)
+    assert not np.array_equal(sphere.sphere_points(500, seed=4, cache=False), first)  # the seed is used
 
 
 def test_sphere_points_octahedron_for_six():
