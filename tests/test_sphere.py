@@ -120,14 +120,13 @@ def test_sphere_points_are_the_same_bytes_read_back_from_the_disk_cache_and_reco
     first = sphere.sphere_points(500, seed=3)
     (entry,) = (tmp_path / "sphere").glob("points_n500_seed3_*.npy")
     sphere._sphere_points_cached.cache_clear()
-    real = sphere._compute_sphere_points
 
     def refuse(n, seed):
         raise AssertionError(f"recomputed n = {n}, seed = {seed} although the disk cache holds it")
 
-    monkeypatch.setattr(sphere, "_compute_sphere_points", refuse)
-    np.testing.assert_array_equal(sphere.sphere_points(500, seed=3), first)
-    monkeypatch.setattr(sphere, "_compute_sphere_points", real)
+    with monkeypatch.context() as m:
+        m.setattr(sphere, "_compute_sphere_points", refuse)
+        np.testing.assert_array_equal(sphere.sphere_points(500, seed=3), first)
     np.testing.assert_array_equal(sphere.sphere_points(500, seed=3, cache=False), first)
     np.testing.assert_array_equal(np.load(entry), first)
     assert not np.array_equal(sphere.sphere_points(500, seed=4, cache=False), first)  # the seed is used
