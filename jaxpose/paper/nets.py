@@ -200,7 +200,8 @@ SCALES: dict[str, Scale] = {
         paper_head_skip=("net2", "net3", "net4", "net5", "net7", "net8", *VARIANTS),
         refine_limit=100,
         # the figure's 10242 camera locations are relaxed for it alone here (clean-648 has n = 1024 at this scale):
-        # 28 s of a fresh clone's main job on 2026-12-21, against 5 s for 2562 from nothing (the paper scale: 10242)
+        # 31 s from nothing, against 9 s for 2562 (bench/bench_sphere_points.py --ns 2562 10242, 2026-12-21); the
+        # paper scale draws 10242
         figure_sphere=(2562, 162),
     ),
     "paper": Scale(
