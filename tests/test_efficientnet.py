@@ -1,5 +1,6 @@
 """EfficientNet-Lite0: real ImageNet weights on real pictures, a PyTorch reference forward pass, safe .pth reading."""
 
+import functools
 import pickle
 import zipfile
 
@@ -17,24 +18,26 @@ from jaxpose.learn.pth import PthError, load_pth
 torch = pytest.importorskip("torch")
 
 
+@functools.cache
 def _random_state_dict(seed=0):
-    """A state dict of the right names and shapes with random values (BN statistics too)."""
+    """A state dict of the right names and shapes with random values (BN statistics too); built once per seed (it
+    reads the model's shapes), so a test must not change it."""
     g = torch.Generator().manual_seed(seed)
     sd = {}
-    real = E.EfficientNetLite0(rngs=nnx.Rngs(0))
+    real = nnx.eval_shape(lambda: E.EfficientNetLite0(rngs=nnx.Rngs(0)))  # the shapes alone
     for prefix, (mod, kind) in E._targets(real).items():
         if kind == "bn":
-            n = mod.scale[...].shape[0]
+            n = mod.scale.get_value().shape[0]
             sd[f"{prefix}.weight"] = 1 + 0.1 * torch.randn(n, generator=g)
             sd[f"{prefix}.bias"] = 0.1 * torch.randn(n, generator=g)
             sd[f"{prefix}.running_mean"] = 0.1 * torch.randn(n, generator=g)
             sd[f"{prefix}.running_var"] = 0.5 + torch.rand(n, generator=g)
         elif kind == "linear":
-            i, o = mod.kernel[...].shape
+            i, o = mod.kernel.get_value().shape
             sd[f"{prefix}.weight"] = 0.05 * torch.randn(o, i, generator=g)
             sd[f"{prefix}.bias"] = 0.05 * torch.randn(o, generator=g)
         else:
-            kh, kw, i, o = mod.kernel[...].shape
+            kh, kw, i, o = mod.kernel.get_value().shape
             sd[f"{prefix}.weight"] = torch.randn(o, i, kh, kw, generator=g) * (2.0 / (i * kh * kw)) ** 0.5
     return sd
 
@@ -69,11 +72,28 @@ def _torch_forward(sd, x):
     return f.linear(y.mean(dim=(2, 3)), sd["_fc.weight"], sd["_fc.bias"])
 
 
+@pytest.fixture(scope="module")
+def weights_file(tmp_path_factory):
+    """``_random_state_dict()`` saved as a .pth file, one for the module: trunks are built once per process for the
+    same file (``make_trunk``), so the tests that build the same trunk share its compiled program."""
+    path = tmp_path_factory.mktemp("effl0") / "effl0.pth"
+    torch.save(_random_state_dict(), path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def loaded():
+    """EfficientNet-Lite0 with ``_random_state_dict()`` loaded, built abstractly as ``make_trunk`` builds it (an
+    initialised one takes 13 s to initialise here; ``test_wrong_weights_are_named`` loads one): the forward-pass test
+    holds it to the PyTorch reference, and the trunk tests hold the trunks to it."""
+    model = nnx.eval_shape(lambda: E.EfficientNetLite0(rngs=nnx.Rngs(5)))
+    return E.load_weights(model, {k: v.numpy() for k, v in _random_state_dict().items()})
+
+
 @pytest.mark.parametrize("jit", [jax.jit, conv_jit], ids=["xla-default", "conv_jit"])
-def test_forward_pass_equals_a_pytorch_reference(jit):
+def test_forward_pass_equals_a_pytorch_reference(jit, loaded):
     """Under XLA's default convolutions and under conv_jit's (the frozen trunk's) alike."""
-    sd = _random_state_dict()
-    model = E.load_weights(E.EfficientNetLite0(rngs=nnx.Rngs(1)), {k: v.numpy() for k, v in sd.items()})
+    sd, model = _random_state_dict(), loaded
     x = np.random.default_rng(0).normal(size=(2, 99, 99, 3)).astype(np.float32)  # odd size: padding and strides
     graphdef, state = nnx.split(model)
     ours = np.asarray(jit(lambda s, x: nnx.merge(graphdef, s)(x))(state, jnp.asarray(x)))
@@ -151,34 +171,31 @@ def test_wrong_weights_are_named(abstract):
     assert small.fc.kernel[...].shape == (1280, 18)  # the 18-class head is left as initialised
 
 
-def test_the_frozen_trunk_equals_the_model_it_loads(tmp_path):
-    """make_trunk builds EfficientNet abstractly and fills it from the file: the same features as a model
-    initialised first and then loaded, and no tensor left abstract."""
+def test_the_frozen_trunk_equals_the_model_it_loads(weights_file, loaded):
+    """make_trunk reads the weights from the .pth file: the same features as the model that the forward-pass test
+    holds to PyTorch, and no tensor left abstract."""
     from jaxpose import learn
 
-    sd = _random_state_dict()
-    path = tmp_path / "effl0.pth"
-    torch.save(sd, path)
+    path = weights_file
     trunk = learn.make_trunk("efficientnet", str(path), image_shape=(99, 99))
-    model = E.load_weights(E.EfficientNetLite0(rngs=nnx.Rngs(5)), {k: v.numpy() for k, v in sd.items()})
+    model = loaded
     images = np.random.default_rng(2).integers(0, 256, (2, 99, 99), dtype=np.uint8)
-    want = np.asarray(E.trunk_features(model, E.preprocess(images), stage=5, grid=4))
-    # two float32 orders of the same sums (Eigen's convolutions under conv_jit, XLA's eager ones): their rounding
+    # under jax.jit, XLA's own convolutions (one program, not hundreds of eager ones to compile)
+    want = np.asarray(jax.jit(lambda x: E.trunk_features(model, E.preprocess(x), stage=5, grid=4))(images))
+    # two float32 orders of the same sums (Eigen's convolutions under conv_jit, XLA's default ones): their rounding
     # grows with the activations, so the bound is relative to the features' scale (an AMD EPYC with AVX2 differed
     # by 1.7e-5 at a feature of 0.06 among features up to 4.5; the absolute 1e-5 of before held on another CPU)
     np.testing.assert_allclose(np.asarray(trunk.apply(images)), want, rtol=1e-4, atol=1e-5 * np.abs(want).max())
     assert trunk.weights_source == str(path)
 
 
-def test_the_zoom_trunk_is_the_whole_images_features_then_the_zoomed_views(tmp_path):
+def test_the_zoom_trunk_is_the_whole_images_features_then_the_zoomed_views(weights_file):
     """``efficientnet-zoom``: the plain trunk's features of the image, then those of its zoomed view, then the
     view's scale code, under a cache identity of its own (its features are not the plain trunk's)."""
     from jaxpose import learn
     from jaxpose.learn.trunks import SCALE_CENTRES, zoom_scale, zoomed
 
-    sd = _random_state_dict()
-    path = tmp_path / "effl0.pth"
-    torch.save(sd, path)
+    path = weights_file
     plain = learn.make_trunk("efficientnet", str(path), image_shape=(99, 99))
     zoom = learn.make_trunk("efficientnet-zoom", str(path), image_shape=(99, 99))
     images = np.zeros((2, 99, 99), np.uint8)
@@ -194,15 +211,13 @@ def test_the_zoom_trunk_is_the_whole_images_features_then_the_zoomed_views(tmp_p
     assert zoom.identity != plain.identity and zoom.name == "efficientnet-zoom"
 
 
-def test_the_centred_trunk_is_the_plain_trunk_on_the_centred_view(tmp_path):
+def test_the_centred_trunk_is_the_plain_trunk_on_the_centred_view(weights_file):
     """``efficientnet-centred``: the plain trunk's features of each image moved so that its target's centroid lies
     on the centre, under a cache identity of its own; the same target at two places gives the same features."""
     from jaxpose import learn
     from jaxpose.learn.trunks import centroid_centred
 
-    sd = _random_state_dict()
-    path = tmp_path / "effl0.pth"
-    torch.save(sd, path)
+    path = weights_file
     plain = learn.make_trunk("efficientnet", str(path), image_shape=(99, 99))
     centred = learn.make_trunk("efficientnet-centred", str(path), image_shape=(99, 99))
     images = np.zeros((3, 99, 99), np.uint8)
@@ -219,27 +234,25 @@ def test_the_centred_trunk_is_the_plain_trunk_on_the_centred_view(tmp_path):
 
 @pytest.mark.parametrize("name", ["efficientnet", "efficientnet-zoom", "efficientnet-centred"])
 @pytest.mark.parametrize("tune_blocks", [1, 3])
-def test_a_cut_trunk_and_its_tail_give_the_uncut_trunks_features(tmp_path, name, tune_blocks):
+def test_a_cut_trunk_and_its_tail_give_the_uncut_trunks_features(weights_file, loaded, name, tune_blocks):
     """``tune_blocks``: the cache holds each view's map before the last blocks (and the scale code); the tail
     (those blocks and the pooling) turns it into exactly the features of the uncut trunk, against the model run
     whole; each tail is a fresh copy of the file's weights, so training one leaves the trunk as it was."""
     from jaxpose import learn
 
-    sd = _random_state_dict()
-    path = tmp_path / "effl0.pth"
-    torch.save(sd, path)
+    path = weights_file
     whole = learn.make_trunk(name, str(path), image_shape=(99, 99))
     cut = learn.make_trunk(name, str(path), image_shape=(99, 99), tune_blocks=tune_blocks)
     images = np.zeros((3, 99, 99), np.uint8)
     images[0, 40:52, 30:45] = 90
     images[1, 10:20, 60:90] = 200
     images[2] = np.random.default_rng(3).integers(0, 256, (99, 99))
-    model = E.load_weights(E.EfficientNetLite0(rngs=nnx.Rngs(5)), {k: v.numpy() for k, v in sd.items()})
+    model = loaded
     kept = 11 - tune_blocks  # blocks through stage 5: 1 + 2 + 2 + 3 + 3
     from jaxpose.learn.config import TUNABLE_BLOCKS
 
     assert E.blocks_through(5) == TUNABLE_BLOCKS == 11  # the config's bound (kept light) is the model's
-    map_size = int(np.prod(model.through_block(E.preprocess(images[:1]), kept).shape[1:]))
+    map_size = int(np.prod(jax.eval_shape(lambda x: model.through_block(E.preprocess(x), kept), images[:1]).shape[1:]))
     views = 2 if name == "efficientnet-zoom" else 1
     assert cut.dim == views * map_size + (whole.dim - views * 1792) and cut.head_dim == whole.dim
     assert cut.identity == f"{whole.identity}-cut{kept}"
@@ -250,7 +263,8 @@ def test_a_cut_trunk_and_its_tail_give_the_uncut_trunks_features(tmp_path, name,
         seen = np.asarray(centroid_centred(images))
     else:
         seen = images
-    before = np.asarray(model.through_block(E.preprocess(seen), kept)).reshape(3, -1)  # eager, XLA's convolutions
+    # XLA's default convolutions under jax.jit, not the trunk's conv_jit (Eigen's)
+    before = np.asarray(jax.jit(lambda x: model.through_block(E.preprocess(x), kept))(seen)).reshape(3, -1)
     np.testing.assert_allclose(rows[:, :map_size], before, rtol=1e-4, atol=1e-5 * np.abs(before).max())
     tail = cut.tail()
     want = np.asarray(whole.apply(images))
