@@ -5,7 +5,9 @@
 Each process (each xdist worker) adds up ``jax.monitoring``'s compile durations under the module of the test that
 is running, and the wall time of that module's tests (setup, call, teardown), and writes them to
 ``$COMPILE_TIME_DIR`` (default ``.compile-time/``) when it ends; the process that started the run prints the sum over
-every process's file. Subprocesses that tests start are not counted.
+every process's file, and then the programs whose XLA compilation took longest in all (how many times each was
+compiled, and the seconds): a program compiled many times is one to give fewer shapes. Subprocesses that tests start
+are not counted.
 """
 
 from __future__ import annotations
@@ -28,11 +30,17 @@ STAGES = {
 
 _module = "(outside tests)"
 _seconds: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+#: XLA compilations per program name (``jit(f)``): how many, and their seconds.
+_programs: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+#: How many programs the summary lists.
+TOP = 15
 
 
-def _listen(event: str, duration: float, **_) -> None:
+def _listen(event: str, duration: float, fun_name: str = "?", **_) -> None:
     if event in STAGES:
         _seconds[_module][STAGES[event]] += duration
+        if STAGES[event] == "compile":
+            _programs[fun_name].update(count=1, seconds=duration)
 
 
 jax.monitoring.register_event_duration_secs_listener(_listen)
@@ -59,14 +67,22 @@ def pytest_runtest_protocol(item, nextitem):
 
 
 def pytest_sessionfinish(session, exitstatus):
-    (_folder() / f"{os.getpid()}.json").write_text(json.dumps({m: dict(c) for m, c in _seconds.items()}))
+    record = {
+        "modules": {m: dict(c) for m, c in _seconds.items()},
+        "programs": {p: dict(c) for p, c in _programs.items()},
+    }
+    (_folder() / f"{os.getpid()}.json").write_text(json.dumps(record))
 
 
 def pytest_terminal_summary(terminalreporter):
     total: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+    programs: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
     for f in _folder().glob("*.json"):
-        for m, c in json.loads(f.read_text()).items():
+        record = json.loads(f.read_text())
+        for m, c in record["modules"].items():
             total[m].update(c)
+        for p, c in record["programs"].items():
+            programs[p].update(c)
     rows = sorted(total.items(), key=lambda kv: -kv[1]["wall"])
     w = terminalreporter.write_line
     w("\ncompile time per test module (s): wall of its tests | trace | lower | compile | share")
@@ -74,3 +90,6 @@ def pytest_terminal_summary(terminalreporter):
         spent = c["trace"] + c["lower"] + c["compile"]
         share = f"{100 * spent / c['wall']:.0f} %" if c["wall"] else "-"
         w(f"{m:45s} {c['wall']:7.1f} | {c['trace']:6.1f} | {c['lower']:6.1f} | {c['compile']:7.1f} | {share}")
+    w(f"\nthe {TOP} programs whose XLA compilation took longest (s): seconds | compilations | program")
+    for p, c in sorted(programs.items(), key=lambda kv: -kv[1]["seconds"])[:TOP]:
+        w(f"{c['seconds']:7.1f} | {c['count']:5d} | {p}")
