@@ -563,3 +563,43 @@ def test_features_that_do_not_fit_are_refused_before_any_work(tiny, tmp_path, mo
     with pytest.raises(ValueError, match=r"the features of \d+ train images needs about .* of memory"):
         learn.train([(tiny, None)], [(tiny, None)], config, tmp_path / "r", progress=False)
     assert not (tmp_path / "r" / "ckpt").exists()
+
+
+def test_runs_of_one_model_structure_share_one_compiled_forward_pass():
+    """Two heads of the same structure (other weights) run on one compiled program, and give the bits that a
+    closure compiled for each gives; a model whose structure cannot be hashed (AlexNet's convolutions keep their
+    padding as a list) gets a program of its own, with the same logits as the model called directly."""
+    import jax
+    import jax.numpy as jnp
+    from flax import nnx
+
+    from jaxpose.learn import _steps
+    from jaxpose.learn.heads import Head
+
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(4, 40)), jnp.float32)
+    program = _steps._shared(False, str(learn._compile.conv_options()))
+    before = program._cache_size()
+    for seed in (1, 2):
+        graphdef, params, other = nnx.split(Head(40, (16,), 7, 0.5, rngs=nnx.Rngs(seed)), nnx.Param, ...)
+        logits, hidden = _steps.forward_fn(graphdef, other, hidden=True)(params, x)
+        closure = jax.jit(lambda p, x, g=graphdef, o=other: nnx.merge(g, p, o)(x, return_hidden=True))
+        want, want_hidden = closure(params, x)
+        np.testing.assert_array_equal(np.asarray(logits), np.asarray(want))
+        np.testing.assert_array_equal(np.asarray(hidden), np.asarray(want_hidden))
+    assert program._cache_size() == before + 1
+
+    class Padded(nnx.Module):  # explicit padding as a list, as AlexNet's layers have it
+        def __init__(self):
+            self.conv = nnx.Conv(1, 2, (3, 3), padding=[(1, 1), (1, 1)], rngs=nnx.Rngs(0))
+
+        def __call__(self, x, return_hidden=False):
+            return self.conv(x[..., None]).reshape(x.shape[0], -1)
+
+    model = Padded()
+    graphdef, params, other = nnx.split(model, nnx.Param, ...)
+    with pytest.raises(TypeError):
+        hash(graphdef)
+    images = jnp.asarray(np.random.default_rng(1).normal(size=(2, 6, 6)), jnp.float32)
+    got = _steps.forward_fn(graphdef, other)(params, images)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(model(images)), rtol=1e-6, atol=1e-6)
+    assert program._cache_size() == before + 1

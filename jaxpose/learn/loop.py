@@ -34,7 +34,7 @@ from jaxpose._files import check_memory
 from jaxpose._progress import progress_bar
 from jaxpose.datasets import store
 from jaxpose.learn import checkpoints
-from jaxpose.learn._compile import conv_jit
+from jaxpose.learn._steps import forward_fn
 from jaxpose.learn.batching import epoch_batches, in_batches, pad
 from jaxpose.learn.config import SOFT_NEIGHBOURS, TrainConfig, TrainingError
 from jaxpose.learn.features import cached_features, dataset_digest
@@ -76,7 +76,6 @@ def make_steps(graphdef, tx, other_state, conv: bool = False):
     the model has convolutions (end-to-end training), so its forward-only logits compile with
     :func:`jaxpose.learn._compile.conv_jit`; the train step keeps XLA's default (with Eigen's convolutions an AlexNet
     end-to-end step was no faster: the backward convolutions lose what the forward ones gain)."""
-    jit = conv_jit if conv else jax.jit
 
     def loss_fn(params, x, y, w, key):
         """``y``: labels (B,), or soft targets (labels (B, K), weights (B, K)) whose first label is the image's."""
@@ -97,9 +96,7 @@ def make_steps(graphdef, tx, other_state, conv: bool = False):
         updates, opt_state = tx.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss, correct
 
-    @jit
-    def logits_fn(params, x):
-        return nnx.merge(graphdef, params, other_state)(x)
+    logits_fn = forward_fn(graphdef, other_state, conv=conv)  # one program per model structure (learn._steps)
 
     return jax.jit(train_step, donate_argnums=(0, 1)), logits_fn
 

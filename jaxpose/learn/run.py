@@ -22,7 +22,7 @@ from jaxpose._files import atomic_write_bytes, json_bytes, read_json
 from jaxpose._progress import progress_bar
 from jaxpose.datasets import store
 from jaxpose.learn import checkpoints
-from jaxpose.learn._compile import conv_jit
+from jaxpose.learn._steps import forward_fn
 from jaxpose.learn.batching import in_batches
 from jaxpose.learn.config import TrainConfig, TrainingError
 from jaxpose.learn.features import cached_features
@@ -222,8 +222,8 @@ def load_run(out: str | Path, first: store.Dataset) -> Run:
         ) from None
     finally:
         best.close()
-    jit = conv_jit if config.train_trunk or config.tune_blocks else jax.jit
-    logits_fn = jit(lambda p, x: nnx.merge(graphdef, p, other_state)(x, return_hidden=True))
+    # one compiled program per model structure and batch shape, whichever run it is (learn._steps)
+    logits_fn = forward_fn(graphdef, other_state, conv=bool(config.train_trunk or config.tune_blocks), hidden=True)
     return Run(folder, config, trunk, num_classes, lambda x: logits_fn(params, x))
 
 

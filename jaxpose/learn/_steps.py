@@ -1,0 +1,52 @@
+"""A model's forward pass compiled once per model structure and batch shape, whichever run's parameters it reads.
+
+The model's structure (its ``nnx.GraphDef``) is a static argument and its parameters and non-parameter state are
+arguments, not constants closed over in a fresh ``jax.jit`` of a lambda. So evaluating a run on several sets, or
+several runs whose models have the same structure (net1..net5 at one label level), compiles the forward pass once.
+``jaxpose reproduce --scale tiny`` from an empty cache, run with ``JAX_LOG_COMPILES=1``, compiled forward passes 62
+times before (a closure per run in training, one per evaluation) and 22 times with this. The program is the one a
+closure gives, so the logits are the same bits: that run's results.json was unchanged.
+
+Training steps stay compiled per run (``jaxpose.learn.loop.make_steps``): their optax schedule's step counts are
+constants in the program, and a schedule made an argument rounds a learning rate differently in its last bit at
+some steps, which would change every trained number.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+from flax import nnx
+
+from jaxpose.learn._compile import conv_jit, conv_options
+
+__all__ = ["forward_fn"]
+
+
+@functools.cache
+def _shared(conv: bool, options: str):  # options: conv_jit's, read when the program is made (a cache key here)
+    def fwd(params, x, other_state, *, graphdef, hidden):
+        return nnx.merge(graphdef, params, other_state)(x, return_hidden=hidden)
+
+    return (conv_jit if conv else jax.jit)(fwd, static_argnames=("graphdef", "hidden"))
+
+
+def forward_fn(graphdef, other_state, *, conv: bool = False, hidden: bool = False):
+    """``f(params, x)``: the model's logits of a batch (and its penultimate activations, with ``hidden``); ``conv``:
+    compiled with :func:`jaxpose.learn._compile.conv_jit` (a model with convolutions).
+
+    A structure that cannot be hashed (flax's ``nnx.Conv`` keeps explicit padding as a list, as AlexNet's layers
+    have it) cannot be a static argument: its ``f`` is a closure compiled for itself, as before."""
+    try:
+        hash(graphdef)
+    except TypeError:
+        return (conv_jit if conv else jax.jit)(
+            lambda p, x: nnx.merge(graphdef, p, other_state)(x, return_hidden=hidden)
+        )
+    shared = _shared(bool(conv), str(conv_options()))
+
+    def f(params, x):
+        return shared(params, x, other_state, graphdef=graphdef, hidden=hidden)
+
+    return f
