@@ -603,3 +603,23 @@ def test_runs_of_one_model_structure_share_one_compiled_forward_pass():
     got = _steps.forward_fn(graphdef, other)(params, images)
     np.testing.assert_allclose(np.asarray(got), np.asarray(model(images)), rtol=1e-6, atol=1e-6)
     assert program._cache_size() == before + 1
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (7, 5), (130, 3000)])
+def test_the_heads_kernel_initialiser_is_flaxs_lecun_normal_to_the_bit(shape):
+    """Drawn for the next power of two of its size and cut (one compiled draw per power of two), the kernel is the
+    one flax's default ``nnx.Linear`` initialiser gives, in float32 and in the tests' float64 alike."""
+    import jax
+    import jax.numpy as jnp
+    from flax import nnx
+
+    from jaxpose.learn.heads import lecun_normal
+
+    for dtype in (jnp.float32, jnp.float64):
+        key = jax.random.key(sum(shape))
+        want = np.asarray(nnx.initializers.lecun_normal()(key, shape, dtype))
+        got = np.asarray(lecun_normal(key, shape, dtype))
+        assert got.dtype == want.dtype == np.dtype(dtype)
+        np.testing.assert_array_equal(got, want)
+    with pytest.raises(ValueError, match=r"\(fan_in, fan_out\) kernel, got shape \(3, 3, 4\)"):
+        lecun_normal(jax.random.key(0), (3, 3, 4))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import jax
@@ -13,7 +14,25 @@ from jaxpose.learn.alexnet import AlexNet
 from jaxpose.learn.config import TrainConfig, TrainingError
 from jaxpose.learn.trunks import Trunk, make_trunk
 
-__all__ = ["EndToEnd", "Head", "Tuned", "build_model", "label_factors", "num_classes"]
+__all__ = ["EndToEnd", "Head", "Tuned", "build_model", "label_factors", "lecun_normal", "num_classes"]
+
+
+def lecun_normal(key, shape, dtype=jnp.float32):
+    """``flax.nnx.initializers.lecun_normal()``, the default kernel of ``nnx.Linear``, to the bit, for a 2-D kernel
+    ``(fan_in, fan_out)``: the truncated normal is drawn for the next power of two of its size and cut to it.
+
+    JAX's random bits of an element depend on its flat index alone (``jax_threefry_partitionable``, on by default),
+    so the cut draw equals the draw of the shape; and the draw, whose compilation costs a few tenths of a second per
+    size here, is compiled once per power of two instead of once per kernel shape."""
+    if len(shape) != 2:
+        raise ValueError(f"lecun_normal: a (fan_in, fan_out) kernel, got shape {tuple(shape)}")
+    n = math.prod(shape)
+    bucket = 1 << max(n - 1, 0).bit_length()
+    draw = jax.random.truncated_normal(key, -2, 2, (bucket,), dtype)[:n].reshape(shape)
+    # as jax.nn.initializers.variance_scaling(1, "fan_in", "truncated_normal") scales it: 0.8796... is the standard
+    # deviation of a standard normal cut at +-2
+    stddev = jnp.sqrt(jnp.array(1.0 / shape[0], dtype=dtype)) / jnp.array(0.87962566103423978, dtype)
+    return draw * stddev
 
 
 class Head(nnx.Module):
@@ -45,8 +64,11 @@ class Head(nnx.Module):
             factors = (ranges, attitudes)
         self.factors = factors
         self.norm = nnx.LayerNorm(in_dim, rngs=rngs) if norm else None
-        self.layers = nnx.List([nnx.Linear(a, b, rngs=rngs) for a, b in zip(dims[:-1], dims[1:], strict=True)])
-        self.out = nnx.Linear(dims[-1], num_classes if factors is None else sum(factors), rngs=rngs)
+        self.layers = nnx.List(
+            [nnx.Linear(a, b, kernel_init=lecun_normal, rngs=rngs) for a, b in zip(dims[:-1], dims[1:], strict=True)]
+        )
+        classes = num_classes if factors is None else sum(factors)
+        self.out = nnx.Linear(dims[-1], classes, kernel_init=lecun_normal, rngs=rngs)
         self.rate = dropout
 
     def _drop(self, x, key):
