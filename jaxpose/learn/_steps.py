@@ -24,12 +24,17 @@ from jaxpose.learn._compile import conv_jit, conv_options
 __all__ = ["forward_fn"]
 
 
+def _call(params, x, other_state, *, graphdef, hidden):
+    return nnx.merge(graphdef, params, other_state)(x, return_hidden=hidden)
+
+
+def _jit(conv: bool):
+    return conv_jit if conv else jax.jit
+
+
 @functools.cache
 def _shared(conv: bool, options: str):  # options: conv_jit's, read when the program is made (a cache key here)
-    def fwd(params, x, other_state, *, graphdef, hidden):
-        return nnx.merge(graphdef, params, other_state)(x, return_hidden=hidden)
-
-    return (conv_jit if conv else jax.jit)(fwd, static_argnames=("graphdef", "hidden"))
+    return _jit(conv)(_call, static_argnames=("graphdef", "hidden"))
 
 
 def forward_fn(graphdef, other_state, *, conv: bool = False, hidden: bool = False):
@@ -37,16 +42,15 @@ def forward_fn(graphdef, other_state, *, conv: bool = False, hidden: bool = Fals
     compiled with :func:`jaxpose.learn._compile.conv_jit` (a model with convolutions).
 
     A structure that cannot be hashed (flax's ``nnx.Conv`` keeps explicit padding as a list, as AlexNet's layers
-    have it) cannot be a static argument: its ``f`` is a closure compiled for itself, as before."""
+    have it) cannot be a static argument: its ``f`` is a program of its own, as a closure's was."""
     try:
         hash(graphdef)
     except TypeError:
-        return (conv_jit if conv else jax.jit)(
-            lambda p, x: nnx.merge(graphdef, p, other_state)(x, return_hidden=hidden)
-        )
-    shared = _shared(bool(conv), str(conv_options()))
+        program = _jit(conv)(functools.partial(_call, graphdef=graphdef, hidden=hidden))
+    else:
+        program = functools.partial(_shared(bool(conv), str(conv_options())), graphdef=graphdef, hidden=hidden)
 
     def f(params, x):
-        return shared(params, x, other_state, graphdef=graphdef, hidden=hidden)
+        return program(params, x, other_state)
 
     return f
