@@ -1,5 +1,11 @@
 """The EGL renderer against the pinhole model: markers, silhouettes, roll, sun, repeatability."""
 
+import subprocess
+import sys
+import tempfile
+import textwrap
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy import ndimage
@@ -7,7 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from jaxpose.pose import so3
 from jaxpose.pose.camera import PAPER_CAMERA, Camera, project
-from jaxpose.render import Lighting, Renderer, render_many, scene
+from jaxpose.render import Lighting, Renderer, RenderPool, render_many, scene
 
 CAMERAS = {
     "paper": PAPER_CAMERA,
@@ -127,6 +133,32 @@ def test_render_many_processes_equal_one_process(tango):
         single = r.render(q, t)
     multi = render_many(tango, q, t, processes=2, chunk=16, progress=False)
     assert multi.tobytes() == single.tobytes()
+    folders = set(Path(tempfile.gettempdir()).glob("jaxpose-render-*"))
+    with RenderPool(tango, processes=1) as pool:
+        (setup,) = set(Path(tempfile.gettempdir()).glob("jaxpose-render-*")) - folders
+        assert pool.render(q[:3], t[:3]).tobytes() == single[:3].tobytes()
+    assert not setup.exists()  # the model's file for the workers goes with the pool
+
+
+def test_a_script_that_renders_from_its_top_level_gets_an_error_not_a_hang(tmp_path):
+    """A spawned worker imports the main script again and dies at its top-level render. The textured Tango is more
+    than a pipe holds, so handing it to the worker through its start-up pipe made the parent wait forever."""
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        textwrap.dedent(
+            """
+            import numpy as np
+            from jaxpose.render import render_many, scene
+            q, t = np.tile([1.0, 0, 0, 0], (2, 1)), np.tile([0, 0, 10.0], (2, 1))
+            render_many(scene.tango(), q, t, processes=1, progress=False)
+            """
+        )
+    )
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert done.returncode == 1
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith("jaxpose.render.pool.RenderPoolError: a render worker process exited"), done.stderr
+    assert "if __name__ == '__main__':" in last
 
 
 def test_supersampling_and_msaa_agree_with_each_other(tango):

@@ -6,7 +6,7 @@ Install with ``pip install 'jaxpose[render]'`` (moderngl, trimesh, Pillow, scipy
 
 from jaxpose.render import scene, sensor
 from jaxpose.render.gl import DEFAULT_SUN, Lighting
-from jaxpose.render.pool import RenderPool, render_many
+from jaxpose.render.pool import RenderPool, RenderPoolError, render_many
 from jaxpose.render.renderer import Renderer, RenderError, render
 from jaxpose.render.scene import Model, SceneError
 
@@ -16,6 +16,7 @@ __all__ = [
     "Model",
     "RenderError",
     "RenderPool",
+    "RenderPoolError",
     "Renderer",
     "SceneError",
     "render",

@@ -3,11 +3,22 @@
 llvmpipe renders fastest with its rasteriser in the calling thread (``LP_NUM_THREADS=0``) and one such process
 per core (``bench/bench_render.py`` measures it). A :class:`RenderPool` holds one :class:`Renderer` per worker
 process and returns the same bytes as one renderer would.
+
+Workers are spawned (a fork would copy the caller's OpenGL and thread state). The model reaches them as a file
+in a private temporary folder, not through the pipe that starts them: a textured model is hundreds of kilobytes,
+more than a pipe holds, and if a worker dies while starting (the usual cause: a script that renders from its top
+level, which a spawned worker imports again), Python's parent blocks forever writing the rest of it. With the file,
+the pool sees the dead worker and :class:`RenderPool` raises :class:`RenderPoolError` saying what to do.
 """
 
 from __future__ import annotations
 
 import os
+import pickle
+import shutil
+import tempfile
+import weakref
+from pathlib import Path
 
 import numpy as np
 
@@ -16,15 +27,23 @@ from jaxpose.pose.camera import PAPER_CAMERA, Camera
 from jaxpose.render.renderer import Renderer
 from jaxpose.render.scene import Model
 
-__all__ = ["RenderPool", "render_many"]
+__all__ = ["RenderPool", "RenderPoolError", "render_many"]
+
+
+class RenderPoolError(RuntimeError):
+    """A render worker process exited or failed to start; the message says how to fix the usual cause."""
 
 
 _worker: Renderer | None = None
 
 
-def _init_worker(model, camera, kwargs):
+def _init_worker(setup: str):
+    """Read the model, camera and renderer options from ``setup`` (a pickle :class:`RenderPool` wrote into its own
+    private temporary folder) and build this worker's renderer."""
     global _worker
     os.environ.setdefault("LP_NUM_THREADS", "0")
+    with open(setup, "rb") as f:
+        model, camera, kwargs = pickle.load(f)
     _worker = Renderer(model, camera, **kwargs)
 
 
@@ -48,11 +67,15 @@ class RenderPool:
         self.processes = processes or len(os.sched_getaffinity(0))
         if self.processes < 1:
             raise ValueError(f"processes must be >= 1, got {processes!r}")
+        folder = tempfile.mkdtemp(prefix="jaxpose-render-")  # mode 0700: only this user reads the setup
+        self._cleanup = weakref.finalize(self, shutil.rmtree, folder, ignore_errors=True)
+        setup = Path(folder) / "setup.pkl"
+        setup.write_bytes(pickle.dumps((model, camera, kwargs), protocol=pickle.HIGHEST_PROTOCOL))
         self._pool = ProcessPoolExecutor(
             self.processes,
             mp_context=get_context("spawn"),
             initializer=_init_worker,
-            initargs=(model, camera, kwargs),
+            initargs=(str(setup),),
         )
 
     def render(
@@ -74,15 +97,27 @@ class RenderPool:
         out = np.empty((n, self.camera.height, self.camera.width), np.uint8) if out is None else out
         starts = range(0, n, chunk)
         jobs = [(q[s : s + chunk], t[s : s + chunk], None if sun is None else sun_arr[s : s + chunk]) for s in starts]
+        from concurrent.futures.process import BrokenProcessPool
+
         bar = progress_bar(progress, total=n, unit="img", desc=f"render x{self.processes}")
-        for s, images in zip(starts, self._pool.map(_render_chunk, jobs), strict=True):
-            out[s : s + len(images)] = images
-            bar.update(len(images))
-        bar.close()
+        try:
+            for s, images in zip(starts, self._pool.map(_render_chunk, jobs), strict=True):
+                out[s : s + len(images)] = images
+                bar.update(len(images))
+        except BrokenProcessPool as e:
+            raise RenderPoolError(
+                f"a render worker process exited before it finished ({e}). Its own error, printed above, says why. "
+                "The usual cause: workers are spawned, so each imports the main script again, and a script that "
+                "renders from its top level must put that code under `if __name__ == '__main__':`. "
+                "A `Renderer` renders in this process instead."
+            ) from e
+        finally:
+            bar.close()
         return out
 
     def close(self) -> None:
         self._pool.shutdown()
+        self._cleanup()
 
     def __enter__(self):
         return self
