@@ -609,3 +609,22 @@ def test_the_centring_gap_renders_the_poses_the_turned_camera_sees(tiny):
     assert sum(r[0] * r[1] for r in rows) / 8 == pytest.approx(got["top5_view"])
     assert sum(r[0] * r[2] for r in rows) / 8 == pytest.approx(got["top5_turned_renders"])
     assert origin_off.max() > 10  # flight-1k's targets lie off centre: the set is the one the script is for
+
+
+def test_refinement_in_worker_processes_gives_one_processs_records(tiny, tmp_path):
+    """refine_split's spawned workers (eight images or more) write the records one process writes, on the
+    reproduction's own net8 and flight-like set (everything but the timings)."""
+    from jaxpose.datasets import store
+    from jaxpose.learn.refined import RECORDS, refine_split
+
+    ds = store.Dataset(json.loads((tiny / "refine" / "net8-flight-1k" / "summary.json").read_text())["dataset"])
+    records = {}
+    for processes in (1, 2):
+        out = tmp_path / f"x{processes}"
+        refine_split(
+            tiny / "runs" / "net8", ds, out, limit=8, k=2, fallbacks=False, processes=processes, progress=False
+        )
+        lines = [json.loads(line) for line in (out / RECORDS).read_text().splitlines()]
+        records[processes] = {r["id"]: {k: v for k, v in r.items() if k != "seconds"} for r in lines}
+    assert len(records[1]) == 8
+    assert records[2] == records[1]

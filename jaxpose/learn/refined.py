@@ -19,6 +19,7 @@ import numpy as np
 
 from jaxpose._files import atomic_write_bytes, json_bytes
 from jaxpose._progress import progress_bar
+from jaxpose._spawn import BrokenProcessPool, WorkerProcessError, spawned_pool, stop, worker_died
 from jaxpose.datasets import store
 from jaxpose.learn import metrics
 from jaxpose.pose import estimate
@@ -93,12 +94,27 @@ def _worker_init(
     centre: float | None = None,
     view: str = "shift",
     ranging: tuple | None = None,
+    x64: bool = False,
 ) -> None:
     import jax
 
     jax.config.update("jax_platforms", "cpu")
+    jax.config.update("jax_enable_x64", x64)  # the parent's precision: its records are one process's
     ds = store.Dataset(ds_path)
     _local_init(ds, dataset_model(ds, model_path), k, fallbacks, centre, view, ranging)
+
+
+def _refine_chunk(jobs) -> list[dict]:
+    return [_refine_one(job) for job in jobs]
+
+
+def _unordered(pool, jobs, chunk: int):
+    """The records of ``jobs`` refined in ``pool``, ``chunk`` jobs per task, as the tasks finish."""
+    from concurrent.futures import as_completed
+
+    tasks = [pool.submit(_refine_chunk, jobs[i : i + chunk]) for i in range(0, len(jobs), chunk)]
+    for task in as_completed(tasks):
+        yield from task.result()
 
 
 def _refine_one(job) -> dict:
@@ -315,11 +331,11 @@ def refine_split(
             results = map(_refine_one, jobs)
             pool = None
         else:
-            import multiprocessing as mp
+            import jax
 
-            setup = (str(ds.path), model_path, k, fallbacks, centre, view, ranging)
-            pool = mp.get_context("spawn").Pool(workers, _worker_init, setup)
-            results = pool.imap_unordered(_refine_one, jobs, chunksize=4)
+            setup = (str(ds.path), model_path, k, fallbacks, centre, view, ranging, bool(jax.config.jax_enable_x64))
+            pool = spawned_pool(workers, _worker_init, setup)
+            results = _unordered(pool, jobs, chunk=4)
         try:
             for rec in results:
                 f.write(json.dumps(rec) + "\n")
@@ -327,13 +343,18 @@ def refine_split(
                 done[rec["id"]] = rec
                 bar.update(1)
             if pool is not None:
-                pool.close()
-                pool.join()
+                pool.shutdown()
                 pool = None
+        except BrokenProcessPool as e:
+            raise WorkerProcessError(
+                worker_died(
+                    "refinement", e, f"processes=1 refines in this process; the {len(done)} records done are kept."
+                )
+            ) from e
         finally:
             bar.close()
             if pool is not None:
-                pool.terminate()
+                stop(pool)
             if "refiner" in _WORKER:
                 _WORKER.pop("refiner").close()
     wanted = [done[int(i)] for i in ids if int(i) in done]

@@ -4,11 +4,11 @@ llvmpipe renders fastest with its rasteriser in the calling thread (``LP_NUM_THR
 per core (``bench/bench_render.py`` measures it). A :class:`RenderPool` holds one :class:`Renderer` per worker
 process and returns the same bytes as one renderer would.
 
-Workers are spawned (a fork would copy the caller's OpenGL and thread state). The model reaches them as a file
-in a private temporary folder, not through the pipe that starts them: a textured model is hundreds of kilobytes,
-more than a pipe holds, and if a worker dies while starting (the usual cause: a script that renders from its top
-level, which a spawned worker imports again), Python's parent blocks forever writing the rest of it. With the file,
-the pool sees the dead worker and :class:`RenderPool` raises :class:`RenderPoolError` saying what to do.
+Workers are spawned (:mod:`jaxpose._spawn`). The model reaches them as a file in a private temporary folder, not
+through the pipe that starts them: a textured model is hundreds of kilobytes, more than a pipe holds, and if a
+worker dies while starting (the usual cause: a script that renders from its top level, which a spawned worker
+imports again), Python's parent blocks forever writing the rest of it. With the file, the pool sees the dead worker
+and :class:`RenderPool` raises :class:`RenderPoolError` saying what to do.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxpose._progress import progress_bar
+from jaxpose._spawn import BrokenProcessPool, WorkerProcessError, spawned_pool, worker_died
 from jaxpose.pose.camera import PAPER_CAMERA, Camera
 from jaxpose.render.renderer import Renderer
 from jaxpose.render.scene import Model
@@ -30,7 +31,7 @@ from jaxpose.render.scene import Model
 __all__ = ["RenderPool", "RenderPoolError", "render_many"]
 
 
-class RenderPoolError(RuntimeError):
+class RenderPoolError(WorkerProcessError):
     """A render worker process exited or failed to start; the message says how to fix the usual cause."""
 
 
@@ -60,9 +61,6 @@ class RenderPool:
     """
 
     def __init__(self, model: Model, camera: Camera = PAPER_CAMERA, *, processes: int | None = None, **kwargs):
-        from concurrent.futures import ProcessPoolExecutor
-        from multiprocessing import get_context
-
         self.camera = camera
         self.processes = processes or len(os.sched_getaffinity(0))
         if self.processes < 1:
@@ -71,12 +69,7 @@ class RenderPool:
         self._cleanup = weakref.finalize(self, shutil.rmtree, folder, ignore_errors=True)
         setup = Path(folder) / "setup.pkl"
         setup.write_bytes(pickle.dumps((model, camera, kwargs), protocol=pickle.HIGHEST_PROTOCOL))
-        self._pool = ProcessPoolExecutor(
-            self.processes,
-            mp_context=get_context("spawn"),
-            initializer=_init_worker,
-            initargs=(str(setup),),
-        )
+        self._pool = spawned_pool(self.processes, _init_worker, (str(setup),))
 
     def render(
         self,
@@ -97,20 +90,13 @@ class RenderPool:
         out = np.empty((n, self.camera.height, self.camera.width), np.uint8) if out is None else out
         starts = range(0, n, chunk)
         jobs = [(q[s : s + chunk], t[s : s + chunk], None if sun is None else sun_arr[s : s + chunk]) for s in starts]
-        from concurrent.futures.process import BrokenProcessPool
-
         bar = progress_bar(progress, total=n, unit="img", desc=f"render x{self.processes}")
         try:
             for s, images in zip(starts, self._pool.map(_render_chunk, jobs), strict=True):
                 out[s : s + len(images)] = images
                 bar.update(len(images))
         except BrokenProcessPool as e:
-            raise RenderPoolError(
-                f"a render worker process exited before it finished ({e}). Its own error, printed above, says why. "
-                "The usual cause: workers are spawned, so each imports the main script again, and a script that "
-                "renders from its top level must put that code under `if __name__ == '__main__':`. "
-                "A `Renderer` renders in this process instead."
-            ) from e
+            raise RenderPoolError(worker_died("render", e, "A `Renderer` renders in this process instead.")) from e
         finally:
             bar.close()
         return out
