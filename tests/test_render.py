@@ -4,7 +4,6 @@ import subprocess
 import sys
 import tempfile
 import textwrap
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -127,15 +126,16 @@ def test_same_inputs_same_bytes(tango):
     assert first.std() > 1  # and it is not blank
 
 
-def test_render_many_processes_equal_one_process(tango):
+def test_render_many_processes_equal_one_process(tango, tmp_path, monkeypatch):
     q, t = _poses(40, seed=12)
     with Renderer(tango) as r:
         single = r.render(q, t)
     multi = render_many(tango, q, t, processes=2, chunk=16, progress=False)
     assert multi.tobytes() == single.tobytes()
-    folders = set(Path(tempfile.gettempdir()).glob("jaxpose-render-*"))
+    # a temporary folder of this test's own, so that a pool another test worker opens meanwhile is not counted
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     with RenderPool(tango, processes=1) as pool:
-        (setup,) = set(Path(tempfile.gettempdir()).glob("jaxpose-render-*")) - folders
+        (setup,) = tmp_path.glob("jaxpose-render-*")
         assert pool.render(q[:3], t[:3]).tobytes() == single[:3].tobytes()
     assert not setup.exists()  # the model's file for the workers goes with the pool
 
