@@ -4,11 +4,9 @@ llvmpipe renders fastest with its rasteriser in the calling thread (``LP_NUM_THR
 per core (``bench/bench_render.py`` measures it). A :class:`RenderPool` holds one :class:`Renderer` per worker
 process and returns the same bytes as one renderer would.
 
-Workers are spawned (:mod:`jaxpose._spawn`). The model reaches them as a file in a private temporary folder, not
-through the pipe that starts them: a textured model is hundreds of kilobytes, more than a pipe holds, and if a
-worker dies while starting (the usual cause: a script that renders from its top level, which a spawned worker
-imports again), Python's parent blocks forever writing the rest of it. With the file, the pool sees the dead worker
-and :class:`RenderPool` raises :class:`RenderPoolError` saying what to do.
+Workers are spawned through :mod:`jaxpose._spawn`, which says why a dead worker could hang its parent. The model
+reaches them as a file in a private temporary folder, not through the pipe that starts them (a textured model is
+hundreds of kilobytes, more than a pipe holds), and a worker that dies raises :class:`RenderPoolError`.
 """
 
 from __future__ import annotations
