@@ -123,11 +123,12 @@ def test_angle_summary_against_numpy():
 
 
 def test_topk_attitudes_sum_over_ranges_by_brute_force():
-    from jaxpose.pose.estimate import topk_attitudes
+    from jaxpose.pose.estimate import topk_attitude_ids, topk_attitudes
 
     grid = PoseGrid.preset("3000")
     probs = np.random.default_rng(1).dirichlet(np.full(grid.num_labels, 0.05), size=3)
     q, r, p = (np.asarray(x) for x in topk_attitudes(probs, grid, 4))
+    ids = np.asarray(topk_attitude_ids(probs, grid, 4))
     lab = grid.labels()
     a = grid.attitudes_per_range
     for b in range(3):
@@ -140,6 +141,7 @@ def test_topk_attitudes_sum_over_ranges_by_brute_force():
         np.testing.assert_allclose(p[b], mass[best], rtol=1e-9)
         np.testing.assert_allclose(r[b], wr[best] / mass[best], rtol=1e-9)
         np.testing.assert_allclose(q[b], lab.q[best], atol=1e-12)
+        np.testing.assert_array_equal(ids[b], best)  # the attitudes' indices, in the same order
     assert q.shape == (3, 4, 4) and r.shape == (3, 4)
 
 

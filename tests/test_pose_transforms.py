@@ -72,6 +72,16 @@ CASES = {
         lambda s: (jax.nn.softmax(_vecs(29, s, GRID.num_labels)),),
         True,
     ),
+    "estimate.topk_attitudes": (
+        lambda p: estimate.topk_attitudes(p, GRID, k=3),
+        lambda s: (jax.nn.softmax(_vecs(32, s, GRID.num_labels)),),
+        True,
+    ),
+    "estimate.topk_attitude_ids": (
+        lambda p: estimate.topk_attitude_ids(p, GRID, k=3),
+        lambda s: (jax.nn.softmax(_vecs(33, s, GRID.num_labels)),),
+        False,
+    ),
 }
 
 # sphere.thomson_energy takes one point set (n, 3): its batch axes lead that.

@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Float, Int
 
 from jaxpose.pose import so3
 from jaxpose.pose.posegrid import PoseGrid
 
-__all__ = ["argmax_pose", "topk_attitudes", "topk_mean_pose"]
+__all__ = ["argmax_pose", "topk_attitude_ids", "topk_attitudes", "topk_mean_pose"]
 
 
 def _check(probs: Array, grid: PoseGrid) -> None:
@@ -57,6 +57,20 @@ def topk_mean_pose(
     return q, t
 
 
+def _attitude_marginals(probs: Array, grid: PoseGrid, k) -> tuple[Array, Array, int]:
+    """Each attitude's probability summed over the grid's ranges (*batch, A), its expected range given that
+    attitude (*batch, A) and ``k`` checked and clipped to A."""
+    _check(probs, grid)
+    if not (isinstance(k, int) and 1 <= k):
+        raise ValueError(f"k must be a positive integer, got {k!r}")
+    a = grid.attitudes_per_range
+    per = probs.reshape(*probs.shape[:-1], len(grid.radii), a)  # label = range_index * a + attitude
+    p_att = jnp.sum(per, axis=-2)
+    radii = jnp.asarray(grid.radii, probs.dtype)
+    r_att = jnp.sum(per * radii[:, None], axis=-2) / jnp.maximum(p_att, jnp.finfo(probs.dtype).tiny)
+    return p_att, r_att, min(k, a)
+
+
 def topk_attitudes(
     probs: Float[ArrayLike, "*batch L"], grid: PoseGrid, k: int = 5
 ) -> tuple[Float[Array, "*batch k 4"], Float[Array, "*batch k"], Float[Array, "*batch k"]]:
@@ -64,15 +78,15 @@ def topk_attitudes(
     ranges is one start, not two), each with its expected range given that attitude, and its probability:
     ``q`` (*batch, k, 4), ``r`` (*batch, k) metres, ``p`` (*batch, k). The starts of a pose refinement."""
     probs = jnp.asarray(probs)
-    _check(probs, grid)
-    if not (isinstance(k, int) and 1 <= k):
-        raise ValueError(f"k must be a positive integer, got {k!r}")
-    a = grid.attitudes_per_range
-    k = min(k, a)
-    per = probs.reshape(*probs.shape[:-1], len(grid.radii), a)  # label = range_index * a + attitude
-    p_att = jnp.sum(per, axis=-2)
-    radii = jnp.asarray(grid.radii, probs.dtype)
-    r_att = jnp.sum(per * radii[:, None], axis=-2) / jnp.maximum(p_att, jnp.finfo(probs.dtype).tiny)
+    p_att, r_att, k = _attitude_marginals(probs, grid, k)
     p, idx = jax.lax.top_k(p_att, k)
     q = jnp.asarray(grid.attitudes(), probs.dtype)[idx]
     return q, jnp.take_along_axis(r_att, idx, axis=-1), p
+
+
+def topk_attitude_ids(probs: Float[ArrayLike, "*batch L"], grid: PoseGrid, k: int = 5) -> Int[Array, "*batch k"]:
+    """The attitude indices (*batch, k) of :func:`topk_attitudes`' ``q``, most probable first: row ``i`` of
+    ``grid.attitudes()`` is attitude ``i``, whose labels are ``i``, ``i + A``, ... (A attitudes per range)."""
+    probs = jnp.asarray(probs)
+    p_att, _, k = _attitude_marginals(probs, grid, k)
+    return jax.lax.top_k(p_att, k)[1]
