@@ -257,6 +257,12 @@ def _eval_refined(args: argparse.Namespace) -> int:
             f"({lab['refined_errors']} errors), the arg-max label's {100 * lab['argmax_accuracy']:.1f} % "
             f"({lab['argmax_errors']})"
         )
+    if s["records_replaced"] or s["records_unchecked"]:
+        print(
+            f"  records: {s['records_replaced']} refined again, their starts not this run's (the old ones in "
+            f"{out / 'records.replaced.jsonl'}); {s['records_unchecked']} resumed unchecked, written before records "
+            "kept their starts"
+        )
     print(f"  per image: {out / 'records.jsonl'}; summary: {out / 'summary.json'}")
     return 0
 

@@ -274,7 +274,9 @@ def test_a_summary_measures_the_starts_of_the_view_its_records_came_from(tiny, t
     plain = run(tmp_path / "plain", "--no-centre")  # refined afresh from the images as they are
     shutil.copytree(folder, tmp_path / "b")
     lines = (tmp_path / "b" / "records.jsonl").read_text().splitlines()
-    old = [{k: v for k, v in json.loads(x).items() if k not in ("view", "view_shift", "view_turn")} for x in lines]
+    # records as they were written before the view keys (and so before the starts' keys, which came later)
+    older_keys = ("view", "view_shift", "view_turn", "start_attitudes", "start_ranges")
+    old = [{k: v for k, v in json.loads(x).items() if k not in older_keys} for x in lines]
     (tmp_path / "b" / "records.jsonl").write_text("".join(json.dumps(r) + "\n" for r in old))
     older = run(tmp_path / "b")
     assert older["records_without_view"] == len(old) and older["centred_images"] == 0
@@ -323,10 +325,10 @@ def test_a_summary_measures_the_starts_of_the_view_its_records_came_from(tiny, t
     assert again["view"] == "shift+range"
 
 
-def test_each_refine_command_of_the_report_resumes_its_records(tiny, capsys):
+def test_each_refine_command_of_the_report_resumes_its_records(tiny, capsys, tmp_path):
     """The report's ``jaxpose eval ... --refine`` lines rerun on this machine (the cache written as a shell
     variable) and find every image done; an interrupted file (a torn last line, a lost record) is finished by
-    refining only what is missing, to the same answer."""
+    refining only what is missing, to the same answer; a record from other starts is refined again, and kept."""
     from jaxpose._files import cache_root
     from jaxpose.paper.reproduce import CACHE
 
@@ -348,6 +350,32 @@ def test_each_refine_command_of_the_report_resumes_its_records(tiny, capsys):
     for i, rec in was.items():
         np.testing.assert_allclose(after[i]["q"], rec["q"], atol=1e-6)
         np.testing.assert_allclose(after[i]["t"], rec["t"], atol=1e-6)
+    # a record refined from other starts than the run gives its image (here: its starts' order changed) is set
+    # aside, not lost, and refined again, to the same answer; a record without its starts (written before records
+    # kept them) is resumed, and counted as unchecked (in a copy of the folder, which other tests read)
+    import shutil
+
+    capsys.readouterr()
+    shutil.copytree(folder, tmp_path / "copy")
+    folder = tmp_path / "copy"
+    args = args[: args.index("--out")] + ["--out", str(folder)]
+    recs = [after[i] for i in sorted(after)]
+    assert all(r["start_attitudes"] and len(r["start_attitudes"]) == len(r["start_ranges"]) for r in recs)
+    moved, old = dict(recs[0], start_attitudes=recs[0]["start_attitudes"][::-1]), recs[1]
+    assert moved["start_attitudes"] != recs[0]["start_attitudes"]  # more than one start, so the order counts
+    unchecked = {k: v for k, v in old.items() if k not in ("start_attitudes", "start_ranges")}
+    (folder / "records.jsonl").write_text("".join(json.dumps(r) + "\n" for r in [moved, unchecked, *recs[2:]]))
+    assert main(args) == 0
+    assert "refined from other starts" in capsys.readouterr().err
+    again = {json.loads(x)["id"]: json.loads(x) for x in (folder / "records.jsonl").read_text().splitlines()}
+    assert set(again) == set(was) and again[old["id"]] == unchecked
+    assert again[moved["id"]]["start_attitudes"] == recs[0]["start_attitudes"]
+    np.testing.assert_allclose(again[moved["id"]]["q"], recs[0]["q"], atol=1e-6)
+    np.testing.assert_allclose(again[moved["id"]]["t"], recs[0]["t"], atol=1e-6)
+    set_aside = [json.loads(x) for x in (folder / "records.replaced.jsonl").read_text().splitlines()]
+    assert [{k: v for k, v in r.items() if k != "replaced_at"} for r in set_aside] == [moved]
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["records_replaced"] == 1 and summary["records_unchecked"] == 1
 
 
 def test_the_type1_comment_is_the_numbers(tiny):
@@ -497,6 +525,21 @@ def test_the_report_names_rows_whose_starts_were_measured_on_the_label_attitudes
     note = _label_start_note({"net8": {"flight-1k": older, "clean-3k": turned}, "net7": {"clean-648": {}}})
     assert "net8 on flight-1k" in note and "clean-3k" not in note and "clean-648" not in note
     assert _label_start_note({"net8": {"clean-3k": turned}}) == ""
+
+
+def test_the_report_names_rows_resumed_from_records_whose_starts_were_not_checked(tiny):
+    """A summary with records resumed unchecked (written before records kept their starts) is named in the refined
+    table's note with how many; the tiny reproduction's own records all carry their starts, so its report has no
+    such note."""
+    from jaxpose.paper.report import _unchecked_note
+
+    some = {"images": 100, "records_unchecked": 37}
+    note = _unchecked_note({"net8": {"flight-1k": some, "clean-3k": {"images": 100, "records_unchecked": 0}}})
+    assert "net8 on flight-1k (37 of 100)" in note and "clean-3k" not in note
+    assert _unchecked_note({"net7": {"clean-648": {"images": 5}}}) == ""
+    res = json.loads((tiny / "results.json").read_text())
+    assert all(s["records_unchecked"] == 0 for sets in res["refined"].values() for s in sets.values())
+    assert "predate the check of their starts" not in (tiny / "report.md").read_text()
 
 
 def test_the_start_coverage_experiment_measures_what_the_refined_summary_does(tiny, tmp_path):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -37,6 +38,8 @@ __all__ = [
 ]
 
 RECORDS = "records.jsonl"
+#: Records set aside because they were refined from other starts than the run now gives (appended, never cut).
+REPLACED = "records.replaced.jsonl"
 SUMMARY = "summary.json"
 #: A start within this angle of the true attitude is inside the solver's basin (``bench_refine --seed-deg``).
 START_WITHIN_DEG = 20.0
@@ -188,6 +191,33 @@ def _read_records(path: Path) -> dict[int, dict]:
     return done
 
 
+def _starts_fields(attitudes, ranges) -> dict:
+    """What a record keeps of the starts it was refined from: the top-k attitude indices
+    (:func:`jaxpose.pose.estimate.topk_attitude_ids`) and the labels' ranges (m, before any zoom of the view)."""
+    return {"start_attitudes": [int(a) for a in attitudes], "start_ranges": [float(x) for x in ranges]}
+
+
+def _same_starts(rec: dict, attitudes, ranges) -> bool:
+    """Whether record ``rec`` was refined from these starts (true for a record that predates records keeping them:
+    it cannot be checked, and the summary counts it as unchecked)."""
+    if "start_attitudes" not in rec:
+        return True
+    kept_r = np.asarray(rec.get("start_ranges", ()), np.float64)
+    return rec["start_attitudes"] == [int(a) for a in attitudes] and (
+        kept_r.shape == np.shape(ranges) and bool(np.allclose(kept_r, ranges, rtol=1e-4, atol=0.0))
+    )
+
+
+def _set_aside(path: Path, records: list[dict]) -> None:
+    """Append ``records`` to ``path`` (each with the UTC time it was set aside), flushed to disk before the records
+    file is rewritten without them."""
+    stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    with open(path, "a") as f:
+        f.write("".join(json.dumps({**rec, "replaced_at": stamp}) + "\n" for rec in records))
+        f.flush()
+        os.fsync(f.fileno())
+
+
 def _by_fallbacks(records: list[dict], e_r: np.ndarray) -> dict:
     """Images, mean seconds and mean E_R for each set of fallbacks that ran (``"none"``, ``"flips"``,
     ``"flips+search"``; ``"unknown"`` for records written before they were recorded)."""
@@ -313,11 +343,40 @@ def refine_split(
         progress=progress and centre is not None,
     )
     k = min(k, grid.attitudes_per_range)
-    q_top, r_top, _ = (np.asarray(x, np.float64) for x in estimate.topk_attitudes(probs, grid, k))
+    current = "as-is" if centre is None else view
     path = out / RECORDS
     done = _read_records(path)
-    if path.exists():  # rewrite without a torn line before appending
+
+    def seen_by(kind: str, kids: np.ndarray) -> np.ndarray:  # the classifier's output on view `kind` of images kids
+        seen = {"centre": None}
+        if kind != "as-is":
+            seen = {"centre": CENTRE_BEYOND, "view": kind, "range_constant": constant(kind)}
+        return r.predict(ds, ids=kids, **seen)[0]
+
+    # each image's output on the view its record came from (this call's view for an image without a record): a
+    # record is resumed only if it was refined from the starts that this output gives
+    probs_seen = probs.copy()
+    views = np.array([_record_view(done[int(i)]) if int(i) in done else current for i in ids])
+    for kind in sorted(set(views) - {current}):
+        probs_seen[views == kind] = seen_by(kind, ids[views == kind])
+    a_seen = np.asarray(estimate.topk_attitude_ids(probs_seen, grid, k))
+    r_seen = np.asarray(estimate.topk_attitudes(probs_seen, grid, k)[1], np.float64)
+    stale = [j for j, i in enumerate(ids) if int(i) in done and not _same_starts(done[int(i)], a_seen[j], r_seen[j])]
+    if stale:
+        _set_aside(out / REPLACED, [done.pop(int(ids[j])) for j in stale])
+        probs_seen[stale] = probs[stale]  # refined again from this call's view
+        if progress:
+            print(
+                f"refine: {len(stale)} records in {path} were refined from other starts than this run gives their "
+                f"images (the run, --top-k or the view changed since); refining them again, the old ones kept in "
+                f"{out / REPLACED}",
+                file=sys.stderr,
+            )
+    if path.exists():  # rewrite without a torn line (or the records set aside) before appending
         atomic_write_bytes(path, "".join(json.dumps(done[i]) + "\n" for i in sorted(done)).encode())
+    a_top = np.asarray(estimate.topk_attitude_ids(probs, grid, k))
+    q_top, r_top, _ = (np.asarray(x, np.float64) for x in estimate.topk_attitudes(probs, grid, k))
+    starts = {int(i): _starts_fields(a_top[j], r_top[j]) for j, i in enumerate(ids)}
     jobs = [(int(i), q_top[j], r_top[j]) for j, i in enumerate(ids) if int(i) not in done]
     model_path = str(model) if isinstance(model, str | Path) else None
     workers = max(1, min(processes or len(os.sched_getaffinity(0)), len(jobs)))
@@ -338,6 +397,7 @@ def refine_split(
             results = _unordered(pool, jobs, chunk=4)
         try:
             for rec in results:
+                rec.update(starts[rec["id"]])
                 f.write(json.dumps(rec) + "\n")
                 f.flush()
                 done[rec["id"]] = rec
@@ -361,17 +421,8 @@ def refine_split(
     summary = summarise(wanted, ds)
     # the arg-max and the starts' coverage of the view each record's starts came from (records written before the
     # centred view, or with --no-centre, came from the images as they are)
-    current = "as-is" if centre is None else view
-    views = np.array([_record_view(done[int(i)]) if int(i) in done else current for i in ids])
-    if np.any(views != current):
-        probs = probs.copy()
-        for kind in sorted(set(views) - {current}):
-            other = views == kind
-            seen = {"centre": None}
-            if kind != "as-is":
-                seen = {"centre": CENTRE_BEYOND, "view": kind, "range_constant": constant(kind)}
-            probs[other] = r.predict(ds, ids=ids[other], **seen)[0]
-        q_top = np.asarray(estimate.topk_attitudes(probs, grid, k)[0], np.float64)
+    probs = probs_seen
+    q_top = np.asarray(estimate.topk_attitudes(probs, grid, k)[0], np.float64)
     # the arg-max label's errors on the very same images: the column the refined errors are compared with
     q_arg, t_arg = (np.asarray(x, np.float64) for x in estimate.argmax_pose(probs, grid))
     summary["argmax"] = {
@@ -404,6 +455,10 @@ def refine_split(
             "centred_images": sum(1 for r in wanted if _moved(r)),
             "zoomed_images": sum(1 for r in wanted if r.get("view_zoom", 1.0) != 1.0),
             "records_without_view": sum(1 for r in wanted if "view_shift" not in r),
+            # records set aside by this call because their starts were not this run's (kept in REPLACED), and
+            # records resumed unchecked because they predate records keeping their starts
+            "records_replaced": len(stale),
+            "records_unchecked": sum(1 for r in wanted if "start_attitudes" not in r),
         }
     )
     atomic_write_bytes(out / SUMMARY, json_bytes(summary))

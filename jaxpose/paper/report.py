@@ -374,6 +374,23 @@ def _label_start_note(ref: dict) -> str:
     )
 
 
+def _unchecked_note(ref: dict) -> str:
+    """The rows with records resumed without a check of their starts (written before records kept them, perhaps
+    from another classifier's top-k), named with how many of their images."""
+    old = [
+        f"{name} on {recipe} ({s['records_unchecked']} of {s['images']})"
+        for name, sets in ref.items()
+        for recipe, s in sets.items()
+        if s.get("records_unchecked")
+    ]
+    if not old:
+        return ""
+    return (
+        "Resumed from records that predate the check of their starts, so they may come from an earlier training "
+        "of the net (delete the folder to refine them again): " + ", ".join(old) + ". "
+    )
+
+
 def _label_only(summary: dict) -> bool:
     st = summary.get("starts")
     return bool(st) and "label_attitudes" not in st
@@ -489,6 +506,7 @@ def _refined(res: dict) -> list[str]:
             else "Every test image. "
         )
         + _view_note(ref)
+        + _unchecked_note(ref)
         + (
             "The arg-max columns are the same net's arg-max label on the same images, of the view it was shown.\n"
             if all("argmax" in s for sets in ref.values() for s in sets.values())
