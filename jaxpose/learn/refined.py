@@ -5,7 +5,9 @@ class probabilities) become ``k`` starts (:func:`jaxpose.refine.starts_from_labe
 range, put on the ray of the target's image centroid), which :class:`jaxpose.refine.Refiner` refines; its best
 fit is the answer. One JSON line per image goes to ``records.jsonl`` in the output folder as soon as it is done,
 so an interrupted run resumes where it stopped; the images are spread over worker processes, each with its own
-renderer. ``summary.json`` holds the errors' statistics and the ESA scores.
+renderer. Each record keeps its starts: a resume refines again an image whose record came from other starts than
+the run gives it (a run trained again, another ``k``), the old record appended to ``records.replaced.jsonl``.
+``summary.json`` holds the errors' statistics and the ESA scores.
 """
 
 from __future__ import annotations
