@@ -205,7 +205,7 @@ def _train(args: argparse.Namespace) -> int:
 
 def _eval_refined(args: argparse.Namespace) -> int:
     from jaxpose.datasets import store
-    from jaxpose.learn.refined import refine_split
+    from jaxpose.learn.refined import RECORDS, REPLACED, SUMMARY, refine_split
     from jaxpose.refine.features import CENTRE_BEYOND
 
     ds = store.Dataset(args.dataset)
@@ -260,10 +260,9 @@ def _eval_refined(args: argparse.Namespace) -> int:
     if s["records_replaced"] or s["records_unchecked"]:
         print(
             f"  records: {s['records_replaced']} refined again, their starts not this run's (the old ones in "
-            f"{out / 'records.replaced.jsonl'}); {s['records_unchecked']} resumed unchecked, written before records "
-            "kept their starts"
+            f"{out / REPLACED}); {s['records_unchecked']} resumed unchecked, written before records kept their starts"
         )
-    print(f"  per image: {out / 'records.jsonl'}; summary: {out / 'summary.json'}")
+    print(f"  per image: {out / RECORDS}; summary: {out / SUMMARY}")
     return 0
 
 

@@ -366,7 +366,9 @@ def test_each_refine_command_of_the_report_resumes_its_records(tiny, capsys, tmp
     unchecked = {k: v for k, v in old.items() if k not in ("start_attitudes", "start_ranges")}
     (folder / "records.jsonl").write_text("".join(json.dumps(r) + "\n" for r in [moved, unchecked, *recs[2:]]))
     assert main(args) == 0
-    assert "refined from other starts" in capsys.readouterr().err
+    said = capsys.readouterr()
+    assert "refined from other starts" in said.err
+    assert "records: 1 refined again" in said.out and "1 resumed unchecked" in said.out
     again = {json.loads(x)["id"]: json.loads(x) for x in (folder / "records.jsonl").read_text().splitlines()}
     assert set(again) == set(was) and again[old["id"]] == unchecked
     assert again[moved["id"]]["start_attitudes"] == recs[0]["start_attitudes"]
