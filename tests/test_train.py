@@ -178,8 +178,8 @@ def test_end_to_end_training_updates_the_trunk(tiny, tmp_path):
     run = learn.load_run(tmp_path / "e2e", tiny)
     import orbax.checkpoint as ocp
 
-    mgr = ocp.CheckpointManager((tmp_path / "e2e" / "ckpt" / "last").absolute())
-    restored = mgr.restore(mgr.latest_step())
+    with ocp.CheckpointManager((tmp_path / "e2e" / "ckpt" / "last").absolute()) as mgr:  # closed: no reads left
+        restored = mgr.restore(mgr.latest_step())
     leaves = jax.tree_util.tree_flatten_with_path(restored["params"])[0]
     conv1 = [
         np.asarray(v) for k, v in leaves if "conv1" in jax.tree_util.keystr(k) and "kernel" in jax.tree_util.keystr(k)
