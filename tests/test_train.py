@@ -229,8 +229,17 @@ def test_messages_for_a_missing_level_and_a_checkpoint_of_another_shape(tiny, tm
     other = json.loads((run / "run.json").read_text())
     other["config"]["hidden"] = [7]  # the checkpoint holds a 1024-wide head
     (run / "run.json").write_text(json.dumps(other))
-    with pytest.raises(learn.TrainingError, match="checkpoint does not fit"):
+    with pytest.raises(learn.TrainingError, match="checkpoint does not fit") as err:
         learn.predict(run, tiny)
+    # the tensor and both shapes, read from the checkpoint's metadata before any array (checked against the
+    # checkpoint's own Orbax metadata, read here without jaxpose)
+    import orbax.checkpoint as ocp
+
+    step = max(int(p.name) for p in (run / "ckpt" / "best").iterdir() if p.name.isdigit())
+    meta = ocp.PyTreeCheckpointHandler().metadata((run / "ckpt" / "best" / str(step) / "default").absolute())
+    width = meta.tree["params"]["layers"]["0"]["bias"]["value"].shape
+    assert f"params/layers/0/bias/value: the checkpoint holds {tuple(width)} float32" in str(err.value)
+    assert "the model needs (7,) float32" in str(err.value) and width != (7,)
 
 
 def test_train_command_with_a_paper_net(tiny, tmp_path, capsys):

@@ -60,6 +60,31 @@ def verify_checksum(manager, step: int) -> None:
         )
 
 
+def check_fits(manager, step: int, abstract) -> None:
+    """Raise ``ValueError`` naming the first tensor of ``abstract`` (a pytree of ``ShapeDtypeStruct``'s) that
+    checkpoint ``step`` of ``manager`` lacks or holds with another shape or dtype: read from the checkpoint's
+    metadata, before any array is read (a restore that fails part-way leaves Orbax's other reads pending)."""
+    import jax
+
+    handler = ocp.PyTreeCheckpointHandler(use_ocdbt=True, use_zarr3=True)
+    meta = handler.metadata(_step_dir(manager, step) / "default")
+
+    def name(path) -> str:  # a dict key, an index and an attribute alike, as Orbax stores them: a/0/value
+        return "/".join(str(getattr(k, "key", getattr(k, "idx", getattr(k, "name", k)))) for k in path)
+
+    held = {name(k): v for k, v in jax.tree_util.tree_flatten_with_path(getattr(meta, "tree", meta))[0]}
+    need = {name(k): v for k, v in jax.tree_util.tree_flatten_with_path(abstract)[0]}
+    for key in sorted(set(need) - set(held)):
+        raise ValueError(f"the checkpoint has no {key}")
+    for key, want in need.items():
+        got = held[key]
+        if tuple(got.shape) != tuple(want.shape) or str(got.dtype) != str(want.dtype):
+            raise ValueError(
+                f"{key}: the checkpoint holds {tuple(got.shape)} {got.dtype}, the model needs "
+                f"{tuple(want.shape)} {want.dtype}"
+            )
+
+
 def managers(out: Path):
     """``(last, best)`` Orbax ``CheckpointManager``'s of the run folder ``out``."""
     # Asynchronous: an epoch's save overlaps the next epoch; a save cut short by kill -9 is never finalised.

@@ -214,6 +214,7 @@ def load_run(out: str | Path, first: store.Dataset) -> Run:
         if best.best_step() is None:
             raise TrainingError(f"{folder.path}: no checkpoint yet (train it first)")
         checkpoints.verify_checksum(best, best.best_step())
+        checkpoints.check_fits(best, best.best_step(), abstract)  # names the tensor, before any read
         params = best.restore(best.best_step(), args=checkpoints.restore_args(abstract))["params"]
     except (ValueError, KeyError) as e:
         raise TrainingError(
