@@ -67,17 +67,24 @@ def check_fits(manager, step: int, abstract) -> None:
     import jax
 
     handler = ocp.PyTreeCheckpointHandler(use_ocdbt=True, use_zarr3=True)
-    meta = handler.metadata(_step_dir(manager, step) / "default")
+    try:
+        meta = handler.metadata(_step_dir(manager, step) / "default")
+    except (OSError, ValueError, KeyError, TypeError):
+        return  # no metadata to read (another layout): the restore itself is the check
 
     def name(path) -> str:  # a dict key, an index and an attribute alike, as Orbax stores them: a/0/value
         return "/".join(str(getattr(k, "key", getattr(k, "idx", getattr(k, "name", k)))) for k in path)
 
     held = {name(k): v for k, v in jax.tree_util.tree_flatten_with_path(getattr(meta, "tree", meta))[0]}
     need = {name(k): v for k, v in jax.tree_util.tree_flatten_with_path(abstract)[0]}
+    if not held:
+        return  # metadata without arrays (another layout): the restore itself is the check
     for key in sorted(set(need) - set(held)):
         raise ValueError(f"the checkpoint has no {key}")
     for key, want in need.items():
         got = held[key]
+        if getattr(got, "shape", None) is None:
+            continue  # not an array's metadata: the restore checks it
         if tuple(got.shape) != tuple(want.shape) or str(got.dtype) != str(want.dtype):
             raise ValueError(
                 f"{key}: the checkpoint holds {tuple(got.shape)} {got.dtype}, the model needs "
