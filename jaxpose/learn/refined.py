@@ -355,18 +355,22 @@ def refine_split(
             seen = {"centre": CENTRE_BEYOND, "view": kind, "range_constant": constant(kind)}
         return r.predict(ds, ids=kids, **seen)[0]
 
+    def tops(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # top-k attitude ids, attitudes, ranges
+        q, rr, _ = (np.asarray(x, np.float64) for x in estimate.topk_attitudes(p, grid, k))
+        return np.asarray(estimate.topk_attitude_ids(p, grid, k)), q, rr
+
+    a_top, q_top, r_top = tops(probs)
     # each image's output on the view its record came from (this call's view for an image without a record): a
     # record is resumed only if it was refined from the starts that this output gives
     probs_seen = probs.copy()
     views = np.array([_record_view(done[int(i)]) if int(i) in done else current for i in ids])
     for kind in sorted(set(views) - {current}):
         probs_seen[views == kind] = seen_by(kind, ids[views == kind])
-    a_seen = np.asarray(estimate.topk_attitude_ids(probs_seen, grid, k))
-    r_seen = np.asarray(estimate.topk_attitudes(probs_seen, grid, k)[1], np.float64)
+    a_seen, q_seen, r_seen = tops(probs_seen) if np.any(views != current) else (a_top, q_top.copy(), r_top)
     stale = [j for j, i in enumerate(ids) if int(i) in done and not _same_starts(done[int(i)], a_seen[j], r_seen[j])]
     if stale:
         _set_aside(out / REPLACED, [done.pop(int(ids[j])) for j in stale])
-        probs_seen[stale] = probs[stale]  # refined again from this call's view
+        probs_seen[stale], q_seen[stale] = probs[stale], q_top[stale]  # refined again from this call's view
         if progress:
             print(
                 f"refine: {len(stale)} records in {path} were refined from other starts than this run gives their "
@@ -376,8 +380,6 @@ def refine_split(
             )
     if path.exists():  # rewrite without a torn line (or the records set aside) before appending
         atomic_write_bytes(path, "".join(json.dumps(done[i]) + "\n" for i in sorted(done)).encode())
-    a_top = np.asarray(estimate.topk_attitude_ids(probs, grid, k))
-    q_top, r_top, _ = (np.asarray(x, np.float64) for x in estimate.topk_attitudes(probs, grid, k))
     starts = {int(i): _starts_fields(a_top[j], r_top[j]) for j, i in enumerate(ids)}
     jobs = [(int(i), q_top[j], r_top[j]) for j, i in enumerate(ids) if int(i) not in done]
     model_path = str(model) if isinstance(model, str | Path) else None
@@ -423,8 +425,7 @@ def refine_split(
     summary = summarise(wanted, ds)
     # the arg-max and the starts' coverage of the view each record's starts came from (records written before the
     # centred view, or with --no-centre, came from the images as they are)
-    probs = probs_seen
-    q_top = np.asarray(estimate.topk_attitudes(probs, grid, k)[0], np.float64)
+    probs, q_top = probs_seen, q_seen
     # the arg-max label's errors on the very same images: the column the refined errors are compared with
     q_arg, t_arg = (np.asarray(x, np.float64) for x in estimate.argmax_pose(probs, grid))
     summary["argmax"] = {
