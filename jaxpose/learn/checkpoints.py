@@ -60,15 +60,21 @@ def verify_checksum(manager, step: int) -> None:
         )
 
 
+def _pytree_handler():
+    """The handler of every checkpoint of a run: the standard layout (OCDBT, zarr3) without zstd, since trained
+    float32 weights barely compress (39 of 44 MB) and compressing them every epoch took about half of a small run's
+    training time."""
+    return ocp.PyTreeCheckpointHandler(use_ocdbt=True, use_zarr3=True, use_compression=False)
+
+
 def check_fits(manager, step: int, abstract) -> None:
     """Raise ``ValueError`` naming the first tensor of ``abstract`` (a pytree of ``ShapeDtypeStruct``'s) that
     checkpoint ``step`` of ``manager`` lacks or holds with another shape or dtype: read from the checkpoint's
     metadata, before any array is read (a restore that fails part-way leaves Orbax's other reads pending)."""
     import jax
 
-    handler = ocp.PyTreeCheckpointHandler(use_ocdbt=True, use_zarr3=True)
     try:
-        meta = handler.metadata(_step_dir(manager, step) / "default")
+        meta = _pytree_handler().metadata(_step_dir(manager, step) / "default")
     except (OSError, ValueError, KeyError, TypeError):
         return  # no metadata to read (another layout): the restore itself is the check
 
@@ -79,8 +85,9 @@ def check_fits(manager, step: int, abstract) -> None:
     need = {name(k): v for k, v in jax.tree_util.tree_flatten_with_path(abstract)[0]}
     if not held:
         return  # metadata without arrays (another layout): the restore itself is the check
-    for key in sorted(set(need) - set(held)):
-        raise ValueError(f"the checkpoint has no {key}")
+    missing = sorted(set(need) - set(held))
+    if missing:
+        raise ValueError(f"the checkpoint has no {missing[0]}")
     for key, want in need.items():
         got = held[key]
         if getattr(got, "shape", None) is None:
@@ -98,9 +105,7 @@ def managers(out: Path):
     opts = dict(create=True, enable_async_checkpointing=True)
 
     def registry():
-        # The standard layout (OCDBT, zarr3) without zstd: trained float32 weights barely compress (39 of 44 MB)
-        # and compressing them every epoch took about half of a small run's training time.
-        handler = ocp.PyTreeCheckpointHandler(use_ocdbt=True, use_zarr3=True, use_compression=False)
+        handler = _pytree_handler()
         reg = ocp.handlers.DefaultCheckpointHandlerRegistry()
         reg.add(None, ocp.args.PyTreeSave, handler)
         reg.add(None, ocp.args.PyTreeRestore, handler)
