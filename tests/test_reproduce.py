@@ -615,6 +615,66 @@ def test_the_paired_comparison_counts_what_scipy_measures(tiny, tmp_path):
     assert worse["mean_deg"]["B"] == pytest.approx(np.mean([180.0] + [deg(recs[b][i]) for i in ids[1:]]), abs=1e-6)
 
 
+def test_the_converged_precision_counts_what_scipy_measures(tiny, tmp_path):
+    """experiments/converged_precision.py on every refined folder of the tiny reproduction: each image's error from
+    scipy's Rotation and the dataset's true pose, the converged flags from the records, counted by hand."""
+    import importlib.util
+
+    from scipy.spatial.transform import Rotation
+
+    from jaxpose.datasets import store
+
+    spec = importlib.util.spec_from_file_location(
+        "converged_precision", Path(__file__).parent.parent / "experiments" / "converged_precision.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    folders = sorted(p for p in (tiny / "refine").iterdir() if (p / "summary.json").exists())
+    assert len(folders) >= 5
+
+    def deg(r, q_true):  # wxyz -> scipy's xyzw; an image without an answer is 180 deg off, as the summary scores it
+        q = np.asarray(r["q"], np.float64)
+        if not np.all(np.isfinite(q)):
+            return 180.0
+        return np.degrees(
+            (Rotation.from_quat(np.roll(q, -1)) * Rotation.from_quat(np.roll(q_true, -1)).inv()).magnitude()
+        )
+
+    over = (0.5, 1.0)  # the tiny scale's answers are rough: narrow bounds, so that some are wrong (any must hold)
+    got = mod.main(
+        [*map(str, folders), "--over", *map(str, over), "--scores", "0.5", "0.95", "--json", str(tmp_path / "p.json")]
+    )
+    assert json.loads((tmp_path / "p.json").read_text())["folders"] == got["folders"]
+    pooled = {"clean": [], "noisy": []}
+    for f in folders:
+        s = json.loads((f / "summary.json").read_text())
+        q_true = store.Dataset(s["dataset"]).poses["q"]
+        recs = [json.loads(line) for line in (f / "records.jsonl").read_text().splitlines()]
+        rows = [(deg(r, q_true[r["id"]]), bool(r["converged"]), float(r["score"])) for r in recs]
+        pooled["noisy" if "gaussian" in Path(s["dataset"]).name else "clean"] += rows
+        p = got["folders"][str(f)]
+        assert p["images"] == len(recs) == s["images"]
+        assert p["converged"] == sum(c for _, c, _ in rows)
+        for d in over:
+            assert p["converged_beyond"][f"{d:g}"] == sum(c and e > d for e, c, _ in rows), (f, d)
+        assert p["right_not_converged"] == sum(not c and e < 2.0 for e, c, _ in rows)
+        if p["converged"]:
+            assert p["converged_mean_deg"] == pytest.approx(np.mean([e for e, c, _ in rows if c]), abs=1e-6)
+        else:
+            assert p["converged_mean_deg"] is None
+    for kind, rows in pooled.items():
+        if rows:
+            assert got["pooled"][kind]["converged"] == sum(c for _, c, _ in rows)
+    for t, st in zip((0.5, 0.95), got["stricter"], strict=True):
+        rows = pooled["clean"]
+        assert st["wrong_removed"] == sum(c and sc < t and e > 1.0 for e, c, sc in rows)
+        assert st["wrong_left"] == sum(c and sc >= t and e > 1.0 for e, c, sc in rows)
+        assert st["right_lost"] == sum(c and sc < t and e < 2.0 for e, c, sc in rows)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit, match="not a refined folder"):
+        mod.main([str(tmp_path / "empty")])
+
+
 def test_the_centring_gap_renders_the_poses_the_turned_camera_sees(tiny):
     """experiments/centring_gap.py: the centred poses put the body origin on the principal point at its range,
     keep the angle between any two body points' rays (a camera turned about its centre), and the script's
