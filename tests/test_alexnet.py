@@ -1,5 +1,6 @@
 """Flax AlexNet against a reference PyTorch forward pass of the same (random) weights."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -112,12 +113,14 @@ def test_lrn_matches_torch():
 
 
 def test_pool5_and_logit_shapes():
+    """The shapes of a traced forward pass (nnx.eval_shape: the same code, no arithmetic; the values are the torch
+    comparisons' business)."""
     for variant, channels in (("original", 256), ("torchvision", 256)):
-        m = alexnet.AlexNet(variant, num_classes=18, hidden=2048, rngs=nnx.Rngs(0))
+        m = nnx.eval_shape(lambda v=variant: alexnet.AlexNet(v, num_classes=18, hidden=2048, rngs=nnx.Rngs(0)))
         m.eval()
-        x = jnp.zeros((1, 227, 227, 3))
-        assert m.features(x).shape == (1, 6, 6, channels)
-        logits, hidden = m.head(m.features(x), return_hidden=True)
+        x = jax.ShapeDtypeStruct((1, 227, 227, 3), jnp.float32)
+        assert nnx.eval_shape(lambda m, x: m.features(x), m, x).shape == (1, 6, 6, channels)
+        logits, hidden = nnx.eval_shape(lambda m, x: m.head(m.features(x), return_hidden=True), m, x)
         assert logits.shape == (1, 18) and hidden.shape == (1, 2048)
 
 
