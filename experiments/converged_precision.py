@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -81,7 +80,9 @@ def stricter(rows: dict, scores, over: float) -> list[dict]:
     return out
 
 
-def _figure(folders: dict, path: Path) -> None:
+def _figure(folders: dict, path: Path, wrong_deg: float) -> None:
+    """Score against E_R of every clean folder's answer (an E_R under 0.001 deg drawn at 0.001: a log axis), a
+    dashed line at ``wrong_deg``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -94,7 +95,7 @@ def _figure(folders: dict, path: Path) -> None:
         m = pool["converged"] == conv
         ax.scatter(pool["score"][m], err[m], s=4, alpha=0.4, color=colour, label=f"{label} ({m.sum()})")
     ax.set_yscale("log")
-    ax.axhline(10.0, color="grey", lw=0.8, ls="--")
+    ax.axhline(wrong_deg, color="grey", lw=0.8, ls="--")
     ax.set_xlabel("score of the answer")
     ax.set_ylabel("E_R of the answer [deg]")
     ax.set_title(f"clean images of {len([r for r in folders.values() if not r['noisy']])} refined folders")
@@ -157,7 +158,7 @@ def main(argv=None) -> dict:
                 f"{s['right_lost']} right (< {RIGHT_DEG:g} deg) lost"
             )
     if args.figure:
-        _figure(folders, args.figure)
+        _figure(folders, args.figure, max(args.over))
         print(f"figure: {args.figure}")
     if args.json:
         args.json.write_text(json.dumps(out, indent=1) + "\n")
@@ -165,4 +166,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    sys.exit(main() and None)
+    main()
