@@ -643,8 +643,10 @@ def test_the_converged_precision_counts_what_scipy_measures(tiny, tmp_path):
     over = (0.5, 1.0)  # the tiny scale's answers are rough: narrow bounds, so that some are wrong (any must hold)
     got = mod.main(
         [*map(str, folders), "--over", *map(str, over), "--scores", "0.5", "0.95", "--json", str(tmp_path / "p.json")]
+        + ["--figure", str(tmp_path / "p.png")]
     )
     assert json.loads((tmp_path / "p.json").read_text())["folders"] == got["folders"]
+    assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     pooled = {"clean": [], "noisy": []}
     for f in folders:
         s = json.loads((f / "summary.json").read_text())
