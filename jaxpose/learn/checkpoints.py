@@ -78,11 +78,11 @@ def check_fits(manager, step: int, abstract) -> None:
     except (OSError, ValueError, KeyError, TypeError):
         return  # no metadata to read (another layout): the restore itself is the check
 
-    def name(path) -> str:  # a dict key, an index and an attribute alike, as Orbax stores them: a/0/value
-        return "/".join(str(getattr(k, "key", getattr(k, "idx", getattr(k, "name", k)))) for k in path)
+    def named(tree) -> dict:  # a dict key, an index and an attribute alike, as Orbax stores them: a/0/value
+        flat = jax.tree_util.tree_flatten_with_path(tree)[0]
+        return {jax.tree_util.keystr(k, simple=True, separator="/"): v for k, v in flat}
 
-    held = {name(k): v for k, v in jax.tree_util.tree_flatten_with_path(getattr(meta, "tree", meta))[0]}
-    need = {name(k): v for k, v in jax.tree_util.tree_flatten_with_path(abstract)[0]}
+    held, need = named(getattr(meta, "tree", meta)), named(abstract)
     if not held:
         return  # metadata without arrays (another layout): the restore itself is the check
     missing = sorted(set(need) - set(held))
