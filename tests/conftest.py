@@ -12,13 +12,18 @@ import os
 import tempfile
 
 os.environ.setdefault("JAXPOSE_CACHE", tempfile.mkdtemp(prefix="jaxpose-test-cache-"))
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.environ["JAXPOSE_CACHE"], "xla"))
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+#: JAX's options for the shared cache, by name and type: set in the environment (which the processes the tests
+#: start inherit) unless already there, then given to this process's JAX, which a plugin may have imported first
+CACHE_OPTIONS = {
+    "jax_compilation_cache_dir": (str, os.path.join(os.environ["JAXPOSE_CACHE"], "xla")),
+    "jax_persistent_cache_min_compile_time_secs": (float, 0),
+    "jax_persistent_cache_min_entry_size_bytes": (int, 0),
+}
+for _name, (_, _value) in CACHE_OPTIONS.items():
+    os.environ.setdefault(_name.upper(), str(_value))
 
 import jax  # noqa: E402  (after the environment that configures it)
 
 jax.config.update("jax_enable_x64", True)
-jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+for _name, (_kind, _) in CACHE_OPTIONS.items():
+    jax.config.update(_name, _kind(os.environ[_name.upper()]))
