@@ -35,6 +35,28 @@ def _num(cell: str) -> float:
     return float("nan") if cell == "-" else float(cell)
 
 
+def _experiment(name: str):
+    """The script ``experiments/<name>.py`` as a module (they are scripts, not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).parent.parent / "experiments" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _scipy_deg(q, q_true) -> float:
+    """The angle (deg) between wxyz attitudes ``q`` and ``q_true`` by scipy's Rotation (xyzw); an answer with a
+    NaN is 180 deg off, as the refined summary scores it."""
+    from scipy.spatial.transform import Rotation
+
+    q = np.asarray(q, np.float64)
+    if not np.all(np.isfinite(q)):
+        return 180.0
+    turn = Rotation.from_quat(np.roll(q, -1)) * Rotation.from_quat(np.roll(np.asarray(q_true), -1)).inv()
+    return float(np.degrees(turn.magnitude()))
+
+
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce") / "tiny"
@@ -547,13 +569,7 @@ def test_the_report_names_rows_resumed_from_records_whose_starts_were_not_checke
 def test_the_start_coverage_experiment_measures_what_the_refined_summary_does(tiny, tmp_path):
     """experiments/start_coverage.py on the images a refined folder holds (the same seed-0 subset) gives the
     summary's start coverage for the same view: the turned starts and the label attitudes alike."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(
-        "start_coverage", Path(__file__).parent.parent / "experiments" / "start_coverage.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _experiment("start_coverage")
     # the folders' own summaries (a later test of this module rewrites results.json with fewer nets)
     s = json.loads((tiny / "refine" / "net8-flight-1k" / "summary.json").read_text())
     base = [str(tiny / "runs" / "net8"), s["dataset"], "--split", s["split"], "--limit", str(s["limit"])]
@@ -573,17 +589,9 @@ def test_the_start_coverage_experiment_measures_what_the_refined_summary_does(ti
 def test_the_paired_comparison_counts_what_scipy_measures(tiny, tmp_path):
     """experiments/compare_refined.py on two folders of the same flight-1k images (net8's and
     net8-15000-factored's starts): each image's error from scipy's Rotation, counted by hand; A and B swap."""
-    import importlib.util
-
-    from scipy.spatial.transform import Rotation
-
     from jaxpose.datasets import store
 
-    spec = importlib.util.spec_from_file_location(
-        "compare_refined", Path(__file__).parent.parent / "experiments" / "compare_refined.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _experiment("compare_refined")
     a, b = tiny / "refine" / "net8-flight-1k", tiny / "refine" / "net8-15000-factored-flight-1k"
     s = json.loads((a / "summary.json").read_text())
     ds = store.Dataset(s["dataset"])
@@ -591,9 +599,8 @@ def test_the_paired_comparison_counts_what_scipy_measures(tiny, tmp_path):
     ids = sorted(set(recs[a]) & set(recs[b]))
     assert len(ids) == s["images"] == 2
 
-    def deg(r):  # wxyz -> scipy's xyzw
-        q, q_true = np.roll(np.asarray(r["q"]), -1), np.roll(ds.poses["q"][r["id"]], -1)
-        return np.degrees((Rotation.from_quat(q) * Rotation.from_quat(q_true).inv()).magnitude())
+    def deg(r):
+        return _scipy_deg(r["q"], ds.poses["q"][r["id"]])
 
     within = 30.0  # the tiny scale's answers are rough: a wide bound (the counts must hold for any)
     good = {f: np.array([deg(recs[f][i]) < within for i in ids]) for f in (a, b)}
@@ -618,27 +625,11 @@ def test_the_paired_comparison_counts_what_scipy_measures(tiny, tmp_path):
 def test_the_converged_precision_counts_what_scipy_measures(tiny, tmp_path):
     """experiments/converged_precision.py on every refined folder of the tiny reproduction: each image's error from
     scipy's Rotation and the dataset's true pose, the converged flags from the records, counted by hand."""
-    import importlib.util
-
-    from scipy.spatial.transform import Rotation
-
     from jaxpose.datasets import store
 
-    spec = importlib.util.spec_from_file_location(
-        "converged_precision", Path(__file__).parent.parent / "experiments" / "converged_precision.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _experiment("converged_precision")
     folders = sorted(p for p in (tiny / "refine").iterdir() if (p / "summary.json").exists())
     assert len(folders) >= 5
-
-    def deg(r, q_true):  # wxyz -> scipy's xyzw; an image without an answer is 180 deg off, as the summary scores it
-        q = np.asarray(r["q"], np.float64)
-        if not np.all(np.isfinite(q)):
-            return 180.0
-        return np.degrees(
-            (Rotation.from_quat(np.roll(q, -1)) * Rotation.from_quat(np.roll(q_true, -1)).inv()).magnitude()
-        )
 
     over = (0.5, 1.0)  # the tiny scale's answers are rough: narrow bounds, so that some are wrong (any must hold)
     got = mod.main(
@@ -652,7 +643,7 @@ def test_the_converged_precision_counts_what_scipy_measures(tiny, tmp_path):
         s = json.loads((f / "summary.json").read_text())
         q_true = store.Dataset(s["dataset"]).poses["q"]
         recs = [json.loads(line) for line in (f / "records.jsonl").read_text().splitlines()]
-        rows = [(deg(r, q_true[r["id"]]), bool(r["converged"]), float(r["score"])) for r in recs]
+        rows = [(_scipy_deg(r["q"], q_true[r["id"]]), bool(r["converged"]), float(r["score"])) for r in recs]
         pooled["noisy" if "gaussian" in Path(s["dataset"]).name else "clean"] += rows
         p = got["folders"][str(f)]
         assert p["images"] == len(recs) == s["images"]
@@ -681,18 +672,12 @@ def test_the_centring_gap_renders_the_poses_the_turned_camera_sees(tiny):
     """experiments/centring_gap.py: the centred poses put the body origin on the principal point at its range,
     keep the angle between any two body points' rays (a camera turned about its centre), and the script's
     shares are those of its own per-image counts."""
-    import importlib.util
-
     from scipy.spatial.transform import Rotation
 
     from jaxpose.datasets import store
     from jaxpose.pose.camera import PAPER_CAMERA as cam
 
-    spec = importlib.util.spec_from_file_location(
-        "centring_gap", Path(__file__).parent.parent / "experiments" / "centring_gap.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _experiment("centring_gap")
     ds_path = json.loads((tiny / "refine" / "net8-flight-1k" / "summary.json").read_text())["dataset"]
     ds = store.Dataset(ds_path)
     q, t = ds.poses["q"][:50], ds.poses["t"][:50]
