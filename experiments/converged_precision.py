@@ -80,16 +80,15 @@ def stricter(rows: dict, scores, over: float) -> list[dict]:
     return out
 
 
-def _figure(folders: dict, path: Path, wrong_deg: float) -> None:
-    """Score against E_R of every clean folder's answer (an E_R under 0.001 deg drawn at 0.001: a log axis), a
-    dashed line at ``wrong_deg``."""
+def _figure(pool: dict, folders: int, path: Path, wrong_deg: float) -> None:
+    """Score against E_R of the clean folders' pooled answers ``pool`` (from ``folders`` folders; an E_R under
+    0.001 deg drawn at 0.001: a log axis), a dashed line at ``wrong_deg``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    pool = _pool([r for r in folders.values() if not r["noisy"]])
     err = np.maximum(np.nan_to_num(pool["err"], nan=180.0), 1e-3)
     for conv, colour, label in ((True, "tab:blue", "converged"), (False, "tab:orange", "not converged")):
         m = pool["converged"] == conv
@@ -98,7 +97,7 @@ def _figure(folders: dict, path: Path, wrong_deg: float) -> None:
     ax.axhline(wrong_deg, color="grey", lw=0.8, ls="--")
     ax.set_xlabel("score of the answer")
     ax.set_ylabel("E_R of the answer [deg]")
-    ax.set_title(f"clean images of {len([r for r in folders.values() if not r['noisy']])} refined folders")
+    ax.set_title(f"clean images of {folders} refined folders")
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -147,7 +146,8 @@ def main(argv=None) -> dict:
         if pool:
             out["pooled"][kind] = precision(_pool(pool), args.over)
             line(f"all {kind} ({len(pool)} folders)", out["pooled"][kind])
-    clean = _pool([r for r in folders.values() if not r["noisy"]])
+    clean_folders = [r for r in folders.values() if not r["noisy"]]
+    clean = _pool(clean_folders)
     if args.scores and len(clean["err"]):
         worst = max(args.over)
         out["stricter"] = stricter(clean, args.scores, worst)
@@ -158,7 +158,7 @@ def main(argv=None) -> dict:
                 f"{s['right_lost']} right (< {RIGHT_DEG:g} deg) lost"
             )
     if args.figure:
-        _figure(folders, args.figure, max(args.over))
+        _figure(clean, len(clean_folders), args.figure, max(args.over))
         print(f"figure: {args.figure}")
     if args.json:
         args.json.write_text(json.dumps(out, indent=1) + "\n")
