@@ -683,6 +683,9 @@ _EXTRAS = {
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from jaxpose import compile_cache
+
+    compile_cache.enable()  # before JAX is imported: the programs this command and its workers compile, kept
     try:
         return args.func(args)
     except (ValueError, RuntimeError) as err:

@@ -1,0 +1,81 @@
+"""The ``jaxpose`` command keeps its compiled programs in $JAXPOSE_CACHE/xla/<machine>, and reads them back."""
+
+import json
+import os
+import subprocess
+import sys
+
+from jaxpose import compile_cache
+
+#: JAX's cache settings the tests' own environment carries (tests/conftest.py): removed, so the command chooses
+_JAX_CACHE_VARS = (
+    "JAX_COMPILATION_CACHE_DIR",
+    "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
+    "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES",
+    "JAX_COMPILATION_CACHE_MAX_SIZE",
+)
+
+
+def _env(cache, **extra):
+    env = {k: v for k, v in os.environ.items() if k not in _JAX_CACHE_VARS}
+    return {**env, "JAXPOSE_CACHE": str(cache), **extra}
+
+
+def _grids(env) -> list[dict]:
+    cmd = [sys.executable, "-m", "jaxpose.cli", "grids", "6", "--samples", "500", "--json"]
+    rows = json.loads(subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout)
+    for row in rows:
+        row.pop("seconds")
+    return rows
+
+
+def _programs(folder) -> dict[str, int]:
+    """Each compiled program's file in ``folder`` and the time it was last written (ns)."""
+    return {p.name: p.stat().st_mtime_ns for p in folder.glob("*-cache")}
+
+
+def test_a_second_command_reads_the_programs_the_first_wrote(tmp_path):
+    folder = tmp_path / "xla" / compile_cache.machine_tag()
+    first = _grids(_env(tmp_path))
+    written = _programs(folder)
+    assert written, f"nothing written to {folder}"
+    # a program that was not read back would be compiled again and written anew
+    assert _grids(_env(tmp_path)) == first
+    assert _programs(folder) == written
+
+
+def test_the_callers_choice_is_kept(tmp_path, monkeypatch):
+    for name in _JAX_CACHE_VARS:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("JAXPOSE_CACHE", str(tmp_path))
+    before = dict(os.environ)
+    monkeypatch.setenv("JAXPOSE_COMPILE_CACHE", "off")
+    assert compile_cache.enable() is None
+    assert {k: os.environ.get(k) for k in _JAX_CACHE_VARS} == dict.fromkeys(_JAX_CACHE_VARS)
+    monkeypatch.delenv("JAXPOSE_COMPILE_CACHE")
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "own"))
+    assert compile_cache.enable() == tmp_path / "own"
+    assert dict(os.environ) == {**before, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "own")}  # nothing else set
+    assert not (tmp_path / "xla").exists()
+
+
+def test_the_machine_tag_is_the_processors_flags_in_any_order(monkeypatch):
+    import builtins
+
+    real_open = builtins.open
+
+    def cpuinfo(flags):
+        def fake(path, *args, **kwargs):
+            if str(path) == "/proc/cpuinfo":
+                import io
+
+                return io.StringIO(f"processor\t: 0\nmodel name\t: x\nflags\t\t: {flags}\n\nprocessor\t: 1\n")
+            return real_open(path, *args, **kwargs)
+
+        monkeypatch.setattr(builtins, "open", fake)
+        return compile_cache.machine_tag()
+
+    avx2 = cpuinfo("fpu sse2 avx avx2")
+    assert avx2 == cpuinfo("avx2 avx fpu sse2")
+    assert avx2 != cpuinfo("fpu sse2 avx avx2 avx512f")
+    assert len(avx2) == 16 and int(avx2, 16) >= 0
