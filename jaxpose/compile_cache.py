@@ -15,7 +15,9 @@ before its first computation. It changes nothing where the caller already chose:
 Otherwise the cache lives in ``$JAXPOSE_CACHE/xla/<machine>``. ``<machine>`` is a hash of the processor's
 instruction-set flags. XLA compiles for the processor it runs on, and JAX's cache key does not name the processor,
 so a home folder shared by machines of different kinds gets one folder per kind rather than programs another kind
-cannot run. The folder is capped at :data:`MAX_BYTES`, JAX evicting the least recently used programs.
+cannot run. The folder is capped at :data:`MAX_BYTES`, JAX evicting the least recently used programs. The cap
+needs the ``filelock`` package (a dependency); where it is missing the folder is not capped, since JAX would
+otherwise fail every read and write with a warning.
 """
 
 from __future__ import annotations
@@ -64,8 +66,13 @@ def enable() -> Path | None:
         "jax_compilation_cache_dir": str(folder),
         # the refinement's programs take 0.05-0.2 s each to compile: below JAX's default 1 s threshold
         "jax_persistent_cache_min_compile_time_secs": 0.0,
-        "jax_compilation_cache_max_size": MAX_BYTES,
     }
+    try:  # JAX's cap needs the filelock package (a dependency of jaxpose); without it every read and write fails
+        import filelock  # noqa: F401
+
+        settings["jax_compilation_cache_max_size"] = MAX_BYTES
+    except ImportError:
+        pass
     for name, value in settings.items():
         os.environ.setdefault(name.upper(), str(value))
     if "jax" in sys.modules:  # imported already: JAX read its environment then, so tell its config too

@@ -79,3 +79,32 @@ def test_the_machine_tag_is_the_processors_flags_in_any_order(monkeypatch):
     assert avx2 == cpuinfo("avx2 avx fpu sse2")
     assert avx2 != cpuinfo("fpu sse2 avx avx2 avx512f")
     assert len(avx2) == 16 and int(avx2, 16) >= 0
+
+
+def test_without_filelock_the_cache_works_uncapped(tmp_path):
+    """JAX's size cap needs the filelock package: without it JAX would fail every read and write with a warning, so
+    the cache is left uncapped, and programs are written and read back without a warning."""
+    code = """
+import json, os, sys, warnings
+sys.modules["filelock"] = None  # not installed
+from jaxpose import compile_cache
+folder = compile_cache.enable()
+import jax, jax.numpy as jnp
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    y = jax.jit(lambda x: jnp.sin(x) * 2.0)(jnp.arange(3.0))
+print(json.dumps({"folder": str(folder), "cap": os.environ.get("JAX_COMPILATION_CACHE_MAX_SIZE"),
+                  "warnings": [str(w.message) for w in caught], "y": [float(v) for v in y]}))
+"""
+    runs = []
+    for _ in range(2):
+        out = subprocess.run([sys.executable, "-c", code], env=_env(tmp_path), capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        runs.append(json.loads(out.stdout.splitlines()[-1]))
+        if len(runs) == 1:
+            written = _programs(tmp_path / "xla" / compile_cache.machine_tag())
+    for got in runs:
+        assert got["folder"] == str(tmp_path / "xla" / compile_cache.machine_tag())
+        assert got["cap"] is None and got["warnings"] == []
+        assert got["y"] == runs[0]["y"]
+    assert written and _programs(tmp_path / "xla" / compile_cache.machine_tag()) == written  # read back, not rewritten
