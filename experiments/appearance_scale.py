@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxpose import compile_cache
 from jaxpose.datasets import store
 from jaxpose.learn.refined import dataset_camera, dataset_lighting, dataset_model
 from jaxpose.pose import so3
@@ -30,6 +31,7 @@ def main() -> None:
     ap.add_argument("--images", type=int, default=30)
     ap.add_argument("--angles", type=float, nargs="+", default=[0.0, 1.0, 2.0, 3.0, 5.0, 10.0])
     args = ap.parse_args()
+    compile_cache.enable()  # the refiner's programs, kept for the next run (as the jaxpose command does)
     try:
         ds = store.Dataset(args.dataset)
     except store.StoreError as e:

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxpose import compile_cache
 from jaxpose.datasets import store
 from jaxpose.learn import metrics
 from jaxpose.learn.refined import RECORDS, _answers, _read_records, dataset_camera, dataset_lighting, dataset_model
@@ -49,6 +50,7 @@ def main() -> None:
     ap.add_argument("--worst", type=int, default=8)
     ap.add_argument("--seed-deg", type=float, default=3.0, help="the turned seed's angle from the truth")
     args = ap.parse_args()
+    compile_cache.enable()  # the refiner's programs, kept for the next run (as the jaxpose command does)
     ds, ids, err, records = worst(args.folder, args.dataset, args.worst)
     print(
         "image | E_R answer [deg] | score answer | from the truth: E_R [deg] / score | "

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from refine_failures import worst
 
+from jaxpose import compile_cache
 from jaxpose.learn import metrics
 from jaxpose.learn.refined import dataset_camera, dataset_lighting, dataset_model
 from jaxpose.refine import Refiner, image_edges
@@ -45,6 +46,7 @@ def main() -> None:
     ap.add_argument("--worst", type=int, default=60)
     ap.add_argument("--variant", type=_variant, action="append", required=True, help="SEEDS,SHORTLIST,KEEP")
     args = ap.parse_args()
+    compile_cache.enable()  # the refiner's programs, kept for the next run (as the jaxpose command does)
     ds, ids, err, _ = worst(args.folder, args.dataset, args.worst, prog="search_sweep")
     found = {v: [] for v in args.variant}
     seconds = dict.fromkeys(args.variant, 0.0)
