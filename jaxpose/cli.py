@@ -685,7 +685,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from jaxpose import compile_cache
 
-    compile_cache.enable()  # before JAX is imported: the programs this command and its workers compile, kept
+    compile_cache.enable()  # before the first compilation: what this command and its workers compile is kept
     try:
         return args.func(args)
     except (ValueError, RuntimeError) as err:

@@ -1,13 +1,13 @@
 """JAX's persistent compilation cache for the ``jaxpose`` command and the worker processes it starts.
 
 Every process compiles its own XLA programs. The refinement's worker processes compile about 165 small ones each
-(the renders' edge look-ups, the solver at each stage's shape, the scores): 16-19 s of a 2-core CPU per process
-before the first image is done, again in every ``jaxpose eval --refine`` and in each of its workers. With the
-cache on, the first process writes each program to disk and the others read it back (README, "Compiled programs
-kept on disk", has the measurement).
+(the renders' edge look-ups, the solver at each stage's shape, the scores): 16-19 s per process before its first
+image, again in every ``jaxpose eval --refine`` and in each of its workers. With the cache on, the first process
+writes each program to disk and the others read it back (README, "Compiled programs kept on disk", has the
+measurement).
 
-:func:`enable` turns it on. The ``jaxpose`` command calls it before it imports JAX; code of your own can call it
-before its first computation. It changes nothing where the caller already chose:
+:func:`enable` turns it on. The ``jaxpose`` command calls it before its first computation, and so can code of your
+own (JAX imported or not). It changes nothing where the caller already chose:
 
 - ``JAX_COMPILATION_CACHE_DIR`` set: JAX's own settings stay as they are (the tests use this).
 - ``JAXPOSE_COMPILE_CACHE=off``: no cache.
@@ -73,8 +73,9 @@ def enable() -> Path | None:
         settings["jax_compilation_cache_max_size"] = MAX_BYTES
     except ImportError:
         pass
-    for name, value in settings.items():
-        os.environ.setdefault(name.upper(), str(value))
+    for name, value in settings.items():  # a value the caller exported is kept (an empty one is not a choice)
+        if not os.environ.get(name.upper()):
+            os.environ[name.upper()] = str(value)
     if "jax" in sys.modules:  # imported already: JAX read its environment then, so tell its config too
         import jax
 

@@ -112,12 +112,14 @@ print(json.dumps({"folder": str(folder), "cap": os.environ.get("JAX_COMPILATION_
 
 def test_enabled_after_jax_was_imported_it_still_keeps_the_programs(tmp_path):
     """A script that imported JAX (through jaxpose.refine, say) and then calls enable() before its first computation:
-    JAX read its environment at import, so enable() sets its config as well."""
+    JAX read its environment at import, so enable() sets its config as well. An empty JAX_COMPILATION_CACHE_DIR is no
+    choice of a folder: the cache goes where it would without it."""
     code = """
 import jax, jax.numpy as jnp
 from jaxpose import compile_cache
 compile_cache.enable()
 jax.jit(lambda x: jnp.cos(x) + 1.0)(jnp.arange(4.0)).block_until_ready()
 """
-    subprocess.run([sys.executable, "-c", code], env=_env(tmp_path), check=True, capture_output=True)
+    env = _env(tmp_path, JAX_COMPILATION_CACHE_DIR="")
+    subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True)
     assert _programs(tmp_path / "xla" / compile_cache.machine_tag())
