@@ -3,7 +3,7 @@
     .venv/bin/python bench/bench_compile_cache.py [RUN DATASET] [--limit 30] [--processes 2]
 
 Defaults: ``make demo``'s net8 (``results/small/runs/net8``) on its clean-3k set
-(``$JAXPOSE_CACHE/datasets/clean-3k-s0.04-seed0``), the first ``--limit`` test images of the command's fixed subset,
+(``$JAXPOSE_CACHE/datasets/clean-3k-s0.04-seed0``), ``jaxpose eval --limit``'s fixed random subset of its test split,
 top-10 starts, ``--processes`` worker processes. Four runs of the same command, one after another, each into a new
 output folder:
 
