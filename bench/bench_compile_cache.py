@@ -29,12 +29,7 @@ import time
 from pathlib import Path
 
 from jaxpose._files import cache_root
-
-_JAX_CACHE_VARS = (
-    "JAX_COMPILATION_CACHE_DIR",
-    "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
-    "JAX_COMPILATION_CACHE_MAX_SIZE",
-)
+from jaxpose.compile_cache import without_jax_cache
 
 
 def _records(folder: Path) -> list[dict]:
@@ -60,7 +55,7 @@ def main() -> None:
         for part in ("datasets", "features", "sphere"):
             (cache_root() / part).mkdir(parents=True, exist_ok=True)
             (cache / part).symlink_to(cache_root() / part)
-        base = {k: v for k, v in os.environ.items() if k not in _JAX_CACHE_VARS and k != "JAXPOSE_COMPILE_CACHE"}
+        base = {k: v for k, v in without_jax_cache(os.environ).items() if k != "JAXPOSE_COMPILE_CACHE"}
         base["JAXPOSE_CACHE"] = str(cache)
         seconds, records = {}, {}
         for name, extra in (("warm-up", {"JAXPOSE_COMPILE_CACHE": "off"}), ("off", {"JAXPOSE_COMPILE_CACHE": "off"}),

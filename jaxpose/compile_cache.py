@@ -28,7 +28,7 @@ import platform
 import sys
 from pathlib import Path
 
-__all__ = ["MAX_BYTES", "enable", "machine_tag"]
+__all__ = ["MAX_BYTES", "apply", "enable", "machine_tag", "without_jax_cache"]
 
 #: The cache folder's size cap (JAX's ``jax_compilation_cache_max_size``).
 MAX_BYTES = 1 << 30
@@ -52,6 +52,26 @@ def machine_tag() -> str:
     return hashlib.sha256(f"{platform.machine()}|{flags}".encode()).hexdigest()[:16]
 
 
+def apply(settings: dict) -> None:
+    """Give JAX's options ``settings`` (name: value) to this process and the processes it starts: each goes into the
+    environment unless the caller exported a value (an empty one is no choice), and into JAX's config where JAX is
+    imported already (it read its environment then)."""
+    for name, value in settings.items():
+        if not os.environ.get(name.upper()):
+            os.environ[name.upper()] = str(value)
+    if "jax" in sys.modules:
+        import jax
+
+        for name, value in settings.items():
+            jax.config.update(name, type(value)(os.environ[name.upper()]))
+
+
+def without_jax_cache(env) -> dict:
+    """``env`` (an environment mapping) without JAX's compilation-cache variables: a process started with it
+    has its cache chosen by :func:`enable`."""
+    return {k: v for k, v in env.items() if not k.startswith(("JAX_COMPILATION_CACHE_", "JAX_PERSISTENT_CACHE_"))}
+
+
 def enable() -> Path | None:
     """Turn the cache on for this process and the processes it starts (through the environment); returns its
     folder, or None where ``JAXPOSE_COMPILE_CACHE`` turns it off. See the module's docstring."""
@@ -73,12 +93,5 @@ def enable() -> Path | None:
         settings["jax_compilation_cache_max_size"] = MAX_BYTES
     except ImportError:
         pass
-    for name, value in settings.items():  # a value the caller exported is kept (an empty one is not a choice)
-        if not os.environ.get(name.upper()):
-            os.environ[name.upper()] = str(value)
-    if "jax" in sys.modules:  # imported already: JAX read its environment then, so tell its config too
-        import jax
-
-        for name, value in settings.items():
-            jax.config.update(name, type(value)(os.environ[name.upper()]))
+    apply(settings)
     return folder

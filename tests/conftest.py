@@ -12,18 +12,18 @@ import os
 import tempfile
 
 os.environ.setdefault("JAXPOSE_CACHE", tempfile.mkdtemp(prefix="jaxpose-test-cache-"))
-#: JAX's options for the shared cache, by name and type: set in the environment (which the processes the tests
-#: start inherit) unless already there, then given to this process's JAX, which a plugin may have imported first
-CACHE_OPTIONS = {
-    "jax_compilation_cache_dir": (str, os.path.join(os.environ["JAXPOSE_CACHE"], "xla")),
-    "jax_persistent_cache_min_compile_time_secs": (float, 0),
-    "jax_persistent_cache_min_entry_size_bytes": (int, 0),
-}
-for _name, (_, _value) in CACHE_OPTIONS.items():
-    os.environ.setdefault(_name.upper(), str(_value))
 
-import jax  # noqa: E402  (after the environment that configures it)
+import jax  # noqa: E402
 
-jax.config.update("jax_enable_x64", True)
-for _name, (_kind, _) in CACHE_OPTIONS.items():
-    jax.config.update(_name, _kind(os.environ[_name.upper()]))
+jax.config.update("jax_enable_x64", True)  # before jaxpose's modules are imported
+
+from jaxpose import compile_cache  # noqa: E402
+
+# in the environment (which the processes the tests start inherit) unless exported there, and in this process's JAX
+compile_cache.apply(
+    {
+        "jax_compilation_cache_dir": os.path.join(os.environ["JAXPOSE_CACHE"], "xla"),
+        "jax_persistent_cache_min_compile_time_secs": 0.0,
+        "jax_persistent_cache_min_entry_size_bytes": 0,
+    }
+)

@@ -7,18 +7,10 @@ import sys
 
 from jaxpose import compile_cache
 
-#: JAX's cache settings the tests' own environment carries (tests/conftest.py): removed, so the command chooses
-_JAX_CACHE_VARS = (
-    "JAX_COMPILATION_CACHE_DIR",
-    "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
-    "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES",
-    "JAX_COMPILATION_CACHE_MAX_SIZE",
-)
-
 
 def _env(cache, **extra):
-    env = {k: v for k, v in os.environ.items() if k not in _JAX_CACHE_VARS}
-    return {**env, "JAXPOSE_CACHE": str(cache), **extra}
+    """The tests' environment without the JAX cache settings of tests/conftest.py, so that the command chooses."""
+    return {**compile_cache.without_jax_cache(os.environ), "JAXPOSE_CACHE": str(cache), **extra}
 
 
 def _grids(env) -> list[dict]:
@@ -45,13 +37,13 @@ def test_a_second_command_reads_the_programs_the_first_wrote(tmp_path):
 
 
 def test_the_callers_choice_is_kept(tmp_path, monkeypatch):
-    for name in _JAX_CACHE_VARS:
-        monkeypatch.delenv(name, raising=False)
+    for name in set(os.environ) - set(compile_cache.without_jax_cache(os.environ)):
+        monkeypatch.delenv(name)
     monkeypatch.setenv("JAXPOSE_CACHE", str(tmp_path))
     before = dict(os.environ)
     monkeypatch.setenv("JAXPOSE_COMPILE_CACHE", "off")
     assert compile_cache.enable() is None
-    assert {k: os.environ.get(k) for k in _JAX_CACHE_VARS} == dict.fromkeys(_JAX_CACHE_VARS)
+    assert dict(os.environ) == {**before, "JAXPOSE_COMPILE_CACHE": "off"}  # nothing set
     monkeypatch.delenv("JAXPOSE_COMPILE_CACHE")
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "own"))
     assert compile_cache.enable() == tmp_path / "own"
