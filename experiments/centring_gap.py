@@ -16,8 +16,8 @@ centroid lies from the origin's image. A pinhole camera turned about its centre 
 differ only by where the target lies in the frame and how it was moved there. On 2026-12-20 this showed that
 a classifier trained on boresight-centred renders (``net8-15000-factored``) reaches 100 % on the centred renders
 of flight-1k and 95.3 % on the shifted images: the few pixels between a target's centroid and the centre
-cost it, which the ``efficientnet-centred`` trunk removes (README, "Flight-like training images and a centred
-view"). The renders use the dataset's model (the Tango, or ``--model``: refused unless its digest is the
+cost it, which the ``efficientnet-centred`` trunk removes (docs/classifier.md, "Flight-like training images and a
+centred view"). The renders use the dataset's model (the Tango, or ``--model``: refused unless its digest is the
 manifest's), lighting and MSAA.
 """
 

@@ -91,7 +91,7 @@ def zoomed(images, margin: float = ZOOM_MARGIN, level: int = ZOOM_LEVEL) -> jax.
 SCALE_CENTRES = tuple(-5.0 + 0.25 * k for k in range(21))
 #: The bumps' height, far above the spread of EfficientNet's features (3.6 on clean-18) so that the head's LayerNorm
 #: keeps the scale code from drowning among the 3584 image features. Chosen on clean-18's val split (net6's
-#: protocol): heights 1 / 8 / 32 / 128 gave 95.2 / 95.9 / 95.9 / 97.1 % (README, "A target-centred view").
+#: protocol): heights 1 / 8 / 32 / 128 gave 95.2 / 95.9 / 95.9 / 97.1 % (docs/classifier.md, "A target-centred view").
 SCALE_HEIGHT = 128.0
 
 

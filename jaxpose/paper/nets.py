@@ -79,7 +79,7 @@ NETS: dict[str, Net] = {
     "net8-factored": Net("net8-factored", "3000", (("clean-3k", None),), False, NET8_TESTS, factored=True),
     "net8-15000-factored": Net("net8-15000-factored", "15000", (("clean-3k", None),), False, NET8_TESTS, factored=True),
     # net8-15000-factored on the trunk's centred view, in training and after: a flight image's target off centre
-    # looks as a boresight training target does (README, "Flight-like training images and a centred view")
+    # looks as a boresight training target does (docs/classifier.md, "Flight-like training images and a centred view")
     "net8-15000-factored-centred": Net(
         "net8-15000-factored-centred", "15000", (("clean-3k", None),), False, NET8_TESTS, factored=True, centred=True
     ),
@@ -114,7 +114,7 @@ REFINED = {
     "net7": ("clean-648", "imitation-25"),
     "net8": ("clean-3k", "imitation-25", "flight-1k"),
     # its top-5 holds the truth within 20 deg on more flight-1k images than net8's (95.3 against 88.3 %,
-    # README "The factored label layer"): the same sets, so that the rows compare the starts like for like
+    # docs/classifier.md, "The factored label layer"): the same sets, so that the rows compare the starts like for like
     "net8-15000-factored": ("clean-3k", "imitation-25", "flight-1k"),
     # the same net on the centred view: the same sets again, so that its rows compare with the two above
     "net8-15000-factored-centred": ("clean-3k", "imitation-25", "flight-1k"),
@@ -180,7 +180,7 @@ SCALES: dict[str, Scale] = {
         figure_sphere=(642, 42),  # 10242 Thomson points take half a minute to relax from nothing
     ),
     # The README's main job (EfficientNet-Lite0 ImageNet features): about 10 min on a 2-core CPU before the
-    # refinement stage, which adds about 14 min (README: the main job's time).
+    # refinement stage, which adds up to about 18 min where no committed record is reused (docs/timings.md).
     "small": Scale(
         "small",
         {"default": 0.25, "clean-18": 0.4, "clean-648": 0.1, "clean-3k": 0.04},
@@ -190,8 +190,8 @@ SCALES: dict[str, Scale] = {
         # 2026-12-18) and efficientnet-zoom (83 s) are left to the paper scale, which compares both
         compare_trunks=("pixels",),
         # 15000 labels on 3000 training images (0.2 per label) teach a one-unit-per-label head nothing and cost most
-        # of the time budget; the factored one learns them (83.9 %, README) but would add about 2.5 min to the main
-        # job, as would the soft-label variants (the paper scale has them all)
+        # of the time budget; the factored one learns them (83.9 %, docs/classifier.md) but would add about 2.5 min to
+        # the main job, as would the soft-label variants (the paper scale has them all)
         # (net5-noise and net8-factored are cheap and stay)
         skip=("net8-15000", "net7-soft", "net8-soft", "net8-15000-factored", "net8-15000-factored-centred"),
         # the paper's head on 648 and 3000 labels would add about 10 min to the main job, and on net2..net5 (subsets
