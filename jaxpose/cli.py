@@ -287,6 +287,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
+    from jaxpose.paper.report import summary_lines
     from jaxpose.paper.reproduce import reproduce
 
     t0 = time.perf_counter()
@@ -300,28 +301,8 @@ def _reproduce(args: argparse.Namespace) -> int:
         refine=None if args.refine_nets is None else tuple(args.refine_nets),
     )
     print(f"\nreport: {Path(args.out) / 'report.md'}  ({(time.perf_counter() - t0) / 60:.1f} min)")
-    from jaxpose.paper.nets import PAPER
-
-    t2 = res["type2"]
-    if "net6" in t2:
-        acc, paper = 100 * t2["net6"]["clean-18"]["accuracy"], 100 * PAPER["net6_accuracy"]
-        print(f"net6 accuracy on clean-18: {acc:.1f} % (paper {paper:.1f} %)")
-    # on-grid test sets: E_T only counts range-class errors there, so it is not set against the paper's
-    for name, recipe, key in (("net7", "clean-648", "net7_clean648"), ("net8", "clean-3k", "net8_clean3k")):
-        paper = f"{100 * PAPER[key]['accuracy']:.1f} % / {PAPER[key]['E_R_deg']:.2f} deg"
-        if name in t2:
-            r = t2[name][recipe]
-            print(
-                f"{name} on {recipe}: accuracy {100 * r['accuracy']:.1f} %, E_R {r['argmax']['E_R_deg']['mean']:.2f}"
-                f" deg (top-5 mean {r['top5']['E_R_deg']['mean']:.2f} deg), paper {paper}"
-            )
-    for name, sets in (res.get("refined") or {}).items():
-        for recipe, s in sets.items():
-            e = s["E_R_deg"]
-            print(
-                f"{name} refined on {recipe} ({s['images']} images): E_R mean {e['mean']:.2f} / median"
-                f" {e['median']:.2f} deg, E_T mean {s['E_T_m']['mean']:.3f} m"
-            )
+    for line in summary_lines(res):
+        print(line)
     return 0
 
 

@@ -11,7 +11,7 @@ import numpy as np
 from jaxpose.learn.refined import START_WITHIN_DEG
 from jaxpose.paper.nets import NETS, PAPER, PEERS, TYPE1_TESTS, WHOLE_SETS
 
-__all__ = ["render_report", "table", "type1_trends"]
+__all__ = ["render_report", "summary_lines", "table", "type1_trends"]
 
 
 def _pct(x) -> str:
@@ -692,3 +692,29 @@ def render_report(res: dict) -> str:
     for section in (_trunks, _datasets, _settings, _times):
         lines += section(res)
     return "\n".join(lines) + "\n"
+
+
+def summary_lines(res: dict) -> list[str]:
+    """The lines ``jaxpose reproduce`` ends with: net6's accuracy, net7's and net8's against the paper, and each
+    refined set's errors, from the results dictionary (``results.json``) ``res``."""
+    lines, t2 = [], res["type2"]
+    if "net6" in t2:
+        acc, paper = 100 * t2["net6"]["clean-18"]["accuracy"], 100 * PAPER["net6_accuracy"]
+        lines.append(f"net6 accuracy on clean-18: {acc:.1f} % (paper {paper:.1f} %)")
+    # on-grid test sets: E_T only counts range-class errors there, so it is not set against the paper's
+    for name, recipe, key in (("net7", "clean-648", "net7_clean648"), ("net8", "clean-3k", "net8_clean3k")):
+        paper = f"{100 * PAPER[key]['accuracy']:.1f} % / {PAPER[key]['E_R_deg']:.2f} deg"
+        if name in t2:
+            r = t2[name][recipe]
+            lines.append(
+                f"{name} on {recipe}: accuracy {100 * r['accuracy']:.1f} %, E_R {r['argmax']['E_R_deg']['mean']:.2f}"
+                f" deg (top-5 mean {r['top5']['E_R_deg']['mean']:.2f} deg), paper {paper}"
+            )
+    for name, sets in (res.get("refined") or {}).items():
+        for recipe, s in sets.items():
+            e = s["E_R_deg"]
+            lines.append(
+                f"{name} refined on {recipe} ({s['images']} images): E_R mean {e['mean']:.2f} / median"
+                f" {e['median']:.2f} deg, E_T mean {s['E_T_m']['mean']:.3f} m"
+            )
+    return lines
