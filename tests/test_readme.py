@@ -50,3 +50,54 @@ def test_the_main_jobs_output_in_the_readme_is_the_committed_results():
     assert shown[-1].startswith(
         f"{net} refined on {recipe} ({s['images']} images): E_R mean {s['E_R_deg']['mean']:.2f}"
     )
+
+
+def _rows(text: str, header_start: str) -> dict[str, list[str]]:
+    """The README table whose header row starts with ``header_start``: its rows by first cell, the other cells."""
+    lines = text.split("\n")
+    i = next(j for j, line in enumerate(lines) if line.startswith(header_start))
+    rows = {}
+    for line in lines[i + 2 :]:
+        if not line.startswith("|"):
+            break
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        rows[cells[0]] = cells[1:]
+    return rows
+
+
+def test_the_small_scale_tables_in_the_readme_are_the_committed_results():
+    """The README's small-scale classifier and refinement tables hold the committed report's numbers."""
+    res = json.loads(_committed("results/small/results.json"))
+    text = README.read_text()
+    t2 = res["type2"]
+
+    def acc_er(net, recipe):
+        r = t2[net][recipe]
+        return f"{100 * r['accuracy']:.1f} % / {r['argmax']['E_R_deg']['mean']:.2f} deg"
+
+    def top5(net, recipe):
+        return f"{t2[net][recipe]['top5']['E_R_deg']['mean']:.2f} deg"
+
+    classifier = _rows(text, "| small scale, same protocol, our renderer |")
+    jaxpose = {name.split(" (")[0].split(":")[0]: cells[1] for name, cells in classifier.items()}
+    assert jaxpose["net6 on clean-18"] == f"{100 * t2['net6']['clean-18']['accuracy']:.1f} %"
+    assert jaxpose["net7 on clean-648"] == acc_er("net7", "clean-648")
+    assert jaxpose["net7, top-5 quaternion mean"] == top5("net7", "clean-648")
+    assert jaxpose["net8 on clean-3k"] == acc_er("net8", "clean-3k")
+    assert jaxpose["net8, top-5 quaternion mean"] == top5("net8", "clean-3k")
+    assert jaxpose["net8-factored on clean-3k"] == acc_er("net8-factored", "clean-3k")
+    assert jaxpose["net8-factored, top-5 quaternion mean"] == top5("net8-factored", "clean-3k")
+
+    refined = _rows(text, "| net on set (images) | arg-max label: mean E_R / E_T |")
+    assert len(refined) == sum(len(sets) for sets in res["refined"].values())
+    for net, sets in res["refined"].items():
+        for recipe, s in sets.items():
+            e, a = s["E_R_deg"], s["argmax"]
+            assert refined[f"{net} on {recipe} ({s['images']})"] == [
+                f"{a['E_R_deg']['mean']:.2f} deg / {a['E_T_m']['mean']:.3f} m",
+                f"{e['mean']:.2f} / {e['median']:.2f} / {e['p90']:.2f}",
+                f"{100 * e['below_2']:.0f} %",
+                f"{s['E_T_m']['mean']:.3f} m ({100 * s['E_T_relative']['mean']:.2f} %)",
+                f"{s['esa']['spec2019']['score']:.3f}",
+                f"{100 * s['converged']:.0f} % ({s['converged_only']['E_R_deg']['mean']:.2f} deg)",
+            ], (net, recipe)
