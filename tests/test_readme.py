@@ -101,3 +101,42 @@ def test_the_small_scale_tables_in_the_readme_are_the_committed_results():
                 f"{s['esa']['spec2019']['score']:.3f}",
                 f"{100 * s['converged']:.0f} % ({s['converged_only']['E_R_deg']['mean']:.2f} deg)",
             ], (net, recipe)
+
+
+def test_the_paper_scale_tables_in_the_readme_are_the_committed_report():
+    """The rows of the README's paper-scale tables that the committed paper-scale report measured hold its numbers
+    (the variants measured outside the report say so in their rows and are not checked here)."""
+    res = json.loads(_committed("results/paper/results.json"))
+    text = README.read_text()
+    t2 = res["type2"]
+    nets = _rows(text, "| paper scale, same protocol, our renderer |")
+    for net, recipe, start in (
+        ("net6", "clean-18", "net6 on clean-18: accuracy"),
+        ("net7", "clean-648", "net7 on clean-648: accuracy / mean E_R (grid floor"),
+        ("net8", "clean-3k", "net8 on clean-3k, 3000-label reading"),
+        ("net8-15000", "clean-3k", "net8-15000 on clean-3k, literal 15,000-label reading"),
+        ("net7-soft", "clean-648", "net7-soft on clean-648"),
+        ("net8-soft", "clean-3k", "net8-soft on clean-3k"),
+    ):
+        (cells,) = [c for name, c in nets.items() if name.startswith(start)]
+        r = t2[net][recipe]
+        if net == "net6":
+            assert cells[0] == f"{100 * r['accuracy']:.1f} %"
+        else:
+            assert cells[:2] == [
+                f"{100 * r['accuracy']:.1f} % / {r['argmax']['E_R_deg']['mean']:.2f} deg",
+                f"{r['top5']['E_R_deg']['mean']:.2f} deg",
+            ], net
+    refined = _rows(text, "| net8 (paper scale), refined, on set |")
+    for name, cells in refined.items():
+        s = res["refined"]["net8"][name.split(",")[0]]
+        e = s["E_R_deg"]
+        assert cells == [
+            f"{s['argmax']['E_R_deg']['mean']:.2f} deg",
+            f"{e['mean']:.2f} / {e['median']:.2f} / {e['p90']:.2f}",
+            f"{100 * e['below_2']:.1f} %",
+            f"{s['E_T_m']['mean']:.3f} m ({100 * s['E_T_relative']['mean']:.2f} %)",
+            f"{s['esa']['spec2019']['score']:.3f}",
+            f"{100 * s['converged']:.1f} % ({s['converged_only']['E_R_deg']['mean']:.2f} deg)",
+        ], name
+    assert len(refined) == len(res["refined"]["net8"])
