@@ -140,3 +140,38 @@ def test_the_paper_scale_tables_in_the_readme_are_the_committed_report():
             f"{100 * s['converged']:.1f} % ({s['converged_only']['E_R_deg']['mean']:.2f} deg)",
         ], name
     assert len(refined) == len(res["refined"]["net8"])
+
+
+def test_the_better_starts_table_in_the_readme_is_the_committed_records():
+    """Each row of the README's like-for-like table of refined starts holds its committed folder's summary, and its
+    last column counts its records' sources (the first folder named ``<net>-<set>`` under results/factored,
+    results/flight, results/paper: net8's retrained run is in results/factored)."""
+    text = README.read_text()
+    rows = _rows(text, "| paper scale, top-10 refined, same images, same code |")
+    assert len(rows) == 9
+    for name, cells in rows.items():
+        net, recipe = name.split(" (")[0].split(" on ")
+        folder = next(
+            f"results/{kind}/refine/{net}-{recipe}"
+            for kind in ("factored", "flight", "paper")
+            if (ROOT / "results" / kind / "refine" / f"{net}-{recipe}").is_dir()
+        )
+        s = json.loads(_committed(f"{folder}/summary.json"))
+        e, starts = s["E_R_deg"], s["starts"]
+        expected = [
+            f"{100 * starts['top5']:.1f} / {100 * starts['topk']:.1f} %",
+            f"{s['argmax']['E_R_deg']['mean']:.2f} deg",
+            f"{e['mean']:.2f} / {e['median']:.2f} / {e['p90']:.2f}",
+            f"{100 * e['below_2']:.1f} / {100 * e['below_5']:.1f} %",
+            f"{s['E_T_m']['mean']:.3f} m ({100 * s['E_T_relative']['mean']:.2f} %)",
+            f"{s['esa']['spec2019']['score']:.4f}",
+            f"{100 * s['converged']:.1f} % ({s['converged_only']['E_R_deg']['mean']:.2f} deg)",
+        ]
+        records = [json.loads(line) for line in _committed(f"{folder}/records.jsonl").splitlines() if line]
+        assert len(records) == s["images"]
+        if cells[-1]:  # the sources column (left empty for imitation-25's 25 images)
+            sources = [sum(r["source"] == k for r in records) for k in ("starts", "flips", "search")]
+            expected.append(" / ".join(map(str, sources)))
+        else:
+            expected.append("")
+        assert cells == expected, folder
