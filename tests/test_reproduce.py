@@ -668,6 +668,33 @@ def test_the_converged_precision_counts_what_scipy_measures(tiny, tmp_path):
         mod.main([str(tmp_path / "empty")])
 
 
+def test_the_error_distribution_is_what_scipy_measures(tiny, tmp_path):
+    """experiments/error_cdf.py on every refined folder of the tiny reproduction: the share of images within each
+    angle and the percentiles, from each record's answer against the dataset's true pose by scipy's Rotation."""
+    from jaxpose.datasets import store
+
+    mod = _experiment("error_cdf")
+    folders = sorted(p for p in (tiny / "refine").iterdir() if (p / "summary.json").exists())
+    got = mod.main([*map(str, folders), "--json", str(tmp_path / "d.json"), "--figure", str(tmp_path / "d.png")])
+    assert json.loads((tmp_path / "d.json").read_text())["folders"] == got["folders"]
+    assert (tmp_path / "d.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for f in folders:
+        s = json.loads((f / "summary.json").read_text())
+        q_true = store.Dataset(s["dataset"]).poses["q"]
+        recs = [json.loads(line) for line in (f / "records.jsonl").read_text().splitlines()]
+        err = np.array([_scipy_deg(r["q"], q_true[r["id"]]) for r in recs])
+        d = got["folders"][str(f)]
+        assert d["images"] == len(err) == s["images"]
+        assert d["recipe"] in Path(s["dataset"]).name and d["name"] == f.name.removesuffix("-" + d["recipe"])
+        for deg, share in d["within"].items():
+            assert share == pytest.approx(np.mean(err <= float(deg)), abs=1e-12), (f, deg)
+        for p, v in d["percentiles"].items():
+            assert v == pytest.approx(np.percentile(err, int(p[1:])), abs=1e-4), (f, p)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit, match="not a refined folder"):
+        mod.main([str(tmp_path / "empty")])
+
+
 def test_the_centring_gap_renders_the_poses_the_turned_camera_sees(tiny):
     """experiments/centring_gap.py: the centred poses put the body origin on the principal point at its range,
     keep the angle between any two body points' rays (a camera turned about its centre), and the script's
