@@ -46,6 +46,8 @@ def folder_errors(folder: Path) -> dict:
     if not per or "E_R_deg" not in per:
         raise SystemExit(f"error_cdf: {path}: has no per-image errors (written by an older jaxpose)")
     err = np.nan_to_num(np.asarray(per["E_R_deg"], np.float64), nan=180.0)
+    if err.size == 0:
+        raise SystemExit(f"error_cdf: {path}: has no refined images")
     recipe = recipe_of(str(s.get("dataset", folder.name)))
     name = folder.name.removesuffix(f"-{recipe}")
     return {"folder": str(folder), "name": name, "recipe": recipe, "E_R_deg": err}

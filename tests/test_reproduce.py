@@ -693,6 +693,14 @@ def test_the_error_distribution_is_what_scipy_measures(tiny, tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(SystemExit, match="not a refined folder"):
         mod.main([str(tmp_path / "empty")])
+    (tmp_path / "none").mkdir()
+    (tmp_path / "none" / "summary.json").write_text(json.dumps({"per_image": {"E_R_deg": [], "id": []}}))
+    with pytest.raises(SystemExit, match="has no refined images"):
+        mod.main([str(tmp_path / "none")])
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "summary.json").write_text(json.dumps({"images": 3}))
+    with pytest.raises(SystemExit, match="has no per-image errors"):
+        mod.main([str(tmp_path / "old")])
 
 
 def test_the_centring_gap_renders_the_poses_the_turned_camera_sees(tiny):
