@@ -1,4 +1,5 @@
-"""The README's Python example runs as written, and the output it shows for the main job is the committed report's."""
+"""The README's Python example runs as written, and what it shows of committed results (the main job's closing
+lines, the small-scale and paper-scale tables) is those results."""
 
 import json
 import re
