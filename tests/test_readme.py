@@ -1,5 +1,6 @@
-"""The README's Python example runs as written, and what it shows of committed results (the main job's closing
-lines, the small-scale and paper-scale tables) is those results."""
+"""The README's Python example runs as written, and what the README and docs/classifier.md show of committed
+results (the main job's closing lines, the small-scale and paper-scale tables, net6's experiments) is those
+results."""
 
 import json
 import re
@@ -176,3 +177,53 @@ def test_the_better_starts_table_in_the_readme_is_the_committed_records():
         else:
             expected.append("")
         assert cells == expected, folder
+
+
+DOCS = ROOT / "docs"
+
+
+def test_the_net6_tables_in_the_docs_are_the_committed_runs():
+    """docs/classifier.md's tables of more renders and of boresight rolls hold the committed experiments' JSON
+    (results/learning-curve/, results/roll-augment/): each run's test accuracy and errors, the nearest-pose
+    medians, and the means of three seeds from their pooled answers."""
+    text = (DOCS / "classifier.md").read_text()
+
+    def acc(r):
+        return f"{100 * r['test_accuracy']:.1f} %"
+
+    curve = {
+        (r["trunk"], r["train_images"]): r
+        for r in json.loads(_committed("results/learning-curve/learning_curve.json"))["rows"]
+    }
+    rows = _rows(text, "| training images | test pose to the nearest training pose, median |")
+    assert len(rows) == len(curve) // 2
+    for first, cells in rows.items():
+        n = int(first.replace(",", ""))
+        plain, zoom = curve["efficientnet", n], curve["efficientnet-zoom", n]
+        assert (
+            cells[0]
+            == f"{plain['nearest_training_deg_median']:.2f} deg"
+            == f"{zoom['nearest_training_deg_median']:.2f} deg"
+        )
+        errors = f"{plain['test_errors']} errors" if n == 2619 else str(plain["test_errors"])  # the first row says
+        assert cells[1] == f"{acc(plain)} ({errors})", n
+        assert cells[2].strip("*").replace("** (", " (") == f"{acc(zoom)} ({zoom['test_errors']})", n
+
+    seeds = [
+        {(r["trunk"], r["copies"]): r for r in json.loads(_committed(f"results/roll-augment/{name}.json"))["rows"]}
+        for name in ("roll_augment", "roll_augment-seed1", "roll_augment-seed2")
+    ]
+    rows = _rows(text, "| rolled copies per image | training images |")
+    assert len(rows) == 3
+    for first, cells in rows.items():
+        copies = int(first.split()[0])
+        for trunk, at in (("efficientnet", 1), ("efficientnet-zoom", 3)):
+            runs = [s[trunk, copies] for s in seeds]
+            count = runs[0]["train_images"]
+            assert cells[0] == (f"{count:,}" if count >= 10_000 else str(count)), first
+            accs = " / ".join(f"{100 * r['test_accuracy']:.1f}" for r in runs)
+            errors = " / ".join(str(r["test_errors"]) for r in runs)
+            assert cells[at].replace("**", "").startswith(f"{accs} % ("), (first, trunk)
+            assert errors in cells[at], (first, trunk)
+            pooled = 1 - sum(r["test_errors"] for r in runs) / sum(r["test_images"] for r in runs)
+            assert cells[at + 1].strip("*") == f"{100 * pooled:.1f} %", (first, trunk)
