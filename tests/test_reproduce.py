@@ -57,6 +57,22 @@ def _scipy_deg(q, q_true) -> float:
     return float(np.degrees(turn.magnitude()))
 
 
+def _refined_folders(out) -> list[Path]:
+    """The refined folders (those with a summary) of the reproduction in ``out``."""
+    return sorted(p for p in (out / "refine").iterdir() if (p / "summary.json").exists())
+
+
+def _scipy_answers(folder) -> tuple[dict, list[dict], np.ndarray]:
+    """A refined folder's summary, its records, and each record's E_R (deg) by :func:`_scipy_deg` against the true
+    pose that its dataset holds."""
+    from jaxpose.datasets import store
+
+    s = json.loads((folder / "summary.json").read_text())
+    q_true = store.Dataset(s["dataset"]).poses["q"]
+    recs = [json.loads(line) for line in (folder / "records.jsonl").read_text().splitlines()]
+    return s, recs, np.array([_scipy_deg(r["q"], q_true[r["id"]]) for r in recs])
+
+
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce") / "tiny"
@@ -625,10 +641,8 @@ def test_the_paired_comparison_counts_what_scipy_measures(tiny, tmp_path):
 def test_the_converged_precision_counts_what_scipy_measures(tiny, tmp_path):
     """experiments/converged_precision.py on every refined folder of the tiny reproduction: each image's error from
     scipy's Rotation and the dataset's true pose, the converged flags from the records, counted by hand."""
-    from jaxpose.datasets import store
-
     mod = _experiment("converged_precision")
-    folders = sorted(p for p in (tiny / "refine").iterdir() if (p / "summary.json").exists())
+    folders = _refined_folders(tiny)
     assert len(folders) >= 5
 
     over = (0.5, 1.0)  # the tiny scale's answers are rough: narrow bounds, so that some are wrong (any must hold)
@@ -640,10 +654,8 @@ def test_the_converged_precision_counts_what_scipy_measures(tiny, tmp_path):
     assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     pooled = {"clean": [], "noisy": []}
     for f in folders:
-        s = json.loads((f / "summary.json").read_text())
-        q_true = store.Dataset(s["dataset"]).poses["q"]
-        recs = [json.loads(line) for line in (f / "records.jsonl").read_text().splitlines()]
-        rows = [(_scipy_deg(r["q"], q_true[r["id"]]), bool(r["converged"]), float(r["score"])) for r in recs]
+        s, recs, err = _scipy_answers(f)
+        rows = [(e, bool(r["converged"]), float(r["score"])) for e, r in zip(err, recs, strict=True)]
         pooled["noisy" if "gaussian" in Path(s["dataset"]).name else "clean"] += rows
         p = got["folders"][str(f)]
         assert p["images"] == len(recs) == s["images"]
@@ -671,18 +683,13 @@ def test_the_converged_precision_counts_what_scipy_measures(tiny, tmp_path):
 def test_the_error_distribution_is_what_scipy_measures(tiny, tmp_path):
     """experiments/error_cdf.py on every refined folder of the tiny reproduction: the share of images within each
     angle and the percentiles, from each record's answer against the dataset's true pose by scipy's Rotation."""
-    from jaxpose.datasets import store
-
     mod = _experiment("error_cdf")
-    folders = sorted(p for p in (tiny / "refine").iterdir() if (p / "summary.json").exists())
+    folders = _refined_folders(tiny)
     got = mod.main([*map(str, folders), "--json", str(tmp_path / "d.json"), "--figure", str(tmp_path / "d.png")])
     assert json.loads((tmp_path / "d.json").read_text())["folders"] == got["folders"]
     assert (tmp_path / "d.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     for f in folders:
-        s = json.loads((f / "summary.json").read_text())
-        q_true = store.Dataset(s["dataset"]).poses["q"]
-        recs = [json.loads(line) for line in (f / "records.jsonl").read_text().splitlines()]
-        err = np.array([_scipy_deg(r["q"], q_true[r["id"]]) for r in recs])
+        s, _, err = _scipy_answers(f)
         d = got["folders"][str(f)]
         assert d["images"] == len(err) == s["images"]
         assert d["recipe"] in Path(s["dataset"]).name and d["name"] == f.name.removesuffix("-" + d["recipe"])
