@@ -67,41 +67,54 @@ def _rows(text: str, header_start: str) -> dict[str, list[str]]:
     return rows
 
 
+def _acc_er(r: dict) -> str:
+    """A classifier's accuracy and arg-max mean E_R as the README's tables write them."""
+    return f"{100 * r['accuracy']:.1f} % / {r['argmax']['E_R_deg']['mean']:.2f} deg"
+
+
+def _top5(r: dict) -> str:
+    """A classifier's top-5 mean E_R as the README's tables write it."""
+    return f"{r['top5']['E_R_deg']['mean']:.2f} deg"
+
+
+def _refined_cells(s: dict, share_digits: int, esa_digits: int, below=(2,)) -> list[str]:
+    """A refined summary's columns that the README's refinement tables share: E_R mean / median / p90, the shares
+    below ``below`` deg, E_T (of the range), the ESA score and the converged share (with its E_R); the tables
+    differ in the digits of the shares and of the score."""
+    e = s["E_R_deg"]
+    shares = " / ".join(f"{100 * e[f'below_{d}']:.{share_digits}f}" for d in below)
+    return [
+        f"{e['mean']:.2f} / {e['median']:.2f} / {e['p90']:.2f}",
+        f"{shares} %",
+        f"{s['E_T_m']['mean']:.3f} m ({100 * s['E_T_relative']['mean']:.2f} %)",
+        f"{s['esa']['spec2019']['score']:.{esa_digits}f}",
+        f"{100 * s['converged']:.{share_digits}f} % ({s['converged_only']['E_R_deg']['mean']:.2f} deg)",
+    ]
+
+
 def test_the_small_scale_tables_in_the_readme_are_the_committed_results():
     """The README's small-scale classifier and refinement tables hold the committed report's numbers."""
     res = json.loads(_committed("results/small/results.json"))
     text = README.read_text()
     t2 = res["type2"]
-
-    def acc_er(net, recipe):
-        r = t2[net][recipe]
-        return f"{100 * r['accuracy']:.1f} % / {r['argmax']['E_R_deg']['mean']:.2f} deg"
-
-    def top5(net, recipe):
-        return f"{t2[net][recipe]['top5']['E_R_deg']['mean']:.2f} deg"
-
     classifier = _rows(text, "| small scale, same protocol, our renderer |")
     jaxpose = {name.split(" (")[0].split(":")[0]: cells[1] for name, cells in classifier.items()}
     assert jaxpose["net6 on clean-18"] == f"{100 * t2['net6']['clean-18']['accuracy']:.1f} %"
-    assert jaxpose["net7 on clean-648"] == acc_er("net7", "clean-648")
-    assert jaxpose["net7, top-5 quaternion mean"] == top5("net7", "clean-648")
-    assert jaxpose["net8 on clean-3k"] == acc_er("net8", "clean-3k")
-    assert jaxpose["net8, top-5 quaternion mean"] == top5("net8", "clean-3k")
-    assert jaxpose["net8-factored on clean-3k"] == acc_er("net8-factored", "clean-3k")
-    assert jaxpose["net8-factored, top-5 quaternion mean"] == top5("net8-factored", "clean-3k")
+    assert jaxpose["net7 on clean-648"] == _acc_er(t2["net7"]["clean-648"])
+    assert jaxpose["net7, top-5 quaternion mean"] == _top5(t2["net7"]["clean-648"])
+    assert jaxpose["net8 on clean-3k"] == _acc_er(t2["net8"]["clean-3k"])
+    assert jaxpose["net8, top-5 quaternion mean"] == _top5(t2["net8"]["clean-3k"])
+    assert jaxpose["net8-factored on clean-3k"] == _acc_er(t2["net8-factored"]["clean-3k"])
+    assert jaxpose["net8-factored, top-5 quaternion mean"] == _top5(t2["net8-factored"]["clean-3k"])
 
     refined = _rows(text, "| net on set (images) | arg-max label: mean E_R / E_T |")
     assert len(refined) == sum(len(sets) for sets in res["refined"].values())
     for net, sets in res["refined"].items():
         for recipe, s in sets.items():
-            e, a = s["E_R_deg"], s["argmax"]
+            a = s["argmax"]
             assert refined[f"{net} on {recipe} ({s['images']})"] == [
                 f"{a['E_R_deg']['mean']:.2f} deg / {a['E_T_m']['mean']:.3f} m",
-                f"{e['mean']:.2f} / {e['median']:.2f} / {e['p90']:.2f}",
-                f"{100 * e['below_2']:.0f} %",
-                f"{s['E_T_m']['mean']:.3f} m ({100 * s['E_T_relative']['mean']:.2f} %)",
-                f"{s['esa']['spec2019']['score']:.3f}",
-                f"{100 * s['converged']:.0f} % ({s['converged_only']['E_R_deg']['mean']:.2f} deg)",
+                *_refined_cells(s, share_digits=0, esa_digits=3),
             ], (net, recipe)
 
 
@@ -125,21 +138,13 @@ def test_the_paper_scale_tables_in_the_readme_are_the_committed_report():
         if net == "net6":
             assert cells[0] == f"{100 * r['accuracy']:.1f} %"
         else:
-            assert cells[:2] == [
-                f"{100 * r['accuracy']:.1f} % / {r['argmax']['E_R_deg']['mean']:.2f} deg",
-                f"{r['top5']['E_R_deg']['mean']:.2f} deg",
-            ], net
+            assert cells[:2] == [_acc_er(r), _top5(r)], net
     refined = _rows(text, "| net8 (paper scale), refined, on set |")
     for name, cells in refined.items():
         s = res["refined"]["net8"][name.split(",")[0]]
-        e = s["E_R_deg"]
         assert cells == [
             f"{s['argmax']['E_R_deg']['mean']:.2f} deg",
-            f"{e['mean']:.2f} / {e['median']:.2f} / {e['p90']:.2f}",
-            f"{100 * e['below_2']:.1f} %",
-            f"{s['E_T_m']['mean']:.3f} m ({100 * s['E_T_relative']['mean']:.2f} %)",
-            f"{s['esa']['spec2019']['score']:.3f}",
-            f"{100 * s['converged']:.1f} % ({s['converged_only']['E_R_deg']['mean']:.2f} deg)",
+            *_refined_cells(s, share_digits=1, esa_digits=3),
         ], name
     assert len(refined) == len(res["refined"]["net8"])
 
@@ -159,15 +164,11 @@ def test_the_better_starts_table_in_the_readme_is_the_committed_records():
             if (ROOT / "results" / kind / "refine" / f"{net}-{recipe}").is_dir()
         )
         s = json.loads(_committed(f"{folder}/summary.json"))
-        e, starts = s["E_R_deg"], s["starts"]
+        starts = s["starts"]
         expected = [
             f"{100 * starts['top5']:.1f} / {100 * starts['topk']:.1f} %",
             f"{s['argmax']['E_R_deg']['mean']:.2f} deg",
-            f"{e['mean']:.2f} / {e['median']:.2f} / {e['p90']:.2f}",
-            f"{100 * e['below_2']:.1f} / {100 * e['below_5']:.1f} %",
-            f"{s['E_T_m']['mean']:.3f} m ({100 * s['E_T_relative']['mean']:.2f} %)",
-            f"{s['esa']['spec2019']['score']:.4f}",
-            f"{100 * s['converged']:.1f} % ({s['converged_only']['E_R_deg']['mean']:.2f} deg)",
+            *_refined_cells(s, share_digits=1, esa_digits=4, below=(2, 5)),
         ]
         records = [json.loads(line) for line in _committed(f"{folder}/records.jsonl").splitlines() if line]
         assert len(records) == s["images"]
