@@ -254,3 +254,109 @@ def test_the_tiled_depth_pass_is_the_one_pose_pass(tango):
         np.testing.assert_allclose(
             [cols.min(), rows.min(), cols.max(), rows.max()], [*uv.min(0), *uv.max(0)], atol=1.5
         )  # pixel centres only: a corner pokes past
+
+
+def _all_passes(r, q, t):
+    """What a renderer draws of poses ``q``, ``t``: the lit render, the preview at two sizes and the depth pass."""
+    return r.render(q, t), r.preview(q, t), r.preview(q, t, shrink=3), r.depth(q, t)
+
+
+def _same(a, b):
+    return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+def test_renderers_in_one_process_leave_each_other_s_images_alone(tango):
+    """Renderers of other lightings opened, used and closed while one is open, in any order, and a context of
+    moderngl's own left current: each renderer's bytes are those it gives alone."""
+    import moderngl
+
+    q, t = _poses(3, seed=11, t=(0.2, -0.1, 7.0))
+    lightings = [
+        Lighting(),
+        Lighting(sun=(0.1, 0.9, 0.2), intensity=0.7),
+        Lighting(sun=(-0.6, 0.0, 0.8), frame="camera", fill=0.3),
+    ]
+    alone = []
+    for lighting in lightings:
+        with Renderer(tango, PAPER_CAMERA, lighting=lighting) as r:
+            alone.append(_all_passes(r, q, t))
+    assert not np.array_equal(alone[0][0], alone[1][0])  # the lightings differ, so a leak would show
+    first = Renderer(tango, PAPER_CAMERA, lighting=lightings[0])
+    assert _same(_all_passes(first, q, t), alone[0])
+    second = Renderer(tango, PAPER_CAMERA, lighting=lightings[1])
+    for i in range(4):  # others opened, used and closed while the first two stay open
+        with Renderer(tango, PAPER_CAMERA, lighting=lightings[2]) as third:
+            assert _same(_all_passes(first, q, t), alone[0]), i
+            assert _same(_all_passes(third, q, t), alone[2]), i
+            assert _same(_all_passes(second, q, t), alone[1]), i
+    other = moderngl.create_standalone_context(backend="egl")  # another library's context, left current
+    other.simple_framebuffer((8, 8)).use()
+    assert _same(_all_passes(second, q, t), alone[1])
+    first.close()  # closed out of order
+    assert _same(_all_passes(second, q, t), alone[1])
+    other.release()
+    assert _same(_all_passes(second, q, t), alone[1])
+    second.close()
+
+
+def test_renderer_survives_another_library_terminating_the_default_egl_display(tmp_path):
+    """What pyrender's OffscreenRenderer.delete does (eglTerminate of the device display, which every caller of
+    eglGetPlatformDisplayEXT shares) leaves an open renderer's images as they were; in a process of its own,
+    with pyrender itself where it is installed and the same EGL calls made by hand (ctypes) either way."""
+    script = tmp_path / "other_library.py"
+    script.write_text(
+        textwrap.dedent(
+            """
+            import ctypes, os, sys
+            import numpy as np
+            from jaxpose.pose.camera import PAPER_CAMERA
+            from jaxpose.render import Renderer, scene
+
+            q, t = np.array([[0.9, 0.1, 0.3, 0.2]]) / 0.9747, np.array([[0.1, -0.1, 8.0]])
+            r = Renderer(scene.tango(), PAPER_CAMERA)
+            before = r.render(q, t).copy()
+
+            egl = ctypes.CDLL("libEGL.so.1")
+            vp = ctypes.c_void_p
+            egl.eglGetProcAddress.restype, egl.eglGetProcAddress.argtypes = vp, [ctypes.c_char_p]
+            for name, res, args in [("eglInitialize", ctypes.c_uint, [vp, vp, vp]),
+                                    ("eglTerminate", ctypes.c_uint, [vp])]:
+                getattr(egl, name).restype, getattr(egl, name).argtypes = res, args
+            query = ctypes.CFUNCTYPE(ctypes.c_uint, ctypes.c_int, ctypes.POINTER(vp), ctypes.POINTER(ctypes.c_int))(
+                egl.eglGetProcAddress(b"eglQueryDevicesEXT"))
+            get = ctypes.CFUNCTYPE(vp, ctypes.c_uint, vp, vp)(egl.eglGetProcAddress(b"eglGetPlatformDisplayEXT"))
+            devices, n = (vp * 8)(), ctypes.c_int()
+            assert query(8, devices, ctypes.byref(n)) and n.value >= 1
+            display = get(0x313F, devices[0], None)  # EGL_PLATFORM_DEVICE_EXT, as glcontext and pyrender ask
+            assert egl.eglInitialize(display, None, None)
+            assert egl.eglTerminate(display)
+            assert np.array_equal(r.render(q, t), before), "after eglTerminate"
+
+            try:
+                os.environ["PYOPENGL_PLATFORM"] = "egl"
+                import pyrender, trimesh
+            except Exception:
+                print("no pyrender")
+            else:
+                mesh = pyrender.Mesh.from_trimesh(trimesh.creation.box())
+                world = pyrender.Scene()
+                world.add(mesh)
+                pose = np.eye(4)
+                pose[2, 3] = 3.0
+                world.add(pyrender.PerspectiveCamera(yfov=1.0), pose=pose)
+                world.add(pyrender.DirectionalLight(), pose=pose)
+                other = pyrender.OffscreenRenderer(64, 48)
+                colour, _ = other.render(world)
+                assert colour.max() > 0
+                assert np.array_equal(r.render(q, t), before), "while pyrender is open"
+                other.delete()
+                assert np.array_equal(r.render(q, t), before), "after pyrender's delete"
+                print("pyrender checked")
+            r.close()
+            print("ok")
+            """
+        )
+    )
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=240)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().endswith("ok"), out.stdout

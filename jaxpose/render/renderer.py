@@ -12,6 +12,9 @@ inputs give the same bytes. :mod:`jaxpose.render.pool` runs one renderer per cor
 
 from __future__ import annotations
 
+import contextlib
+import functools
+
 import numpy as np
 
 from jaxpose._progress import progress_bar
@@ -150,8 +153,18 @@ void main() {}
 
 
 def _create_context(backend: str, device_index: int):
+    """A standalone OpenGL 3.3 context: with ``backend="egl"`` on an EGL display of jaxpose's own
+    (:mod:`jaxpose.render._egl`: no other library's ``eglTerminate`` reaches it), else, or where that cannot be
+    had, moderngl's own standalone context of that backend."""
     import moderngl
 
+    if backend == "egl":
+        from jaxpose.render import _egl
+
+        try:
+            return _egl.create(330, device_index)
+        except _egl.EGLError:
+            pass  # moderngl's own EGL context below: its error says what is missing
     try:
         return moderngl.create_standalone_context(require=330, backend=backend, device_index=device_index)
     except Exception as e:
@@ -161,11 +174,30 @@ def _create_context(backend: str, device_index: int):
         ) from None
 
 
+def _current(method):
+    """Run ``method`` with this renderer's OpenGL context current, and the one current before restored after.
+
+    moderngl issues every call to whichever context is current, and object names (programs, buffers, textures)
+    are per-context integers that repeat across contexts: without this, a renderer opened later (or another
+    library's context, such as pyrender's) takes the calls of one opened earlier, which then writes its uniforms
+    into the other's program and draws with the other's lighting."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with self._made_current():
+            return method(self, *args, **kwargs)
+
+    return wrapper
+
+
 class Renderer:
     """Renders a model from batches of poses into ``uint8`` images ``(N, H, W)``.
 
     ``samples`` is the MSAA sample count (0 or 1: none); ``supersample`` renders ``s`` times larger and averages
-    ``s x s`` blocks. Use as a context manager or call :meth:`close`; one renderer per process (and thread).
+    ``s x s`` blocks. Use as a context manager or call :meth:`close`. Each renderer owns its OpenGL context and
+    makes it current for every call (restoring the caller's after), so any number of renderers, and other
+    libraries' contexts, can live in one process and thread: a renderer's bytes never depend on what else was
+    opened, used or closed before it. One renderer is not to be used from two threads at once.
     """
 
     def __init__(
@@ -261,9 +293,20 @@ class Renderer:
 
     # ----------------------------------------------------------------------------------------------------------
     def close(self) -> None:
-        if getattr(self, "ctx", None) is not None:
-            self.ctx.release()
+        ctx = getattr(self, "ctx", None)
+        if ctx is not None:
             self.ctx = None
+            ctx.release()
+
+    @contextlib.contextmanager
+    def _made_current(self):
+        if self.ctx is None:
+            raise RenderError("this Renderer is closed")
+        self.ctx.__enter__()
+        try:
+            yield
+        finally:
+            self.ctx.__exit__(None, None, None)
 
     def __enter__(self):
         return self
@@ -305,6 +348,7 @@ class Renderer:
             dvao.render(moderngl.TRIANGLES)
         self._shadow_sun = sun_body.copy()
 
+    @_current
     def render(
         self,
         q: np.ndarray,
@@ -472,6 +516,7 @@ class Renderer:
             self._instanced = (program, vaos, instances)
         return self._instanced
 
+    @_current
     def preview(self, q: np.ndarray, t: np.ndarray, shrink: int = 1) -> np.ndarray:
         """Quick images ``(N, H // shrink, W // shrink)`` uint8 of poses ``q`` (N, 4), ``t`` (N, 3): shaded as
         :meth:`render` shades them but without shadows or multisampling, many per readback (for searches over
@@ -494,6 +539,7 @@ class Renderer:
         far = dist + 1.05 * self._radius
         return (far + near) / (far - near), -2.0 * far * near / (far - near)
 
+    @_current
     def depth(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Camera-frame depth ``z`` (N, H, W) float32 in metres of poses ``q`` (N, 4), ``t`` (N, 3); ``inf`` where
         no surface is seen. One sample per pixel centre at the camera's resolution (no MSAA, no supersampling):
@@ -507,6 +553,7 @@ class Renderer:
             out[i] = _metres(raw, a[i, None, None], b[i, None, None])
         return out
 
+    @_current
     def depth_at(self, q: np.ndarray, t: np.ndarray, pixels, reach: int = 0) -> list[np.ndarray]:
         """:meth:`depth` read only at some pixels: for each pose ``q[i]``, ``t[i]`` and its pixels ``pixels[i]``
         (rows, columns), the depth (float32, m) of the nearest surface within ``reach`` pixels of each (the
