@@ -16,8 +16,10 @@ Caffe's fc6 weights, so imported fc6 weights need no reordering.
 Weights load without executing code from the file: torchvision ``.pth``
 through :mod:`jaxpose.learn.pth` (a restricted unpickler; no PyTorch needed), and the ``bvlc_alexnet.npy`` dump
 (a pickled dict of layer name to ``[weights, biases]``, TensorFlow layout:
-HWIO kernels, fc6 rows in HWC order) through an unpickler that admits only
-numpy arrays, lists and dicts. A missing key, an extra key or a wrong shape
+HWIO kernels, fc6 rows in HWC order) read structurally: its pickle may name
+only numpy's array and dtype constructors, which are answered with records of
+their arguments, and the arrays are then built here from plain numeric bytes
+(no numpy constructor ever sees the file's values). A missing key, an extra key or a wrong shape
 stops with a message naming the tensor.
 """
 
@@ -316,7 +318,10 @@ def bvlc_to_params(layers: Mapping[str, list], source: str = "bvlc_alexnet.npy")
         entry = layers[name]
         if len(entry) != 2:
             raise WeightsError(f"{source}: {name} must hold [weights, biases], got {len(entry)} arrays")
-        w, b = (np.asarray(a) for a in entry)
+        for a in entry:
+            if not (isinstance(a, np.ndarray) and a.dtype.kind in "fiu"):
+                raise WeightsError(f"{source}: {name} must hold numeric arrays, got {type(a).__name__}")
+        w, b = entry
         if name == "fc6":
             if w.ndim != 2 or w.shape[0] % 36:
                 raise WeightsError(f"{source}: tensor fc6.weight has shape {w.shape}, expected (6*6*C, out)")
@@ -340,26 +345,94 @@ def load_torchvision_pth(path: str | Path) -> dict[str, np.ndarray]:
         raise WeightsError(f"{path}: not a readable PyTorch weights file ({err})") from err
 
 
-class _ArrayUnpickler(pickle.Unpickler):
-    """Admits numpy arrays, dicts and lists only: nothing in the file can run code."""
+#: Most bytes one ``bvlc_alexnet.npy`` may hold in its arrays together (the real file holds 244 MB).
+BVLC_MAX_BYTES = 4 << 30
+#: The array element types a weights file may hold: numbers only.
+_NUMERIC = {"f2", "f4", "f8", "i1", "i2", "i4", "i8", "u1", "u2", "u4", "u8"}
 
-    _ALLOWED = {
-        ("numpy.core.multiarray", "_reconstruct"),
-        ("numpy._core.multiarray", "_reconstruct"),
-        ("numpy", "ndarray"),
-        ("numpy", "dtype"),
-        ("numpy.core.multiarray", "scalar"),
-        ("numpy._core.multiarray", "scalar"),
+
+class _Stand:
+    """What the file's pickle builds instead of numpy objects: the call's arguments and the ``BUILD`` state, kept
+    as plain data. No numpy constructor, ``__setstate__`` or object array is ever reached with the file's values
+    (numpy's ``dtype.__setstate__`` accepts any flags, and a dtype flagged as holding objects turns an array's
+    bytes, which the file chose, into pointers: a segfault or worse)."""
+
+    def __init__(self, kind: str, *args):
+        self.kind, self.args, self.state = kind, args, None
+
+    def __setstate__(self, state):
+        self.state = state
+
+
+class _StructuralUnpickler(pickle.Unpickler):
+    """Admits the names numpy pickles an array with, each answered by a :class:`_Stand` recording the call."""
+
+    _NAMES = {
+        ("numpy.core.multiarray", "_reconstruct"): "array",
+        ("numpy._core.multiarray", "_reconstruct"): "array",
+        ("numpy", "ndarray"): "ndarray",
+        ("numpy", "dtype"): "dtype",
+        ("numpy.core.multiarray", "scalar"): "scalar",
+        ("numpy._core.multiarray", "scalar"): "scalar",
     }
 
     def find_class(self, module, name):
-        if (module, name) in self._ALLOWED:
-            return super().find_class(module, name)
-        raise pickle.UnpicklingError(f"refusing to load {module}.{name}")
+        kind = self._NAMES.get((module, name))
+        if kind is None:
+            raise pickle.UnpicklingError(f"refusing to load {module}.{name}")
+        return lambda *args: _Stand(kind, *args)
+
+
+def _numeric_dtype(stand, where: str) -> np.dtype:
+    """The plain numeric dtype a pickled ``numpy.dtype`` stand-in describes, or :class:`ValueError`."""
+    if not isinstance(stand, _Stand) or stand.kind != "dtype" or not stand.args:
+        raise ValueError(f"{where}: the element type is not a numpy dtype")
+    spec, state = stand.args[0], stand.state
+    if not isinstance(spec, str) or spec not in _NUMERIC:
+        raise ValueError(f"{where}: element type {spec!r} is not a number type")
+    # numpy's state: (version, byte order, subarray, names, fields, item size, alignment, flags)
+    if not (isinstance(state, tuple) and len(state) in (8, 9) and state[1] in ("<", ">", "|", "=")):
+        raise ValueError(f"{where}: element type {spec!r} has an unreadable state")
+    if state[2] is not None or state[3] is not None or state[4] is not None or state[7] not in (0,):
+        raise ValueError(f"{where}: element type {spec!r} carries fields, a subarray or flags")
+    return np.dtype(spec).newbyteorder(state[1] if state[1] != "|" else "=")
+
+
+def _plain(obj, where: str, budget: list):
+    """The file's pickled structure as dicts, lists and numeric arrays, built here from the recorded bytes."""
+    if isinstance(obj, dict):
+        return {key: _plain(value, f"{where}[{key!r}]", budget) for key, value in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_plain(value, f"{where}[{i}]", budget) for i, value in enumerate(obj)]
+    if isinstance(obj, str | bytes | int | float | bool) or obj is None:
+        return obj
+    if not isinstance(obj, _Stand) or obj.kind != "array" or not isinstance(obj.state, tuple):
+        raise ValueError(f"{where}: not an array, list or dict")
+    state = obj.state
+    if len(state) != 5:
+        raise ValueError(f"{where}: an array with an unreadable state")
+    _, shape, dtype, fortran, data = state
+    if not (isinstance(shape, tuple) and all(isinstance(n, int) and 0 <= n < 1 << 40 for n in shape)):
+        raise ValueError(f"{where}: an array of shape {shape!r}")
+    count = int(np.prod(shape, dtype=object))
+    spec = dtype.args[0] if isinstance(dtype, _Stand) and dtype.kind == "dtype" and dtype.args else None
+    if spec in ("O", "O4", "O8"):  # an array of Python objects: numpy pickles its items as a list (the file's outer 0-d array)
+        if not (isinstance(data, list) and len(data) == count and shape == ()):
+            raise ValueError(f"{where}: an object array other than the file's one outer item")
+        return _plain(data[0], where, budget)
+    dt = _numeric_dtype(dtype, where)
+    if not isinstance(data, bytes) or len(data) != count * dt.itemsize:
+        raise ValueError(f"{where}: {count} values of {dt} need {count * dt.itemsize} bytes, the file holds others")
+    budget[0] -= len(data)
+    if budget[0] < 0:
+        raise ValueError(f"the arrays hold more than {BVLC_MAX_BYTES} bytes together")
+    array = np.frombuffer(data, dt).reshape(shape, order="F" if fortran else "C")
+    return np.ascontiguousarray(array.astype(dt.newbyteorder("="), copy=False))
 
 
 def load_bvlc_npy(path: str | Path) -> dict[str, list[np.ndarray]]:
-    """The ``bvlc_alexnet.npy`` dict, read with a restricted unpickler (no code from the file runs)."""
+    """The ``bvlc_alexnet.npy`` dict, read structurally (no code from the file runs, and no numpy object is built
+    from its values: only numeric arrays, lists and dicts come out, :data:`BVLC_MAX_BYTES` at most)."""
     path = Path(path)
     if not path.is_file():
         raise WeightsError(f"{path}: no such weights file")
@@ -373,11 +446,12 @@ def load_bvlc_npy(path: str | Path) -> dict[str, list[np.ndarray]]:
         if dtype != np.dtype(object):
             raise WeightsError(f"{path}: expected a pickled dict of layers, found a {dtype} array")
         try:
-            obj = _ArrayUnpickler(io.BytesIO(f.read()), encoding="latin1").load()
-        except (pickle.UnpicklingError, EOFError, ValueError) as err:
-            raise WeightsError(f"{path}: unreadable or unsafe contents ({err})") from err
-    if isinstance(obj, np.ndarray) and obj.dtype == object and obj.shape == ():
-        obj = obj.item()
+            raw = _StructuralUnpickler(io.BytesIO(f.read()), encoding="latin1").load()
+            obj = _plain(raw, "the layer dict", [BVLC_MAX_BYTES])
+        except RecursionError:
+            raise WeightsError(f"{path}: unreadable or unsafe contents (nested too deeply)") from None
+        except Exception as err:  # a damaged pickle fails in many ways (opcodes, lengths, types): all are the file's
+            raise WeightsError(f"{path}: unreadable or unsafe contents ({type(err).__name__}: {err})") from err
     if not isinstance(obj, dict):
         raise WeightsError(f"{path}: expected a dict of layer name to [weights, biases], found {type(obj).__name__}")
     return obj
