@@ -12,6 +12,7 @@ import hashlib
 import json
 import os
 import socket
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,8 @@ __all__ = [
     "inside",
     "hash_file",
     "json_bytes",
+    "load_image",
+    "not_regular",
     "read_json",
     "record_checksum",
     "remove_dead_temporaries",
@@ -58,13 +61,69 @@ def inside(folder: str | Path, name, *, what: str, error: type[Exception] = Valu
     candidate = folder / name
     if Path(name).is_absolute() or not candidate.resolve().is_relative_to(folder.resolve()):
         raise error(f"{what}: {name!r} leaves {folder} (only names inside it are read)")
+    kind = not_regular(candidate)
+    if kind:
+        raise error(f"{what}: {candidate} is {kind}, not a regular file")
     return candidate
+
+
+#: Most pixels an image file jaxpose reads may decode to (a 12k x 12k texture); a small file that claims more is a
+#: decompression bomb.
+MAX_IMAGE_PIXELS = 12000 * 12000
+
+
+def load_image(path: str | Path, *, error: type[Exception] = ValueError):
+    """The image in ``path`` as a decoded PIL image, or ``error`` naming the file: missing, not a regular file,
+    truncated, not an image, or claiming more than :data:`MAX_IMAGE_PIXELS` pixels (checked from its header,
+    before anything is decoded)."""
+    from PIL import Image
+
+    path = Path(path)
+    kind = not_regular(path)
+    if kind:
+        raise error(f"{path}: is {kind}, not a regular file")
+    try:
+        with Image.open(path) as im:
+            width, height = im.size
+            if width * height > MAX_IMAGE_PIXELS:
+                raise error(f"{path}: claims {width} x {height} pixels, more than the {MAX_IMAGE_PIXELS} read")
+            im.load()
+            return im.copy()
+    except Image.DecompressionBombError as e:  # PIL's own limit, checked when the header is read
+        raise error(f"{path}: claims more pixels than an image file is read with (a decompression bomb: {e})") from None
+    except (OSError, ValueError, SyntaxError) as e:
+        # PIL's UnidentifiedImageError and "image file is truncated" are OSErrors
+        raise error(f"{path}: not a readable image ({e})") from None
+
+
+def not_regular(path: str | Path) -> str:
+    """What ``path`` is where it exists and is not a regular file (``"a named pipe"``, ``"a folder"``, ...), else
+    ``""``: reading a pipe or a device blocks or never ends, so nothing jaxpose reads from a folder may be one."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return ""  # missing (or unreadable): the reader's own error says so
+    if stat.S_ISREG(mode):
+        return ""
+    for test, kind in (
+        (stat.S_ISFIFO, "a named pipe"),
+        (stat.S_ISDIR, "a folder"),
+        (stat.S_ISSOCK, "a socket"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+    ):
+        if test(mode):
+            return kind
+    return "not a plain file"
 
 
 def read_json(path: str | Path, *, error: type[Exception] = ValueError):
     """The JSON document in ``path``; an unreadable file or invalid JSON is ``error`` naming the file (and the
     line and column of the fault)."""
     path = Path(path)
+    kind = not_regular(path)
+    if kind:
+        raise error(f"{path}: is {kind}, not a regular file")
     try:
         text = path.read_text()
     except OSError as e:
@@ -75,6 +134,10 @@ def read_json(path: str | Path, *, error: type[Exception] = ValueError):
         return json.loads(text)
     except json.JSONDecodeError as e:
         raise error(f"{path}: not valid JSON (line {e.lineno} column {e.colno}: {e.msg})") from None
+    except RecursionError:
+        raise error(
+            f"{path}: JSON nested too deeply to read (no file jaxpose reads nests more than a few levels)"
+        ) from None
 
 
 def available_memory() -> int:

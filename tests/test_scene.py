@@ -130,3 +130,23 @@ def test_bad_arrays_from_memory():
         scene.from_trimesh(trimesh.Trimesh(v, [[0, 1, 2]], process=False), scale=0.0)
     with pytest.raises(SceneError, match="albedo"):
         scene.Material("x", albedo=1.5)
+
+
+def test_texture_options_with_several_values_are_read_and_bombs_refused(tmp_path):
+    """``map_Kd -s 1 1 1 mli.png`` (an option with three values, valid MTL) loads like the plain line; a texture
+    that claims 225 megapixels is refused naming it, before trimesh decodes it."""
+    from PIL import Image
+
+    folder = tmp_path / "tango"
+    shutil.copytree(scene.TANGO_OBJ.parent, folder)
+    mtl = next(folder.glob("*.mtl"))
+    text = mtl.read_text()
+    assert "map_Kd mli.png" in text
+    mtl.write_text(text.replace("map_Kd mli.png", "map_Kd -s 1 1 1 -clamp off mli.png"))
+    plain, optioned = scene.load(scene.TANGO_OBJ), scene.load(folder / "tango.obj")
+    assert [p.material.texture is not None for p in optioned.parts] == [
+        p.material.texture is not None for p in plain.parts
+    ]
+    Image.new("1", (15000, 15000)).save(folder / "mli.png")
+    with pytest.raises(SceneError, match=r"texture 'mli.png' .*claims (15000 x 15000|more) pixels"):
+        scene.load(folder / "tango.obj")

@@ -107,3 +107,33 @@ def test_import_names_bad_records_and_unreadable_images(tmp_path):
     (out / "test.json").write_text("[{")
     with pytest.raises(store.StoreError, match=r"test.json: not valid JSON \(line 1 column 3"):
         speed.import_speed(out, tmp_path / "imported")
+
+
+def test_import_refuses_pipes_bombs_and_deep_json_naming_the_file(tmp_path):
+    """A named pipe where an image should be (it blocked forever), a 225-megapixel PNG of a few hundred bytes (a
+    PIL traceback) and a deeply nested JSON file (a recursion message naming no file): each a StoreError naming
+    the file, in seconds."""
+    import os
+
+    from PIL import Image
+
+    src = tmp_path / "clean"
+    assert main(["synth", "clean", "--scale", "0.02", "--shard-size", "10", "--processes", "1", "--out", str(src)]) == 0
+    out = tmp_path / "speed"
+    assert main(["export-speed", str(src), str(out)]) == 0
+    good = json.loads((out / "test.json").read_text())
+    png = out / "images" / "test" / good[0]["filename"]
+    saved = png.read_bytes()
+    png.unlink()
+    os.mkfifo(png)
+    with pytest.raises(store.StoreError, match=rf"{good[0]['filename']} is a named pipe, not a regular file"):
+        speed.import_speed(out, tmp_path / "imported")
+    png.unlink()
+    Image.new("1", (15000, 15000)).save(png)  # 225 megapixels in a small file
+    assert png.stat().st_size < 100_000
+    with pytest.raises(store.StoreError, match=rf"{good[0]['filename']}: claims (15000 x 15000|more) pixels"):
+        speed.import_speed(out, tmp_path / "imported")
+    png.write_bytes(saved)
+    (out / "test.json").write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(store.StoreError, match=r"test.json: JSON nested too deeply"):
+        speed.import_speed(out, tmp_path / "imported")

@@ -319,3 +319,21 @@ def test_labels_from_another_label_grid_are_refused_and_nothing_is_changed(small
     with pytest.raises(store.StoreError, match=r"level-6 labels are not on this jaxpose's label grid .*synth"):
         store.Dataset(bad).labels("6")
     assert _files(bad) == before
+
+
+@pytest.mark.parametrize("what", ["shard", "poses", "manifest"])
+def test_a_named_pipe_in_a_dataset_is_refused_not_waited_on(small, tmp_path, what):
+    """A shard, the pose table or the manifest replaced by a named pipe (opening the dataset blocked forever):
+    refused at once, naming the file."""
+    import os
+
+    bad = _copy(small, tmp_path / "bad")
+    target = {
+        "shard": bad / "images" / "shard-00000.npy",
+        "poses": bad / "poses.npy",
+        "manifest": bad / "manifest.json",
+    }[what]
+    target.unlink()
+    os.mkfifo(target)
+    with pytest.raises(store.StoreError, match=rf"{target.name}: is a named pipe|{target.name} is a named pipe"):
+        store.Dataset(bad).images([0])

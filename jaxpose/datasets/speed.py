@@ -100,14 +100,11 @@ def _pose_of(record: dict, where: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _open_gray(path: Path) -> np.ndarray:
-    """An image file as 8-bit grayscale, or a StoreError naming it (missing, truncated, not an image)."""
-    from PIL import Image
+    """An image file as 8-bit grayscale, or a StoreError naming it (missing, truncated, not an image, not a regular
+    file, a decompression bomb)."""
+    from jaxpose._files import load_image
 
-    try:
-        with Image.open(path) as im:
-            return np.asarray(im.convert("L"))
-    except OSError as e:  # PIL's UnidentifiedImageError and "image file is truncated" are OSErrors
-        raise store.StoreError(f"{path}: not a readable image ({e})") from None
+    return np.asarray(load_image(path, error=store.StoreError).convert("L"))
 
 
 def import_speed(

@@ -416,7 +416,11 @@ def _plain(obj, where: str, budget: list):
         raise ValueError(f"{where}: an array of shape {shape!r}")
     count = int(np.prod(shape, dtype=object))
     spec = dtype.args[0] if isinstance(dtype, _Stand) and dtype.kind == "dtype" and dtype.args else None
-    if spec in ("O", "O4", "O8"):  # an array of Python objects: numpy pickles its items as a list (the file's outer 0-d array)
+    if spec in (
+        "O",
+        "O4",
+        "O8",
+    ):  # an array of Python objects: numpy pickles its items as a list (the file's outer 0-d array)
         if not (isinstance(data, list) and len(data) == count and shape == ()):
             raise ValueError(f"{where}: an object array other than the file's one outer item")
         return _plain(data[0], where, budget)

@@ -91,7 +91,7 @@ def _extract(ds, trunk, path: Path, shape, flip, batch_size, progress, save_ever
         out = np.lib.format.open_memmap(part, mode="r+")
         if tuple(rec["shape"]) == shape and out.shape == shape and out.dtype == np.float32:
             done = min(int(rec["done"]), shape[0])
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
         pass  # no partial extraction, or one that cannot be trusted: start over
     if done == 0:
         out = None  # close a partial file that does not fit before it is recreated

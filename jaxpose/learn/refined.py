@@ -188,7 +188,7 @@ def _read_records(path: Path) -> dict[int, dict]:
             try:
                 rec = json.loads(line)
                 done[int(rec["id"])] = rec
-            except (ValueError, KeyError, TypeError):
+            except (ValueError, KeyError, TypeError, RecursionError):
                 continue
     return done
 

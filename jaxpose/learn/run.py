@@ -102,6 +102,8 @@ class RunFolder:
                 rows.append(json.loads(line))
             except json.JSONDecodeError as e:
                 raise TrainingError(f"{self.metrics_jsonl}: line {k} is not valid JSON ({e.msg})") from None
+            except RecursionError:
+                raise TrainingError(f"{self.metrics_jsonl}: line {k} is JSON nested too deeply to read") from None
         return rows
 
     def keep_metrics_through(self, epoch: int) -> list[dict]:

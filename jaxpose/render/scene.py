@@ -298,12 +298,19 @@ def from_trimesh(
 
 
 _MTLLIB = re.compile(r"^\s*mtllib\s+(.+?)\s*$", re.MULTILINE)
-_MAP = re.compile(r"^\s*map_Kd\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", re.MULTILINE)
+#: ``map_Kd [options] file``: an option is ``-name`` and one to three values (numbers, on/off, a channel letter, a
+#: projection type), as ``-s 1 1 1``, ``-mm 0 1``, ``-clamp on``, ``-imfchan r`` or ``-type sphere``.
+_MAP = re.compile(
+    r"^\s*map_Kd\s+(?:-[A-Za-z_]+(?:\s+(?:[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|on|off|[rgbmlz]|sphere|cube_\w+))+"
+    r"\s+)*(.+?)\s*$",
+    re.MULTILINE,
+)
 
 
 def _check_obj_references(path: Path) -> None:
-    """trimesh drops a missing material library or texture with only a log line; we refuse it instead."""
-    from PIL import Image
+    """trimesh drops a missing material library or texture with only a log line; we refuse it instead (and a
+    texture that is a pipe, a device or a decompression bomb, before trimesh would read it)."""
+    from jaxpose._files import load_image, not_regular
 
     text = path.read_text(errors="replace")
     for lib in _MTLLIB.findall(text):
@@ -312,11 +319,29 @@ def _check_obj_references(path: Path) -> None:
             raise SceneError(f"{path}: material library {lib!r} is missing (looked for {mtl})")
         for tex in _MAP.findall(mtl.read_text(errors="replace")):
             image = mtl.parent / tex
+            if not_regular(image):
+                raise SceneError(f"{path}: texture {tex!r} named in {mtl.name} is {not_regular(image)}")
             try:
-                with Image.open(image) as im:
-                    im.load()
-            except (OSError, ValueError) as e:
+                load_image(image, error=SceneError)
+            except SceneError as e:
                 raise SceneError(f"{path}: texture {tex!r} named in {mtl.name} cannot be read ({e})") from None
+
+
+def _mtl_resolver(path: Path):
+    """trimesh's resolver for an OBJ's folder, handing it each material library with the texture lines' options
+    removed (``map_Kd -s 1 1 1 mli.png`` becomes ``map_Kd mli.png``): trimesh reads the word after ``map_Kd`` as
+    the file, so it dropped an optioned texture with only a log line."""
+    from trimesh.resolvers import FilePathResolver
+
+    class OptionFree(FilePathResolver):
+        def get(self, name):
+            data = super().get(name)
+            if str(name).lower().endswith(".mtl"):
+                text = data.decode("utf-8", errors="replace")
+                data = _MAP.sub(lambda m: f"map_Kd {m.group(1)}", text).encode()
+            return data
+
+    return OptionFree(path)
 
 
 def load(
@@ -337,7 +362,10 @@ def load(
     if path.suffix.lower() == ".obj":
         _check_obj_references(path)
     try:
-        obj = trimesh.load(str(path), process=False)
+        if path.suffix.lower() == ".obj":
+            obj = trimesh.load(str(path), process=False, resolver=_mtl_resolver(path))
+        else:
+            obj = trimesh.load(str(path), process=False)
     except IndexError as e:
         raise SceneError(f"{path}: face indices out of range ({e})") from None
     except Exception as e:  # trimesh raises many types for unreadable files
