@@ -313,17 +313,22 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _int_at_least(least: int):
+def _int_at_least(least: int, most: int | None = None, *, among: tuple[int, ...] | None = None):
+    """An integer >= ``least`` (and <= ``most``, and one of ``among``, where given)."""
+    want = f"an integer >= {least}" if most is None else f"an integer from {least} to {most}"
+    if among is not None:
+        want = f"one of {', '.join(map(str, among))}"
+
     def parse(text: str) -> int:
         try:
             n = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {least}, got {text!r}") from None
-        if n < least:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {least}, got {n}")
+            raise argparse.ArgumentTypeError(f"expected {want}, got {text!r}") from None
+        if n < least or (most is not None and n > most) or (among is not None and n not in among):
+            raise argparse.ArgumentTypeError(f"expected {want}, got {n}")
         return n
 
-    parse.__name__ = f"integer >= {least}"
+    parse.__name__ = want
     return parse
 
 
@@ -348,8 +353,8 @@ def _number(low: float = -math.inf, high: float = math.inf, *, low_open: bool = 
 
 
 _POSITIVE = _number(0.0)
-_MSAA = _int_at_least(0)
-_SEED = _int_at_least(0)
+_MSAA = _int_at_least(0, among=(0, 1, 2, 4, 8, 16))
+_SEED = _int_at_least(0, 2**63 - 1)  # JAX's PRNG keys take a signed 64-bit seed
 
 
 def _output_file(text: str) -> str:
@@ -401,7 +406,10 @@ def _camera_options(parser: argparse.ArgumentParser) -> None:
     from jaxpose.pose.camera import PAPER_CAMERA
 
     parser.add_argument(
-        "--size", type=_int_at_least(8), default=PAPER_CAMERA.width, help="image side in pixels (default %(default)s)"
+        "--size",
+        type=_int_at_least(8, 8192),
+        default=PAPER_CAMERA.width,
+        help="image side in pixels (default %(default)s)",
     )
     parser.add_argument(  # checked by Camera.from_fov, which names the field of view
         "--fov",
@@ -436,7 +444,7 @@ def build_parser() -> argparse.ArgumentParser:
     montage.add_argument("--out", type=_output_file, default="montage.png", help="PNG to write (default %(default)s)")
     montage.add_argument("--ranges", type=float, nargs="+", default=[3.0, 6.0, 9.0], help="ranges in metres")
     montage.add_argument(
-        "--locations", type=_int_at_least(1), default=6, help="camera locations per range (Thomson points)"
+        "--locations", type=_int_at_least(2), default=6, help="camera locations per range (Thomson points)"
     )
     montage.add_argument("--roll-deg", type=_number(), default=0.0, help="boresight roll of every image")
     _camera_options(montage)

@@ -214,8 +214,8 @@ class Renderer:
     ):
         import moderngl
 
-        if not isinstance(samples, int) or samples < 0:
-            raise ValueError(f"samples must be an integer >= 0, got {samples!r}")
+        if not isinstance(samples, int) or samples not in (0, 1, 2, 4, 8, 16):
+            raise ValueError(f"samples must be one of 0, 1, 2, 4, 8, 16 (MSAA samples per pixel), got {samples!r}")
         if not isinstance(supersample, int) or supersample < 1:
             raise ValueError(f"supersample must be an integer >= 1, got {supersample!r}")
         self.model, self.camera, self.lighting = model, camera, lighting
@@ -226,6 +226,13 @@ class Renderer:
             raise ValueError(f"samples={samples} exceeds this OpenGL driver's maximum of {ctx.max_samples}")
         s = supersample
         self._size = (camera.width * s, camera.height * s)
+        most = int(ctx.info.get("GL_MAX_RENDERBUFFER_SIZE", 16384))
+        if max(self._size) > most:
+            self.close()
+            raise ValueError(
+                f"images of {self._size[0]} x {self._size[1]} pixels (camera {camera.width} x {camera.height}, "
+                f"supersample {s}) exceed this OpenGL driver's largest framebuffer side, {most}"
+            )
         self._render_camera = Camera(
             camera.width * s,
             camera.height * s,
