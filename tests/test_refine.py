@@ -534,3 +534,63 @@ def test_turned_view_is_the_render_of_the_camera_turned_onto_the_target(refiner)
         turned_view(image, cam, zoom=0.0)
     with pytest.raises(ValueError, match="the camera is"):
         turned_view(image[:100], cam)
+
+
+def test_uint16_and_float_images_are_read_on_their_stated_scale(refiner, near_set):
+    """The same render as uint8, as uint16 (x 257) and as float 0..1 gives the same answer from a 10 deg seed,
+    converged each time (uint16 and 0..255 values were read as if they were 0..1 and flagged)."""
+    q, t, images, _ = near_set
+    turn = Rotation.from_rotvec([0.0, np.deg2rad(10.0), 0.0])
+    q0 = _wxyz(turn * Rotation.from_quat(q[1][[1, 2, 3, 0]]))
+    image = images[1]
+    answers = [
+        refiner.refine(x, q0, t[1] * 1.05)
+        for x in (image, image.astype(np.uint16) * 257, image.astype(np.float32) / 255.0)
+    ]
+    for out in answers:
+        assert out.converged
+        assert metrics.rotation_error_deg(q[1], out.q) < 1.0
+    assert metrics.rotation_error_deg(answers[0].q, answers[1].q) < 0.05
+    assert metrics.rotation_error_deg(answers[0].q, answers[2].q) < 0.05
+
+
+@pytest.mark.parametrize(
+    "make, message",
+    [
+        (
+            lambda im: im.astype(np.float64),
+            r"float image must hold intensities in 0..1, this one spans 0..\d+ \(for 0..255 values divide by 255",
+        ),
+        (lambda im: im.astype(np.int32), "got int32"),
+        (lambda im: im.astype(np.complex128) / 255, "got complex128"),
+        (lambda im: im > 0, "got bool"),
+    ],
+)
+def test_ambiguous_image_types_are_refused_naming_the_rule(refiner, near_set, make, message):
+    with pytest.raises(ValueError, match=message):
+        refiner.refine(make(near_set[2][0]), [1.0, 0, 0, 0], [0, 0, 6.0])
+
+
+def test_start_layouts_are_not_regrouped_and_absurd_starts_are_skipped(refiner, near_set):
+    q, t, images, _ = near_set
+    with pytest.raises(ValueError, match=r"q0 must be \(4,\) or \(K, 4\), got shape \(4, 3\)"):
+        refiner.refine(images[0], np.tile(q[0][:, None], (1, 3)), np.tile(t[0], (3, 1)))
+    out = refiner.refine(images[0], np.stack([q[0] * 1e200, q[0]]), np.stack([t[0], [0.0, 0.0, 1e300]]))
+    assert not out.converged and "no usable hypothesis" in out.reason and "half-diagonals" in out.reason
+    out = refiner.refine(images[0], np.stack([q[0] * 1e200, q[0]]), np.stack([t[0], t[0]]))
+    assert out.best == 1 and metrics.rotation_error_deg(q[0], out.q) < 0.5
+
+
+def test_one_shot_refine_with_its_defaults_finds_the_pose(refiner):
+    """refine(image, model) with no starts (numpy's reshape error before): a blind start, then the flip retry and
+    the global search, to the truth that scipy drew."""
+    from jaxpose.refine import refine
+
+    truth = Rotation.random(random_state=1)
+    t = np.array([0.2, -0.1, 8.0])
+    image = refiner.renderer.render(_wxyz(truth)[None], t[None])[0]
+    out = refine(image, scene.tango())
+    assert out.converged and out.source == "search"
+    assert metrics.rotation_error_deg(_wxyz(truth), out.q) < 1.0 and np.linalg.norm(out.t - t) < 0.05
+    with pytest.raises(ValueError, match="give both q0 and t0"):
+        refine(image, scene.tango(), q0=[1.0, 0, 0, 0])

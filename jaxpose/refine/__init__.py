@@ -24,7 +24,7 @@ from jaxpose.refine.ranging import (
     target_extent,
     view_change,
 )
-from jaxpose.refine.refiner import DEFAULT_STAGES, Refinement, Refiner, refine, starts_from_labels
+from jaxpose.refine.refiner import DEFAULT_STAGES, Refinement, Refiner, intensities, refine, starts_from_labels
 
 __all__ = [
     "CENTRE_BEYOND",
@@ -39,6 +39,7 @@ __all__ = [
     "classifier_view",
     "extent_constant",
     "image_edges",
+    "intensities",
     "refine",
     "range_zoom",
     "ridges",

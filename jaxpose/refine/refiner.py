@@ -48,7 +48,15 @@ from jaxpose.refine.features import (
 )
 from jaxpose.refine.solver import solve_many
 
-__all__ = ["DEFAULT_STAGES", "Refinement", "Refiner", "refine", "starts_from_labels"]
+__all__ = [
+    "DEFAULT_STAGES",
+    "MAX_RANGE_REACHES",
+    "Refinement",
+    "Refiner",
+    "intensities",
+    "refine",
+    "starts_from_labels",
+]
 
 #: (Cauchy scale in pixels, iterations) of each stage; visibility is refreshed before each.
 DEFAULT_STAGES = ((3.0, 6), (2.0, 5), (1.0, 5), (0.7, 5), (0.5, 5))
@@ -120,6 +128,53 @@ class Refinement:
             "tried": list(self.tried),
             "source": self.source,
         }
+
+
+#: A start whose target is further than this many model half-diagonals away is skipped (it would be a speck well
+#: under a pixel, and the renderer's depth range would fail on it).
+MAX_RANGE_REACHES = 1e4
+
+
+def intensities(image) -> np.ndarray:
+    """A grayscale image on the scale the refiner reads: ``uint8`` as it is (0..255), ``uint16`` as float64
+    0..1 (divided by 65535), floats as float64 intensities 0..1. Anything else is refused, naming the fault: a float
+    image outside 0..1 (a 0..255 float image is ambiguous: divide it by 255 or pass uint8), other integer types,
+    booleans and complex values."""
+    img = np.asarray(image)
+    kind = img.dtype
+    if kind == np.uint8:
+        return img
+    if kind == np.uint16:
+        return img.astype(np.float64) / 65535.0
+    if kind.kind == "f":
+        f = img.astype(np.float64)
+        if not np.all(np.isfinite(f)):
+            raise ValueError("the image holds NaN or infinite pixels")
+        lo, hi = (float(f.min()), float(f.max())) if f.size else (0.0, 0.0)
+        if lo < -1e-6 or hi > 1.0 + 1e-6:
+            raise ValueError(
+                f"a float image must hold intensities in 0..1, this one spans {lo:g}..{hi:g} (for 0..255 values "
+                "divide by 255 or pass uint8)"
+            )
+        return np.clip(f, 0.0, 1.0)
+    raise ValueError(
+        f"images are uint8 (0..255), uint16 (0..65535) or float (0..1); got {kind} (convert it to one of these)"
+    )
+
+
+def _starts(x, name: str, width: int) -> np.ndarray:
+    """Starts ``x`` as a (K, width) float64 array: one (width,) start or K rows of width; any other layout (such
+    as (width, K)) is refused rather than regrouped."""
+    a = np.asarray(x)
+    if a.size == 0:
+        return np.zeros((0, width))
+    if a.dtype.kind not in "fiu":
+        raise ValueError(f"{name} must hold real numbers, got {a.dtype}")
+    if a.shape == (width,):
+        a = a[None]
+    if a.ndim != 2 or a.shape[1] != width:
+        raise ValueError(f"{name} must be ({width},) or (K, {width}), got shape {a.shape}")
+    return a.astype(np.float64)
 
 
 def _failed(reason: str, k: int = 0) -> Refinement:
@@ -423,19 +478,23 @@ class Refiner:
 
         With ``recentre`` each start is first moved onto the target's image centroid (keeping its range)."""
         cam = self.camera
-        img = np.asarray(image)
+        img = intensities(image)
         if img.shape != (cam.height, cam.width):
             raise ValueError(f"image must be ({cam.height}, {cam.width}) for this camera, got shape {img.shape}")
-        q0 = np.asarray(q0, np.float64).reshape(-1, 4) if np.size(q0) else np.zeros((0, 4))
-        t0 = np.asarray(t0, np.float64).reshape(-1, 3) if np.size(t0) else np.zeros((0, 3))
+        q0, t0 = _starts(q0, "q0", 4), _starts(t0, "t0", 3)
         if len(q0) != len(t0):
             raise ValueError(f"q0 and t0 must hold the same number of hypotheses, got {len(q0)} and {len(t0)}")
         if len(q0) == 0:
             raise ValueError("refine needs at least one hypothesis (q0 (K, 4), t0 (K, 3) with K >= 1), got none")
-        ok = _in_view(q0, t0) & (np.linalg.norm(q0, axis=1) > 1e-9)
+        with np.errstate(over="ignore", invalid="ignore"):
+            norm = np.linalg.norm(q0, axis=1)
+            far = np.linalg.norm(t0, axis=1) > MAX_RANGE_REACHES * self._reach
+        ok = _in_view(q0, t0) & (norm > 1e-9) & (norm < 1e9) & ~far
         if not ok.any():
             return _failed(
-                "no usable hypothesis: every start has NaN, a zero quaternion or the target behind the camera", len(q0)
+                "no usable hypothesis: every start has NaN, a zero or absurd quaternion, or the target behind the "
+                f"camera or more than {MAX_RANGE_REACHES:g} model half-diagonals away",
+                len(q0),
             )
         feats = image_edges(img) if features is None else features
         if not feats.found:
@@ -509,6 +568,21 @@ class Refiner:
             tuple(tried),
             source,
         )
+
+    def blind_start(self, image) -> tuple[np.ndarray, np.ndarray]:
+        """One start ``q0`` (1, 4), ``t0`` (1, 3) for an image with no classifier: the model unturned with its centre
+        on the ray through the target's image centroid, at the range where a sphere of its half-diagonal covers
+        the foreground's area (the image centre at 10 half-diagonals when no target is found)."""
+        feats = image_edges(intensities(image))
+        cam = self.camera
+        area = float(feats.mask.sum()) if feats.found else 0.0
+        if area > 0:
+            uv = np.asarray(feats.centroid, np.float64)
+            rng = self._reach * np.sqrt(np.pi * cam.fx * cam.fy / area)
+        else:
+            uv, rng = np.array([cam.cx, cam.cy]), 10.0 * self._reach
+        q = np.array([[1.0, 0.0, 0.0, 0.0]])
+        return self._aimed(q, np.array([rng]), uv[None])
 
     def refine_many(self, images, q0, t0, *, recentre: bool = True, progress: bool = False) -> list[Refinement]:
         """:meth:`refine` of each image ``(N, H, W)`` with its own starts ``q0`` (N, K, 4), ``t0`` (N, K, 3), with a
@@ -718,6 +792,14 @@ class Refiner:
 
 
 def refine(image, model, camera: Camera = PAPER_CAMERA, q0=None, t0=None, **kwargs) -> Refinement:
-    """One-shot :meth:`Refiner.refine` (builds and closes a :class:`Refiner`; keep one for many images)."""
+    """One-shot :meth:`Refiner.refine` (builds and closes a :class:`Refiner`; keep one for many images).
+
+    Without starts (``q0`` and ``t0`` None) it starts from the model unturned, centred on the target's image
+    centroid at the range that gives it the image's foreground area; that weak start sends it on to the flip
+    retry and the classifier-free global search."""
     with Refiner(model, camera) as r:
+        if q0 is None and t0 is None:
+            q0, t0 = r.blind_start(image)
+        elif q0 is None or t0 is None:
+            raise ValueError("give both q0 and t0, or neither (then the refiner starts blind)")
         return r.refine(image, q0, t0, **kwargs)
