@@ -632,3 +632,42 @@ def test_the_heads_kernel_initialiser_is_flaxs_lecun_normal_to_the_bit(shape):
         np.testing.assert_array_equal(got, want)
     with pytest.raises(ValueError, match=r"\(fan_in, fan_out\) kernel, got shape \(3, 3, 4\)"):
         lecun_normal(jax.random.key(0), (3, 3, 4))
+
+
+def test_a_second_train_into_a_folder_being_trained_into_is_refused(tiny, tmp_path, capsys):
+    """Two `train` runs into one --out both exited 0 and interleaved metrics.jsonl (epochs 2, 3, 4, 1, 2, ...):
+    while one process holds the folder (here a process of its own, holding the lock as a training run does),
+    another is refused at once naming the folder and the holder; once it has finished, training goes on."""
+    import textwrap
+
+    run = tmp_path / "run"
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            textwrap.dedent(
+                f"""
+                import sys, time
+                from jaxpose.learn import RunFolder
+                with RunFolder({str(run)!r}).writing():
+                    print("held", flush=True)
+                    sys.stdin.readline()
+                """
+            ),
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        capsys.readouterr()
+        args = ["train", str(tiny.path), "--out", str(run), "--trunk", "pixels", "--epochs", "1"]
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert f"{run}: another process (pid {holder.pid}) is training into this run folder" in err
+        assert not (run / "metrics.jsonl").exists()
+    finally:
+        holder.communicate("\n", timeout=60)
+    assert main(args) == 0
+    assert [r["epoch"] for r in learn.RunFolder(run).metrics()] == [1]

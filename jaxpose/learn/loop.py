@@ -239,9 +239,14 @@ def train(
     """Train a classifier of ``config.level`` labels; resumes ``out`` if it holds a run of the same config.
 
     ``train_sources``: (dataset, at most this many of its train-split images); validation uses the val split.
-    Returns the run summary (also ``out/summary.json``); per-epoch metrics are in ``out/metrics.jsonl``.
+    Returns the run summary (also ``out/summary.json``); per-epoch metrics are in ``out/metrics.jsonl``. One
+    process at a time trains into ``out``: a second is refused (:meth:`RunFolder.writing`).
     """
-    folder = RunFolder(out)
+    with RunFolder(out).writing() as folder:
+        return _train(folder, train_sources, val_sources, config, progress)
+
+
+def _train(folder: RunFolder, train_sources, val_sources, config: TrainConfig, progress: bool) -> dict:
     num_classes, trunk, model = build_model(config, train_sources[0][0])
     folder.claim(run_identity(config, trunk, train_sources, val_sources))
 

@@ -8,8 +8,10 @@ A run folder ``OUT`` has ``run.json`` (what the run is: its config, the digests 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -64,6 +66,33 @@ class RunFolder:
     @property
     def summary_json(self) -> Path:
         return self.path / "summary.json"
+
+    @contextlib.contextmanager
+    def writing(self):
+        """Hold this folder for one writer (an advisory lock on ``.lock`` inside it, released when the writer ends
+        or dies); a second writer is refused at once with :class:`TrainingError`, so two runs never interleave
+        their metrics and checkpoints."""
+        import fcntl
+
+        self.path.mkdir(parents=True, exist_ok=True)
+        with open(self.path / ".lock", "a+") as lock:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                lock.seek(0)
+                holder = lock.read().strip() or "?"
+                raise TrainingError(
+                    f"{self.path}: another process (pid {holder}) is training into this run folder; wait for it to "
+                    "finish or use another --out"
+                ) from None
+            lock.seek(0)
+            lock.truncate()
+            lock.write(str(os.getpid()))
+            lock.flush()
+            try:
+                yield self
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
 
     def claim(self, identity: dict) -> None:
         """Make this folder the run ``identity``: write ``run.json``, or check that it already holds this run."""
