@@ -30,7 +30,7 @@ __all__ = [
     "hash_file",
     "json_bytes",
     "load_image",
-    "not_regular",
+    "require_regular",
     "read_json",
     "record_checksum",
     "remove_dead_temporaries",
@@ -61,9 +61,7 @@ def inside(folder: str | Path, name, *, what: str, error: type[Exception] = Valu
     candidate = folder / name
     if Path(name).is_absolute() or not candidate.resolve().is_relative_to(folder.resolve()):
         raise error(f"{what}: {name!r} leaves {folder} (only names inside it are read)")
-    kind = not_regular(candidate)
-    if kind:
-        raise error(f"{what}: {candidate} is {kind}, not a regular file")
+    require_regular(candidate, error=error, what=what)
     return candidate
 
 
@@ -79,9 +77,7 @@ def load_image(path: str | Path, *, error: type[Exception] = ValueError):
     from PIL import Image
 
     path = Path(path)
-    kind = not_regular(path)
-    if kind:
-        raise error(f"{path}: is {kind}, not a regular file")
+    require_regular(path, error=error)
     try:
         with Image.open(path) as im:
             width, height = im.size
@@ -96,16 +92,18 @@ def load_image(path: str | Path, *, error: type[Exception] = ValueError):
         raise error(f"{path}: not a readable image ({e})") from None
 
 
-def not_regular(path: str | Path) -> str:
-    """What ``path`` is where it exists and is not a regular file (``"a named pipe"``, ``"a folder"``, ...), else
-    ``""``: reading a pipe or a device blocks or never ends, so nothing jaxpose reads from a folder may be one."""
+def require_regular(path: str | Path, *, error: type[Exception] = ValueError, what: str = "") -> None:
+    """Refuse ``path`` with ``error`` (naming ``what`` first, where given) where it exists and is not a regular file:
+    reading a named pipe or a device blocks or never ends, so nothing jaxpose reads may be one. A missing (or
+    unreadable) path passes: the reader's own error says so."""
     try:
         mode = os.stat(path).st_mode
     except OSError:
-        return ""  # missing (or unreadable): the reader's own error says so
+        return
     if stat.S_ISREG(mode):
-        return ""
-    for test, kind in (
+        return
+    kind = "not a plain file"
+    for test, name in (
         (stat.S_ISFIFO, "a named pipe"),
         (stat.S_ISDIR, "a folder"),
         (stat.S_ISSOCK, "a socket"),
@@ -113,17 +111,16 @@ def not_regular(path: str | Path) -> str:
         (stat.S_ISBLK, "a block device"),
     ):
         if test(mode):
-            return kind
-    return "not a plain file"
+            kind = name
+            break
+    raise error(f"{what}: {path} is {kind}, not a regular file" if what else f"{path} is {kind}, not a regular file")
 
 
 def read_json(path: str | Path, *, error: type[Exception] = ValueError):
     """The JSON document in ``path``; an unreadable file or invalid JSON is ``error`` naming the file (and the
     line and column of the fault)."""
     path = Path(path)
-    kind = not_regular(path)
-    if kind:
-        raise error(f"{path}: is {kind}, not a regular file")
+    require_regular(path, error=error)
     try:
         text = path.read_text()
     except OSError as e:

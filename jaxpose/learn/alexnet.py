@@ -349,6 +349,8 @@ def load_torchvision_pth(path: str | Path) -> dict[str, np.ndarray]:
 BVLC_MAX_BYTES = 4 << 30
 #: The array element types a weights file may hold: numbers only.
 _NUMERIC = {"f2", "f4", "f8", "i1", "i2", "i4", "i8", "u1", "u2", "u4", "u8"}
+#: How numpy names the element type of an array of Python objects (only the file's one outer 0-d array is one).
+_OBJECT = ("O", "O4", "O8")
 
 
 class _Stand:
@@ -393,7 +395,7 @@ def _numeric_dtype(stand, where: str) -> np.dtype:
     # numpy's state: (version, byte order, subarray, names, fields, item size, alignment, flags)
     if not (isinstance(state, tuple) and len(state) in (8, 9) and state[1] in ("<", ">", "|", "=")):
         raise ValueError(f"{where}: element type {spec!r} has an unreadable state")
-    if state[2] is not None or state[3] is not None or state[4] is not None or state[7] not in (0,):
+    if state[2] is not None or state[3] is not None or state[4] is not None or state[7] != 0:
         raise ValueError(f"{where}: element type {spec!r} carries fields, a subarray or flags")
     return np.dtype(spec).newbyteorder(state[1] if state[1] != "|" else "=")
 
@@ -416,11 +418,7 @@ def _plain(obj, where: str, budget: list):
         raise ValueError(f"{where}: an array of shape {shape!r}")
     count = int(np.prod(shape, dtype=object))
     spec = dtype.args[0] if isinstance(dtype, _Stand) and dtype.kind == "dtype" and dtype.args else None
-    if spec in (
-        "O",
-        "O4",
-        "O8",
-    ):  # an array of Python objects: numpy pickles its items as a list (the file's outer 0-d array)
+    if spec in _OBJECT:  # an array of Python objects: numpy pickles its items as a list (the file's outer 0-d array)
         if not (isinstance(data, list) and len(data) == count and shape == ()):
             raise ValueError(f"{where}: an object array other than the file's one outer item")
         return _plain(data[0], where, budget)

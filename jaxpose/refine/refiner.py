@@ -569,11 +569,11 @@ class Refiner:
             source,
         )
 
-    def blind_start(self, image) -> tuple[np.ndarray, np.ndarray]:
-        """One start ``q0`` (1, 4), ``t0`` (1, 3) for an image with no classifier: the model unturned with its centre
-        on the ray through the target's image centroid, at the range where a sphere of its half-diagonal covers
-        the foreground's area (the image centre at 10 half-diagonals when no target is found)."""
-        feats = image_edges(intensities(image))
+    def blind_start(self, feats: ImageEdges) -> tuple[np.ndarray, np.ndarray]:
+        """One start ``q0`` (1, 4), ``t0`` (1, 3) for an image of edges ``feats`` (:func:`image_edges`) with no
+        classifier: the model unturned with its centre on the ray through the target's image centroid, at the range
+        where a sphere of its half-diagonal covers the foreground's area (the image centre at 10 half-diagonals
+        when no target is found)."""
         cam = self.camera
         area = float(feats.mask.sum()) if feats.found else 0.0
         if area > 0:
@@ -799,7 +799,8 @@ def refine(image, model, camera: Camera = PAPER_CAMERA, q0=None, t0=None, **kwar
     retry and the classifier-free global search."""
     with Refiner(model, camera) as r:
         if q0 is None and t0 is None:
-            q0, t0 = r.blind_start(image)
+            kwargs.setdefault("features", image_edges(intensities(image)))
+            q0, t0 = r.blind_start(kwargs["features"])
         elif q0 is None or t0 is None:
             raise ValueError("give both q0 and t0, or neither (then the refiner starts blind)")
         return r.refine(image, q0, t0, **kwargs)

@@ -12,7 +12,6 @@ inputs give the same bytes. :mod:`jaxpose.render.pool` runs one renderer per cor
 
 from __future__ import annotations
 
-import contextlib
 import functools
 
 import numpy as np
@@ -184,7 +183,9 @@ def _current(method):
 
     @functools.wraps(method)
     def wrapper(self, *args, **kwargs):
-        with self._made_current():
+        if self.ctx is None:
+            raise RenderError("this Renderer is closed")
+        with self.ctx:
             return method(self, *args, **kwargs)
 
     return wrapper
@@ -304,16 +305,6 @@ class Renderer:
         if ctx is not None:
             self.ctx = None
             ctx.release()
-
-    @contextlib.contextmanager
-    def _made_current(self):
-        if self.ctx is None:
-            raise RenderError("this Renderer is closed")
-        self.ctx.__enter__()
-        try:
-            yield
-        finally:
-            self.ctx.__exit__(None, None, None)
 
     def __enter__(self):
         return self

@@ -310,7 +310,7 @@ _MAP = re.compile(
 def _check_obj_references(path: Path) -> None:
     """trimesh drops a missing material library or texture with only a log line; we refuse it instead (and a
     texture that is a pipe, a device or a decompression bomb, before trimesh would read it)."""
-    from jaxpose._files import load_image, not_regular
+    from jaxpose._files import load_image
 
     text = path.read_text(errors="replace")
     for lib in _MTLLIB.findall(text):
@@ -318,11 +318,8 @@ def _check_obj_references(path: Path) -> None:
         if not mtl.is_file():
             raise SceneError(f"{path}: material library {lib!r} is missing (looked for {mtl})")
         for tex in _MAP.findall(mtl.read_text(errors="replace")):
-            image = mtl.parent / tex
-            if not_regular(image):
-                raise SceneError(f"{path}: texture {tex!r} named in {mtl.name} is {not_regular(image)}")
             try:
-                load_image(image, error=SceneError)
+                load_image(mtl.parent / tex, error=SceneError)
             except SceneError as e:
                 raise SceneError(f"{path}: texture {tex!r} named in {mtl.name} cannot be read ({e})") from None
 
@@ -359,13 +356,12 @@ def load(
     path = Path(path)
     if not path.is_file():
         raise SceneError(f"{path}: no such file")
+    options = {}
     if path.suffix.lower() == ".obj":
         _check_obj_references(path)
+        options["resolver"] = _mtl_resolver(path)
     try:
-        if path.suffix.lower() == ".obj":
-            obj = trimesh.load(str(path), process=False, resolver=_mtl_resolver(path))
-        else:
-            obj = trimesh.load(str(path), process=False)
+        obj = trimesh.load(str(path), process=False, **options)
     except IndexError as e:
         raise SceneError(f"{path}: face indices out of range ({e})") from None
     except Exception as e:  # trimesh raises many types for unreadable files
