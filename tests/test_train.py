@@ -1,6 +1,7 @@
 """Training: the feature cache, exact resume after kill -9, the NaN stop, data parallelism, end-to-end training."""
 
 import dataclasses
+import hashlib
 import json
 import os
 import signal
@@ -69,7 +70,9 @@ def _counting_trunk(identity, stop_after=None):
 
 
 def test_interrupted_feature_extraction_resumes_where_it_stopped(tiny, tmp_path):
-    ident = f"pixels32-resume-{tmp_path.name}"
+    # named for this run's own folder (its full path), not its last part: a JAXPOSE_CACHE kept from an earlier run
+    # already holds the finished entry of a name that repeats, and nothing would then be interrupted
+    ident = f"pixels32-resume-{hashlib.sha256(str(tmp_path).encode()).hexdigest()[:12]}"
     n_batches = -(-len(tiny) // 4)
     assert n_batches >= 8
     trunk, calls, real = _counting_trunk(ident, stop_after=7)
