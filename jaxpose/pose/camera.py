@@ -1,4 +1,4 @@
-"""Pinhole camera: intrinsics and the projection of body points (jax and numpy only).
+"""Pinhole camera: intrinsics, the projection of body points and its inverse, pixels to rays (jax and numpy only).
 
 Convention (see ``docs/paper_readings.md``, "Frames"): computer-vision camera frame (x right, y down, z along the
 boresight); pixel ``(u, v)`` has its centre at integer coordinates, ``u`` along columns and ``v`` along rows
@@ -64,6 +64,24 @@ class Camera:
     def K(self) -> np.ndarray:
         """The 3 x 3 intrinsic matrix (OpenCV layout)."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def intrinsics(self) -> tuple[float, float, float, float, int, int]:
+        """``(fx, fy, cx, cy, width, height)``: a hashable tuple for compiled code that takes the camera as static."""
+        return (self.fx, self.fy, self.cx, self.cy, self.width, self.height)
+
+    def ray(self, uv) -> np.ndarray:
+        """The rays (..., 3) through pixels ``uv`` (..., 2), scaled to a depth (z) of 1: ``((u - cx) / fx,
+        (v - cy) / fy, 1)``, numpy float64 (the inverse of :func:`project` up to the depth)."""
+        uv = np.asarray(uv, np.float64)
+        if uv.shape[-1:] != (2,):
+            raise ValueError(f"pixels must be (..., 2) (u, v), got shape {uv.shape}")
+        u, v = uv[..., 0], uv[..., 1]
+        return np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u)], axis=-1)
+
+    def unproject(self, uv, depth) -> np.ndarray:
+        """Camera-frame points (..., 3) seen at pixels ``uv`` (..., 2) at depths (z, m) ``depth`` (...)."""
+        return self.ray(uv) * np.asarray(depth, np.float64)[..., None]
 
 
 #: The paper's camera: 227 x 227 pixels, 31.5 degree field of view (f = 402.4 px).
