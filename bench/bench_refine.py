@@ -28,9 +28,8 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from jaxpose.learn import metrics
-from jaxpose.refine import Refiner
-from jaxpose.refine import refiner as refiner_mod
-from jaxpose.refine.features import BINS
+from jaxpose.refine import Refiner, passes
+from jaxpose.refine.edges import BINS
 from jaxpose.refine.solver import solve_many
 from jaxpose.render import scene
 
@@ -87,21 +86,21 @@ def main() -> None:
 
     # 1. end to end, recording every solver call's inputs
     calls = []
-    real = refiner_mod.solve_many
+    real = passes.solve_many
 
     def recording(R, tt, pts, maps, cam, scale, iterations):
         calls.append((np.asarray(R), np.asarray(tt), tuple(np.asarray(p) for p in pts), maps, cam, scale, iterations))
         return real(R, tt, pts, maps, cam, scale, iterations)
 
     refiner.refine(images[0], q0[0], t0[0])  # compile
-    refiner_mod.solve_many = recording
+    passes.solve_many = recording
     errors, best = [], np.inf
     for rep in range(3):
         calls.clear()
         start = time.perf_counter()
         outs = [refiner.refine(images[i], q0[i], t0[i]) for i in range(n)]
         best = min(best, (time.perf_counter() - start) / n)
-    refiner_mod.solve_many = real
+    passes.solve_many = real
     errors = np.array([metrics.rotation_error_deg(q[i], o.q) for i, o in enumerate(outs)])
     rel_t = np.array([np.linalg.norm(o.t - t[i]) / t[i, 2] for i, o in enumerate(outs)])
     print(f"refine, {n} images x {k} starts ({args.seed_deg:g} deg / 5 % seeds), 8-12 m:")

@@ -1,5 +1,5 @@
 """How fast does the score under noise fall as a pose turns away from the truth? The calibration of
-:data:`jaxpose.refine.refiner.APPEARANCE_SCALE`.
+:attr:`jaxpose.refine.ScoreConfig.appearance_scale`.
 
     .venv/bin/python experiments/appearance_scale.py \\
         ${JAXPOSE_CACHE:-$HOME/.cache/jaxpose}/datasets/gaussian-1-s1-seed0 [--images 30] [--angles 0 1 2 3 5 10]
@@ -7,7 +7,7 @@
 For ``--images`` test images of a noisy dataset (a fixed random choice, seed 0), the true pose turned by each of
 ``--angles`` degrees about one random axis per image (not refined) is rendered and looked at as the refiner
 looks at its hypotheses, and the share of the energy of render and image it leaves unexplained beyond the noise
-(:func:`jaxpose.refine.refiner._unexplained`) is printed per image, with the median per angle at the end.
+(:func:`jaxpose.refine.score.unexplained`) is printed per image, with the median per angle at the end.
 """
 
 from __future__ import annotations
@@ -19,10 +19,10 @@ import numpy as np
 
 from jaxpose import compile_cache
 from jaxpose.datasets import store
-from jaxpose.learn.refined import dataset_camera, dataset_lighting, dataset_model
+from jaxpose.datasets.origin import dataset_camera, dataset_lighting, dataset_model
 from jaxpose.pose import so3
 from jaxpose.refine import Refiner, image_edges
-from jaxpose.refine.refiner import _unexplained
+from jaxpose.refine.score import unexplained
 
 
 def main() -> None:
@@ -52,7 +52,7 @@ def main() -> None:
             turns = np.asarray(so3.from_rotvec(angles[:, None] * axis), np.float64)
             q = np.asarray(so3.multiply(turns, ds.poses["q"][i][None]), np.float64)
             t = np.repeat(ds.poses["t"][i][None], len(q), axis=0)
-            share = _unexplained(*refiner._reads(q, t, feats), feats)
+            share = unexplained(*refiner.fitter.reads(q, t, feats), feats)
             shares.append(share)
             print(f"{i} | " + " / ".join(f"{u:.4f}" for u in share) + f" | {feats.sigma:.3f}", flush=True)
     median = np.median(np.array(shares), axis=0)

@@ -3,7 +3,7 @@ rendered with the camera turned onto the target.
 
     .venv/bin/python experiments/centring_gap.py RUN DATASET [--split all] [--limit 1000] [--view shift]
 
-For a run and a fixed random ``--limit`` of a dataset's images (seed 0, as ``jaxpose eval --refine --limit``
+For a run and a fixed random ``--limit`` of a dataset's images (seed 0, as ``jaxpose refine --limit``
 draws them) it prints the share of images whose true attitude lies within 20 deg of one of the top-5 starts:
 
 - on the images as the refinement shows them to the classifier (``--view``, the default ``shift``; the starts
@@ -29,16 +29,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from jaxpose.datasets import store
+from jaxpose.datasets.origin import dataset_lighting, dataset_model
 from jaxpose.learn import metrics
-from jaxpose.learn.refined import (
-    START_WITHIN_DEG,
-    dataset_lighting,
-    dataset_model,
-    range_constant,
-    subset_ids,
-    turned_attitudes,
-)
 from jaxpose.learn.run import in_batches, load_run
+from jaxpose.pipeline import START_WITHIN_DEG, ClassifierView, range_constant, subset_ids, turned_attitudes
 from jaxpose.pose import estimate
 from jaxpose.pose.posegrid import PoseGrid
 from jaxpose.refine import CENTRE_BEYOND, VIEWS, target_centroid
@@ -50,10 +44,10 @@ def centred_poses(q: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     """Poses (N, 4) wxyz, (N, 3) of the targets ``q``, ``t`` seen by the camera turned (about its centre) onto
     each target's body origin: the least rotation taking the origin's direction onto the boresight, applied to
     the attitude and the translation, so the origin lies at (0, 0, range)."""
-    from jaxpose.refine.refiner import _rotation_between  # the least turn the refiner's starts use too
+    from jaxpose.pose.rotations import rotation_between  # the least turn the refiner's starts use too
 
     t = np.asarray(t, np.float64)
-    turn = Rotation.from_quat(_rotation_between(t, np.broadcast_to([0.0, 0.0, 1.0], t.shape))[:, [1, 2, 3, 0]])
+    turn = Rotation.from_quat(rotation_between(t, np.broadcast_to([0.0, 0.0, 1.0], t.shape))[:, [1, 2, 3, 0]])
     r = turn * Rotation.from_quat(np.asarray(q, np.float64)[:, [1, 2, 3, 0]])
     q2 = r.as_quat()[:, [3, 0, 1, 2]]
     q2 *= np.where(q2[:, :1] < 0, -1.0, 1.0)
@@ -88,7 +82,8 @@ def main(argv=None) -> dict:
         return metrics.rotation_error_deg(q_true[:, None, :], q_label).min(axis=1) <= START_WITHIN_DEG
 
     constant = range_constant(ds, run.config.level, args.model) if "+range" in args.view else None
-    probs = run.predict(ds, ids=ids, centre=CENTRE_BEYOND, view=args.view, range_constant=constant)[0]
+    view = ClassifierView(args.view, ds.camera(), CENTRE_BEYOND, constant, grid.radii)
+    probs = run.predict(ds, ids=ids, view=view)[0]
     shown = hits(probs, q, centroids)
     q2, t2 = centred_poses(q, t)
     model = dataset_model(ds, args.model)  # refused unless it is the model the set was rendered from

@@ -20,23 +20,24 @@ import numpy as np
 
 from jaxpose import compile_cache
 from jaxpose.datasets import store
+from jaxpose.datasets.origin import dataset_camera, dataset_lighting, dataset_model
 from jaxpose.learn import metrics
-from jaxpose.learn.refined import RECORDS, _answers, _read_records, dataset_camera, dataset_lighting, dataset_model
+from jaxpose.pipeline import RECORDS, answers, read_records
 from jaxpose.pose import so3
-from jaxpose.refine import Refiner, image_edges
+from jaxpose.refine import RefineConfig, Refiner, image_edges
 
 
 def worst(folder: Path, dataset: Path, n: int, prog: str = "refine_failures"):
     """The dataset, the ``n`` image ids of a refined folder with the largest E_R (worst first), their E_R (deg) and
     their records; a folder without records or a path that is not a dataset ends the script with one line."""
-    records = list(_read_records(folder / RECORDS).values())  # the resume's reader: a torn line is skipped
+    records = list(read_records(folder / RECORDS).values())  # the resume's reader: a torn line is skipped
     if not records:
         raise SystemExit(f"{folder / RECORDS}: no records")
     try:
         ds = store.Dataset(dataset)
     except store.StoreError as e:
         raise SystemExit(f"{prog}: error: {e}") from None
-    ids, q, _, found = _answers(records)
+    ids, q, _, found = answers(records)
     # an image without an answer (NaN pose) is the worst, as the refined summary scores it: not dropped by a NaN
     err = np.where(found, metrics.rotation_error_deg(ds.poses["q"][ids], q), 180.0)
     order = np.argsort(-err)[:n]
@@ -45,7 +46,7 @@ def worst(folder: Path, dataset: Path, n: int, prog: str = "refine_failures"):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("folder", type=Path, help="a refined folder (jaxpose eval --refine --out FOLDER)")
+    ap.add_argument("folder", type=Path, help="a refined folder (jaxpose refine --out FOLDER)")
     ap.add_argument("dataset", type=Path, help="the dataset it refined")
     ap.add_argument("--worst", type=int, default=8)
     ap.add_argument("--seed-deg", type=float, default=3.0, help="the turned seed's angle from the truth")
@@ -57,9 +58,8 @@ def main() -> None:
         f"from {args.seed_deg:g} deg off: E_R [deg] / score | range [m]"
     )
     rng = np.random.default_rng(0)
-    with Refiner(
-        dataset_model(ds), dataset_camera(ds), lighting=dataset_lighting(ds), retry_below=None, search_below=None
-    ) as refiner:
+    plain = RefineConfig().without_fallbacks()
+    with Refiner(dataset_model(ds), dataset_camera(ds), lighting=dataset_lighting(ds), config=plain) as refiner:
         for i in range(len(ids)):
             image = ds.images(ids[i : i + 1])[0]
             feats = image_edges(image)

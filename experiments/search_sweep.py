@@ -4,10 +4,10 @@
         ${JAXPOSE_CACHE:-$HOME/.cache/jaxpose}/datasets/flight-1k-s1-seed0 --worst 60 \\
         --variant 24,64,8 --variant 192,192,48
 
-Each ``--variant SEEDS,SHORTLIST,KEEP`` sets the search's :data:`~jaxpose.refine.refiner.SEARCH_SEEDS` (attitudes
-turned by each local step), :data:`~jaxpose.refine.refiner.SEARCH_SHORTLIST` (rendered in full and scored) and
-:data:`~jaxpose.refine.refiner.SEARCH_KEEP` (refined). For each of the ``--worst`` images with the largest E_R in
-the folder's records, every variant runs :meth:`~jaxpose.refine.Refiner._search` on its own (no classifier start,
+Each ``--variant SEEDS,SHORTLIST,KEEP`` is a :class:`~jaxpose.refine.SearchConfig` with those ``seeds`` (attitudes
+turned by each local step), ``shortlist`` (rendered in full and scored) and ``keep`` (refined), the rest its
+defaults. For each of the ``--worst`` images with the largest E_R in the folder's records, every variant runs a
+:class:`~jaxpose.refine.GlobalSearch` of its config on its own (no classifier start,
 no flip retry): one line per image with each variant's E_R and score, then per variant how many ended within
 2 deg, their mean E_R and the search's seconds per image.
 """
@@ -18,15 +18,13 @@ import argparse
 import time
 from pathlib import Path
 
-import jax.numpy as jnp
 import numpy as np
 from refine_failures import worst
 
 from jaxpose import compile_cache
+from jaxpose.datasets.origin import dataset_camera, dataset_lighting, dataset_model
 from jaxpose.learn import metrics
-from jaxpose.learn.refined import dataset_camera, dataset_lighting, dataset_model
-from jaxpose.refine import Refiner, image_edges
-from jaxpose.refine import refiner as module
+from jaxpose.refine import GlobalSearch, Observation, Refiner, SearchConfig, image_edges
 
 
 def _variant(text: str) -> tuple[int, int, int]:
@@ -41,7 +39,7 @@ def _variant(text: str) -> tuple[int, int, int]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("folder", type=Path, help="a refined folder (jaxpose eval --refine --out FOLDER)")
+    ap.add_argument("folder", type=Path, help="a refined folder (jaxpose refine --out FOLDER)")
     ap.add_argument("dataset", type=Path, help="the dataset it refined")
     ap.add_argument("--worst", type=int, default=60)
     ap.add_argument("--variant", type=_variant, action="append", required=True, help="SEEDS,SHORTLIST,KEEP")
@@ -53,19 +51,18 @@ def main() -> None:
     with Refiner(dataset_model(ds), dataset_camera(ds), lighting=dataset_lighting(ds)) as refiner:
         for image_id, was in zip(ids, err, strict=True):
             image = ds.images(np.array([image_id]))[0]
-            feats = image_edges(image)
-            origin, table = feats.table()
-            lookup = (jnp.asarray(origin), jnp.asarray(table))
+            obs = Observation.of(image_edges(image), refiner.config)
             line = f"{image_id} (answer {was:.0f} deg):"
             for v in args.variant:
-                module.SEARCH_SEEDS, module.SEARCH_SHORTLIST, module.SEARCH_KEEP = v
+                seeds, shortlist, keep = v
+                search = GlobalSearch(SearchConfig(seeds=seeds, shortlist=shortlist, keep=keep))
                 start = time.perf_counter()
-                out = refiner._search({}, feats, lookup)
+                out = search(refiner.fitter, None, obs)  # the search alone: it reads no hypotheses before it
                 seconds[v] += time.perf_counter() - start
-                j = int(np.argmax(out["score"]))
-                e_r = float(metrics.rotation_error_deg(ds.poses["q"][image_id], out["q"][j]))
+                j = out.best
+                e_r = float(metrics.rotation_error_deg(ds.poses["q"][image_id], out.q[j]))
                 found[v].append(e_r)
-                line += f" {','.join(map(str, v))}: {e_r:.1f} ({out['score'][j]:.2f})"
+                line += f" {','.join(map(str, v))}: {e_r:.1f} ({out.score[j]:.2f})"
             print(line, flush=True)
     print("seeds,shortlist,keep | within 2 deg | mean E_R [deg] | s per image")
     for v in args.variant:

@@ -66,7 +66,7 @@ def test_bad_fov(fov):
 
 
 def test_numpy_rotation_matrix_matches_scipy():
-    from jaxpose.render.gl import quat_to_matrix_np
+    from jaxpose.pose.rotations import quat_to_matrix
 
     r = Rotation.random(50, random_state=4)
-    np.testing.assert_allclose(quat_to_matrix_np(so3.from_xyzw(r.as_quat())), r.as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(quat_to_matrix(so3.from_xyzw(r.as_quat())), r.as_matrix(), atol=1e-12)

@@ -17,7 +17,7 @@ from jaxpose.refine import (
     target_extent,
     view_change,
 )
-from jaxpose.refine.features import view_turn
+from jaxpose.refine.views import view_turn
 from jaxpose.render import Lighting, Renderer, scene
 
 RADII = (8.0, 9.0, 10.0, 11.0, 12.0)  # the 3000-label grid's
@@ -144,6 +144,8 @@ def test_views_are_refused_by_name_and_the_command_line_offers_every_view(flight
     from jaxpose.cli import build_parser
 
     parser = build_parser()
-    sub = next(a for a in parser._actions if a.dest == "command" or getattr(a, "choices", None) and "eval" in a.choices)
-    view = next(a for a in sub.choices["eval"]._actions if a.dest == "view")
+    sub = next(
+        a for a in parser._actions if a.dest == "command" or getattr(a, "choices", None) and "refine" in a.choices
+    )
+    view = next(a for a in sub.choices["refine"]._actions if a.dest == "view")
     assert tuple(view.choices) == VIEWS

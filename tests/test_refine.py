@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from jaxpose.learn import metrics
 from jaxpose.pose.camera import PAPER_CAMERA
-from jaxpose.refine import Refiner, image_edges, starts_from_labels
+from jaxpose.refine import Refiner, SearchConfig, image_edges, starts_from_labels
 from jaxpose.render import scene
 
 
@@ -125,8 +125,8 @@ def test_the_solver_jacobian_is_the_finite_difference_of_its_residuals(refiner, 
     lookup is constant and r is smooth)."""
     import jax.numpy as jnp
 
-    from jaxpose.refine.features import BINS
-    from jaxpose.refine.refiner import _quat_matrix
+    from jaxpose.pose.rotations import quat_to_matrix
+    from jaxpose.refine.edges import BINS
     from jaxpose.refine.solver import exp_so3, residuals
 
     q, t, _, _ = near_set
@@ -136,11 +136,12 @@ def test_the_solver_jacobian_is_the_finite_difference_of_its_residuals(refiner, 
     m = np.array([0.6, 0.8])
     table = np.tile(np.array([[100.0, 120.0, *m]]), (BINS * side * side, 1))
     maps = (jnp.zeros(2, jnp.int32), jnp.asarray(table))
-    R, t1 = jnp.asarray(_quat_matrix(q[1:2])[0]), jnp.asarray(t[1])
-    r, _, J, _ = residuals(R, t1, pts, maps, refiner._cam)
+    R, t1 = jnp.asarray(quat_to_matrix(q[1:2])[0]), jnp.asarray(t[1])
+    cam = refiner.camera.intrinsics
+    r, _, J, _ = residuals(R, t1, pts, maps, cam)
 
     def r_at(xi):
-        return np.asarray(residuals(exp_so3(jnp.asarray(xi[:3])) @ R, t1 + xi[3:], pts, maps, refiner._cam)[0])
+        return np.asarray(residuals(exp_so3(jnp.asarray(xi[:3])) @ R, t1 + xi[3:], pts, maps, cam)[0])
 
     h = 1e-6
     numeric = np.stack([(r_at(h * np.eye(6)[k]) - r_at(-h * np.eye(6)[k])) / (2 * h) for k in range(6)], axis=-1)
@@ -149,10 +150,7 @@ def test_the_solver_jacobian_is_the_finite_difference_of_its_residuals(refiner, 
     np.testing.assert_allclose(np.asarray(J)[live], numeric[live], rtol=1e-5, atol=1e-4)
     # and the residual is the point-to-line distance of the projection
     X = P[0] @ np.asarray(R).T + t[1]
-    u = np.stack(
-        [refiner._cam[0] * X[:, 0] / X[:, 2] + refiner._cam[2], refiner._cam[1] * X[:, 1] / X[:, 2] + refiner._cam[3]],
-        -1,
-    )
+    u = np.stack([cam[0] * X[:, 0] / X[:, 2] + cam[2], cam[1] * X[:, 1] / X[:, 2] + cam[3]], -1)
     np.testing.assert_allclose(np.asarray(r)[live], ((u - [100.0, 120.0]) @ m)[live], rtol=1e-9, atol=1e-9)
 
 
@@ -176,14 +174,9 @@ def test_a_start_facing_the_wrong_way_is_caught_by_the_flip_retry(refiner, axis,
     q, t = _wxyz(q_true), np.array([0.0, 0.0, 7.0])
     image = refiner.renderer.render(q[None], t[None])[0]
     q0 = _wxyz(q_true * Rotation.from_euler(axis, 180, degrees=True))
-    defaults = refiner.retry_below, refiner.search_below
-    try:
-        refiner.retry_below = refiner.search_below = None
-        plain = refiner.refine(image, q0, t)
-        refiner.retry_below = defaults[0]
-        out = refiner.refine(image, q0, t)  # the flip retry alone
-    finally:
-        refiner.retry_below, refiner.search_below = defaults
+    plain = refiner.with_config(refiner.config.without_fallbacks()).refine(image, q0, t)
+    flips_only = refiner.config.replace(search=SearchConfig(below=None))
+    out = refiner.with_config(flips_only).refine(image, q0, t)  # the flip retry alone
     assert metrics.rotation_error_deg(q, plain.q) > 90 and not plain.converged and plain.score < 0.85
     assert metrics.rotation_error_deg(q, out.q) < 0.5 and out.converged and out.best == -1
     # the records say which fallbacks ran and where the answer came from, and what its score is made of
@@ -198,24 +191,23 @@ def test_a_start_facing_the_wrong_way_is_caught_by_the_flip_retry(refiner, axis,
 def test_a_stage_that_pulls_the_fit_off_the_target_does_not_become_the_answer(refiner, near_set, monkeypatch):
     """The score guard: the real solver, but its last stage's answers turned 25 degrees (as the edge objective
     does on a narrow basin). The answer is the best-scoring stage's pose, near the truth, not the turned one."""
-    from jaxpose.refine import refiner as module
+    from jaxpose.refine import passes
 
     q, t, images, _ = near_set
-    solve, last = module.solve_many, refiner.stages[-1][0]
+    solve, last = passes.solve_many, refiner.config.stages[-1][0]
     turn = Rotation.from_euler("y", 25, degrees=True).as_matrix()
 
     def drifting(R0, t0, points, lookup, cam, scale, iterations):
         out = solve(R0, t0, points, lookup, cam, scale, iterations)
         return (turn @ out[0], *out[1:]) if scale == last else out
 
-    monkeypatch.setattr(module, "solve_many", drifting)
-    monkeypatch.setattr(refiner, "retry_below", None)
-    monkeypatch.setattr(refiner, "search_below", None)
+    monkeypatch.setattr(passes, "solve_many", drifting)
+    plain = refiner.with_config(refiner.config.without_fallbacks())
     for i in range(3):
-        out = refiner.refine(images[i], q[i], t[i])
+        out = plain.refine(images[i], q[i], t[i])
         assert metrics.rotation_error_deg(q[i], out.q) < 1.0 and out.score > 0.8, (i, out.score)
-    monkeypatch.setattr(module, "SWITCH_MARGIN", np.inf)  # never switch back: the turned answers stand
-    out = refiner.refine(images[0], q[0], t[0])
+    never = plain.with_config(plain.config.replace(switch_margin=10.0))  # never switch back: the turned answers stand
+    out = never.refine(images[0], q[0], t[0])
     assert metrics.rotation_error_deg(q[0], out.q) > 20 and out.score < 0.5
 
 
@@ -237,12 +229,8 @@ def test_a_start_far_from_the_truth_is_rescued_by_the_global_search(refiner):
     q, t = _wxyz(q_true), np.array([0.0, 0.0, 6.0])
     image = refiner.renderer.render(q[None], t[None])[0]
     q0 = _wxyz(q_true * Rotation.from_rotvec(np.radians(90) * np.array([1.0, 1.0, 0.3]) / np.sqrt(2.09)))
-    default = refiner.search_below
-    try:
-        refiner.search_below = None
-        plain = refiner.refine(image, q0, t)
-    finally:
-        refiner.search_below = default
+    default = refiner.config.search.below
+    plain = refiner.with_config(refiner.config.replace(search=SearchConfig(below=None))).refine(image, q0, t)
     out = refiner.refine(image, q0, t)
     assert metrics.rotation_error_deg(q, plain.q) > 20 and plain.score < default
     assert metrics.rotation_error_deg(q, out.q) < 2.0 and out.converged  # found: in the basin, at its floor
@@ -275,7 +263,7 @@ def test_the_noise_estimate_reads_the_noise_the_sensor_added(refiner, near_set):
     """noise_sigma against the standard deviation given to jaxpose.render.sensor.gaussian_noise (skimage's
     random_noise, clipped and rounded to uint8): black space keeps only half of the noise, which biased the
     old estimate low by about half."""
-    from jaxpose.refine.features import noise_sigma
+    from jaxpose.refine.sensor import noise_sigma
     from jaxpose.render import sensor
 
     _, _, images, _ = near_set
@@ -288,7 +276,7 @@ def test_the_noise_estimate_reads_the_noise_the_sensor_added(refiner, near_set):
 
 def test_observed_is_the_mean_of_the_clipped_noisy_reading():
     """observed(x, sigma) against a Monte Carlo mean of clip(x + n, 0, 1), and render_level as its inverse."""
-    from jaxpose.refine.features import observed, render_level
+    from jaxpose.refine.sensor import observed, render_level
 
     x = np.array([0.0, 0.03, 0.1, 0.5, 0.97, 1.0])
     draws = np.clip(x[:, None] + 0.1 * np.random.default_rng(0).standard_normal((len(x), 400_000)), 0.0, 1.0)
@@ -301,7 +289,7 @@ def test_observed_is_the_mean_of_the_clipped_noisy_reading():
 def test_observed_variance_is_the_variance_of_the_clipped_noisy_reading():
     """observed_variance(x, sigma) against a Monte Carlo variance of clip(x + n, 0, 1): sigma^2 in mid-range, less
     where the clip bites (black space: max(0, n) varies by 0.58 sigma, so 0.34 sigma^2)."""
-    from jaxpose.refine.features import observed_variance
+    from jaxpose.refine.sensor import observed_variance
 
     x = np.array([0.0, 0.03, 0.1, 0.5, 0.97, 1.0])
     for sigma in (0.1, 0.316):
@@ -316,7 +304,8 @@ def test_the_foreground_of_a_noisy_image_is_the_clean_targets(refiner, near_set)
     render read as that sensor would on average (observed) and looked at the same way, which is how the refiner
     compares its hypotheses (the old threshold, below the clipped noise's mean, made most of the image
     foreground)."""
-    from jaxpose.refine.features import look, observed
+    from jaxpose.refine.edges import look
+    from jaxpose.refine.sensor import observed
     from jaxpose.render import sensor
 
     _, _, images, _ = near_set
@@ -361,7 +350,7 @@ def test_the_noise_a_perfect_fit_leaves_is_what_noisy_images_of_its_render_leave
 
     from scipy.ndimage import gaussian_filter
 
-    from jaxpose.refine.features import image_edges, observed
+    from jaxpose.refine.sensor import observed
     from jaxpose.render import sensor
 
     q, t, images, _ = near_set
@@ -369,7 +358,7 @@ def test_the_noise_a_perfect_fit_leaves_is_what_noisy_images_of_its_render_leave
     measured = image_edges(noisy[0])
     assert measured.sigma != 0.1 and measured.noise_gain != 1.0
     for feats in (measured, dataclasses.replace(measured, sigma=0.1, noise_gain=1.0)):
-        _, (_, smooth, noise) = refiner._views(q[2:3], t[2:3], feats, edges=False)
+        _, (_, smooth, noise) = refiner.fitter.views(q[2:3], t[2:3], feats, edges=False)
         expected = gaussian_filter(observed(images[2] / 255.0, 0.1), feats.smoothing)
         assert np.allclose(smooth[0], expected, atol=2e-3)  # the same render, read and smoothed the same way
         draws = [np.sum((gaussian_filter(im / 255.0, feats.smoothing) - expected) ** 2) for im in noisy]
@@ -381,8 +370,7 @@ def test_under_noise_the_score_ranks_the_truth_above_turned_and_look_alike_poses
     truth, and falling as the pose turns away from it (5, 20 and 180 deg about the camera's x axis). On paper-scale
     gaussian-1 the silhouette score had ranked such a 180 deg look-alike above a fit at the truth on 25 dim
     targets (records of net1-gaussian-1 before this score)."""
-    from jaxpose.refine.features import image_edges
-    from jaxpose.refine.refiner import _score
+    from jaxpose.refine.score import score as render_and_compare
     from jaxpose.render import sensor
 
     q, t, images, _ = near_set
@@ -392,8 +380,8 @@ def test_under_noise_the_score_ranks_the_truth_above_turned_and_look_alike_poses
         feats = image_edges(noisy[i])
         turns = Rotation.from_rotvec(np.radians([0.0, 5.0, 20.0, 180.0])[:, None] * [1.0, 0.0, 0.0])
         qs = _wxyz(turns * Rotation.from_quat(q[i, [1, 2, 3, 0]]))
-        _, rendered = refiner._views(qs, np.repeat(t[i : i + 1], 4, axis=0), feats, edges=False)
-        _, _, score = _score(rendered, feats, np.zeros(4))
+        _, rendered = refiner.fitter.views(qs, np.repeat(t[i : i + 1], 4, axis=0), feats, edges=False)
+        _, _, score = render_and_compare(rendered, feats, np.zeros(4))
         # image 4 shows a face the sun barely lights (a signal of about the noise's own power after smoothing):
         # its truth scores 0.89, a hair above the 5 deg turn, the noise's spread there
         assert score[0] > 0.8 and score[0] > score[1] - 0.01 and score[0] > score[2], (i, score)
@@ -410,13 +398,14 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def test_under_noise_the_polish_moves_a_turned_pose_back_towards_the_truth(refiner, near_set):
-    """The last step under noise (Refiner._polish, Levenberg-Marquardt on the pixels' residual): from the truth
+    """The last step under noise (strategies.Polish, Levenberg-Marquardt on the pixels' residual): from the truth
     turned by 4 deg about a random axis (a fit drifted along the blurred edges, its position right), on 6 images
     under gaussian-1's noise, the polished pose explains more of the image, lies over 1 deg nearer the truth by
     scipy's rotation angle on most (5 of 6 when this was written: the target at 7.5 m stays about 4 deg off), and
     its score is the appearance of where it ended."""
-    from jaxpose.refine.features import image_edges
-    from jaxpose.refine.refiner import _appearance, _score, _unexplained
+    from jaxpose.refine import Hypotheses, Observation, Polish
+    from jaxpose.refine.score import appearance, unexplained
+    from jaxpose.refine.score import score as render_and_compare
     from jaxpose.render import sensor
 
     q, t, images, _ = near_set
@@ -428,23 +417,24 @@ def test_under_noise_the_polish_moves_a_turned_pose_back_towards_the_truth(refin
         axis = rng.normal(size=3)
         turn = Rotation.from_rotvec(np.radians(4.0) * axis / np.linalg.norm(axis))
         q0 = _wxyz(turn * Rotation.from_quat(q[i, [1, 2, 3, 0]]))
-        res = {"q": q0[None], "t": t[i][None], "score": np.zeros(1), "iou": np.zeros(1), "ncc": np.zeros(1)}
-        res["chamfer"] = np.zeros(1)
-        out = refiner._polish(res, 0, feats)
-        poses = (np.stack([q0, out["q"][0]]), np.stack([t[i], out["t"][0]]))
-        before, after = _unexplained(*refiner._reads(*poses, feats), feats, signed=True)
+        zero = np.zeros(1)
+        res = Hypotheses(q0[None], t[i][None], zero, zero, zero, zero, zero, zero, zero, np.zeros(1, int))
+        out = Polish(refiner.config.polish)(refiner.fitter, res, Observation.of(feats, refiner.config))
+        poses = (np.stack([q0, out.q[0]]), np.stack([t[i], out.t[0]]))
+        before, after = unexplained(*refiner.fitter.reads(*poses, feats), feats, signed=True)
         assert after < before, i
-        _, rendered = refiner._views(out["q"][:1], out["t"][:1], feats, edges=False)
-        assert out["score"][0] == pytest.approx(float(_score(rendered, feats, np.zeros(1))[2][0]))
-        assert out["score"][0] == pytest.approx(float(_appearance(rendered[1], rendered[2], feats)[0]))
-        nearer += _angle_deg(out["q"][0], q[i]) < _angle_deg(q0, q[i]) - 1.0
+        _, rendered = refiner.fitter.views(out.q[:1], out.t[:1], feats, edges=False)
+        assert out.score[0] == pytest.approx(float(render_and_compare(rendered, feats, np.zeros(1))[2][0]))
+        assert out.score[0] == pytest.approx(float(appearance(rendered[1], rendered[2], feats)[0]))
+        nearer += _angle_deg(out.q[0], q[i]) < _angle_deg(q0, q[i]) - 1.0
     assert nearer >= 4, nearer
 
 
 def test_a_look_without_edges_has_the_same_smoothed_image_and_foreground(near_set):
     """The score's shortcut (``edges=False``: no ridges found) smooths and cuts a render exactly as the full look
     does, on a clean render (cropped to its box) and on one read through the noise of variance 0.01."""
-    from jaxpose.refine.features import look, observed
+    from jaxpose.refine.edges import look
+    from jaxpose.refine.sensor import observed
 
     _, _, images, _ = near_set
     for image, args in (

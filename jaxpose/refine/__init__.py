@@ -1,38 +1,67 @@
 """Pose refinement: from a classifier's top-k labels to a continuous 6-DoF pose, with a render-and-compare score.
 
-Edges of the model (from its mesh) are fitted to sub-pixel edges of the image by Levenberg-Marquardt over SE(3)
+Edges of renders of each hypothesis are fitted to sub-pixel edges of the image by Levenberg-Marquardt over SE(3)
 in JAX (jit, vmap over hypotheses); a depth render of each estimate (the moderngl renderer) says which edges are
-hidden. Needs ``pip install 'jaxpose[render]'``. See ``docs/refinement.md``.
+hidden. Needs ``pip install 'jaxpose[render]'``. See ``docs/refinement.md`` and, for where each piece lives,
+``docs/architecture.md``.
+
+The modules, one idea each: :mod:`~jaxpose.refine.config` (every setting), :mod:`~jaxpose.refine.edges` (image
+edges), :mod:`~jaxpose.refine.sensor` (the noise model), :mod:`~jaxpose.refine.masks`, :mod:`~jaxpose.refine.score`
+(render and compare, pure numpy), :mod:`~jaxpose.refine.solver` (the JAX Levenberg-Marquardt),
+:mod:`~jaxpose.refine.passes` (the staged pass), :mod:`~jaxpose.refine.strategies` and
+:mod:`~jaxpose.refine.search` (the pieces after it), :mod:`~jaxpose.refine.refiner` (the :class:`Refiner` that runs
+them), :mod:`~jaxpose.refine.views` and :mod:`~jaxpose.refine.ranging` (what a classifier is shown).
 """
 
-from jaxpose.refine.features import (
-    CENTRE_BEYOND,
-    ImageEdges,
-    Ridges,
-    centred,
-    image_edges,
-    ridges,
-    target_centroid,
-    turned_view,
+from jaxpose.refine.config import (
+    DEFAULT_STAGES,
+    ConvergedConfig,
+    EdgeConfig,
+    FlipConfig,
+    PolishConfig,
+    RefineConfig,
+    ScoreConfig,
+    SearchConfig,
 )
-from jaxpose.refine.ranging import (
+from jaxpose.refine.edges import ImageEdges, Ridges, image_edges, ridges, target_centroid, target_foreground
+from jaxpose.refine.hypotheses import Hypotheses, Refinement
+from jaxpose.refine.passes import Fitter, Observation, staged_pass
+from jaxpose.refine.ranging import extent_constant, range_zoom, target_extent
+from jaxpose.refine.refiner import Refiner, intensities, refine, starts_from_labels
+from jaxpose.refine.search import GlobalSearch
+from jaxpose.refine.strategies import FlipRetry, Polish, Repass
+from jaxpose.refine.views import (
+    CENTRE_BEYOND,
     VIEWS,
     ViewChange,
+    centred,
     classifier_view,
-    extent_constant,
-    range_zoom,
-    target_extent,
+    turned_view,
     view_change,
+    view_turn,
 )
-from jaxpose.refine.refiner import DEFAULT_STAGES, Refinement, Refiner, intensities, refine, starts_from_labels
 
 __all__ = [
     "CENTRE_BEYOND",
     "DEFAULT_STAGES",
+    "ConvergedConfig",
+    "EdgeConfig",
+    "Fitter",
+    "FlipConfig",
+    "FlipRetry",
+    "GlobalSearch",
+    "Hypotheses",
     "ImageEdges",
-    "Ridges",
+    "Observation",
+    "PolishConfig",
+    "Polish",
+    "RefineConfig",
     "Refinement",
     "Refiner",
+    "Repass",
+    "Ridges",
+    "ScoreConfig",
+    "SearchConfig",
     "VIEWS",
     "ViewChange",
     "centred",
@@ -40,12 +69,15 @@ __all__ = [
     "extent_constant",
     "image_edges",
     "intensities",
-    "refine",
     "range_zoom",
+    "refine",
     "ridges",
+    "staged_pass",
     "starts_from_labels",
     "target_centroid",
     "target_extent",
+    "target_foreground",
     "turned_view",
     "view_change",
+    "view_turn",
 ]

@@ -1,4 +1,4 @@
-"""The target's range from its size in the image, before its attitude is known, and the views a classifier is shown.
+"""The target's range from its size in the image, before its attitude is known.
 
 A classifier trained on a grid's ranges (8 to 12 m on the 3000-label grid) has never seen the target larger or
 smaller than it looks there. A flight's images reach nearer and further (6 to 14 m on ``flight-1k``), and what a
@@ -6,37 +6,24 @@ label's attitude looks like changes with the size the network sees. The range zo
 estimated from the target's widest extent in pixels (for a pinhole camera extent ~ f D / range, so
 range ~ :func:`extent_constant` / extent, the constant measured on renders of the model at random attitudes),
 and the view is zoomed (the focal length scaled) so that the target looks as large as at the nearest of the
-grid's ranges. A zoomed view shows the pose at the range ``zoom`` times shorter, which the starts undo.
-
-:func:`view_change` says how an image's view is made (the shift or turn that brings its target onto the centre,
-and the zoom); :func:`classifier_view` makes it. ``Run.inputs`` and ``jaxpose eval --refine --view`` use them.
+grid's ranges (:func:`jaxpose.refine.views.classifier_view`). A zoomed view shows the pose at the range ``zoom``
+times shorter, which the starts undo.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
 
-from jaxpose.refine.features import CENTRE_BEYOND, _centroid, centred, target_foreground, turned_view, view_turn
+from jaxpose.refine.edges import target_foreground
 
-__all__ = [
-    "CALIBRATION_IMAGES",
-    "VIEWS",
-    "ViewChange",
-    "classifier_view",
-    "extent_constant",
-    "range_zoom",
-    "target_extent",
-    "view_change",
-]
+__all__ = ["CALIBRATION_IMAGES", "extent_constant", "range_zoom", "target_extent"]
 
-#: How an off-centre target is brought onto the centre (``shift``: its pixels moved; ``turn``: the camera turned
-#: onto it), and with ``+range`` zoomed to the grid's ranges.
-VIEWS = ("shift", "turn", "shift+range", "turn+range")
 #: Renders behind :func:`extent_constant` (its median moves by about 1 % between seeds at this count).
 CALIBRATION_IMAGES = 400
+
+
 #: Directions over which the widest extent is taken.
 EXTENT_DIRECTIONS = 16
 
@@ -92,88 +79,3 @@ def range_zoom(extent: float, constant: float, radii) -> float:
     estimate = constant / extent
     lo, hi = float(min(radii)), float(max(radii))
     return float(estimate / min(max(estimate, lo), hi))
-
-
-@dataclasses.dataclass(frozen=True)
-class ViewChange:
-    """How one image's classifier view is made from it: a whole-pixel ``shift`` (du, dv) or a ``turn`` (w, x, y, z)
-    of the camera (None: that kind of view; the identity or (0, 0) where the target was not moved), then
-    ``zoom``, the focal length's factor (1.0 without ``+range``). A pose seen in the view is ``zoom`` times nearer
-    than in the camera."""
-
-    view: str
-    shift: tuple[int, int] | None
-    turn: tuple[float, float, float, float] | None
-    zoom: float
-
-    @property
-    def moved(self) -> bool:
-        """Whether the view differs from the image (a non-zero shift, a turn or a zoom)."""
-        return any(self.shift or ()) or (self.turn is not None and self.turn[0] != 1.0) or self.zoom != 1.0
-
-
-def _check_view(view: str) -> tuple[str, bool]:
-    if view not in VIEWS:
-        raise ValueError(f"view must be one of {', '.join(VIEWS)}, got {view!r}")
-    base, _, ranged = view.partition("+")
-    return base, bool(ranged)
-
-
-def view_change(
-    image: np.ndarray,
-    camera,
-    view: str = "shift",
-    *,
-    beyond: float = CENTRE_BEYOND,
-    constant: float | None = None,
-    radii=None,
-    centroid=None,
-) -> ViewChange:
-    """How :func:`classifier_view` makes the ``view`` of ``image``, without resampling it: the target lying further
-    than ``beyond`` (a share of the width) off centre is shifted (:func:`jaxpose.refine.centred`) or the camera
-    turned onto it (:func:`jaxpose.refine.turned_view`); with ``+range`` the view is then zoomed
-    (:func:`range_zoom` of the target's extent with ``constant`` and the grid's ``radii``). ``centroid``: the
-    target's foreground centroid when already known."""
-    return _change(np.asarray(image), camera, view, beyond, constant, radii, centroid)[0]
-
-
-def _change(img, camera, view, beyond, constant, radii, centroid) -> tuple[ViewChange, np.ndarray]:
-    base, ranged = _check_view(view)
-    if ranged and (constant is None or radii is None):
-        raise ValueError(f"view {view!r} needs the extent constant and the grid's radii (refine.extent_constant)")
-    mask = None
-    if centroid is None or ranged:
-        mask = target_foreground(img)
-        if centroid is None:
-            centroid = _centroid(mask)
-    centroid = np.asarray(centroid, np.float64)
-    zoom = range_zoom(target_extent(img, mask), constant, radii) if ranged else 1.0
-    if base == "shift":
-        du, dv = centred(img, beyond, centroid)[1]
-        return ViewChange(view, (int(du), int(dv)), None, zoom), centroid
-    turn = view_turn(centroid, camera, beyond)
-    return ViewChange(view, None, tuple(float(x) for x in turn), zoom), centroid
-
-
-def classifier_view(
-    image: np.ndarray,
-    camera,
-    view: str = "shift",
-    *,
-    beyond: float = CENTRE_BEYOND,
-    constant: float | None = None,
-    radii=None,
-    centroid=None,
-) -> tuple[np.ndarray, ViewChange]:
-    """The ``view`` of ``image`` a classifier trained on boresight-centred images at the grid's ranges is shown,
-    and how it was made (:func:`view_change`, whose arguments these are)."""
-    img = np.asarray(image)
-    change, centroid = _change(img, camera, view, beyond, constant, radii, centroid)
-    if change.shift is not None:
-        if any(change.shift):
-            img = centred(img, beyond, centroid)[0]
-        if change.zoom != 1.0:  # about the principal point, where the shift put the target
-            img = turned_view(img, camera, centroid=(camera.cx, camera.cy), zoom=change.zoom, beyond=math.inf)[0]
-    elif change.turn[0] != 1.0 or change.zoom != 1.0:
-        img = turned_view(img, camera, centroid=centroid, zoom=change.zoom, beyond=beyond)[0]
-    return img, change

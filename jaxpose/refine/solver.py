@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from jaxpose.refine.features import BINS
+from jaxpose.refine.edges import BINS
 
 __all__ = ["exp_so3", "residuals", "solve", "solve_many"]
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from jaxpose.pose.camera import Camera
+from jaxpose.pose.rotations import quat_to_matrix
 
 __all__ = [
     "DEFAULT_SUN",
@@ -25,7 +26,6 @@ __all__ = [
     "gl_projection",
     "gl_view",
     "light_matrix",
-    "quat_to_matrix_np",
 ]
 
 #: Direction toward the sun in the Tango body frame: above the solar panel (+z), from the side.
@@ -99,24 +99,9 @@ def gl_projection(camera: Camera, near: float, far: float) -> np.ndarray:
     )
 
 
-def quat_to_matrix_np(q: np.ndarray) -> np.ndarray:
-    """``so3.to_matrix`` in numpy float64, whatever JAX's x64 setting (the renderer's bytes must not depend on it)."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
-
-
 def gl_view(q: np.ndarray, t: np.ndarray) -> np.ndarray:
     """``(*batch, 4, 4)`` rigid transforms body to camera, ``[[R, t], [0, 1]]``, of q (*batch, 4), t (*batch, 3)."""
-    r = quat_to_matrix_np(q)
+    r = quat_to_matrix(q)
     t = np.asarray(t, dtype=np.float64)
     batch = np.broadcast_shapes(r.shape[:-2], t.shape[:-1])
     m = np.zeros((*batch, 4, 4))

@@ -1,0 +1,190 @@
+"""Every setting of the refinement, in one frozen, validated value: :class:`RefineConfig` and the configs it nests.
+
+Pass a config to :class:`~jaxpose.refine.Refiner` (``Refiner(model, config=RefineConfig(keep=5))``); change one
+field with :meth:`RefineConfig.replace` (``config.replace(search=SearchConfig(keep=64))``). Experiments, benches and
+the report read their numbers from here; nothing patches a module global. Each field is documented where it is
+declared; the measurements behind the defaults are cited there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+__all__ = [
+    "ConvergedConfig",
+    "EdgeConfig",
+    "FlipConfig",
+    "PolishConfig",
+    "RefineConfig",
+    "ScoreConfig",
+    "SearchConfig",
+]
+
+
+def _positive(owner, *names: str, integer: bool = False, zero: bool = False) -> None:
+    for name in names:
+        value = getattr(owner, name)
+        kind = int if integer else (int, float)
+        ok = isinstance(value, kind) and not isinstance(value, bool) and math.isfinite(value)
+        if not (ok and (value >= 0 if zero else value > 0)):
+            what = "an integer" if integer else "a number"
+            raise ValueError(f"{type(owner).__name__}.{name} must be {what} {'>= 0' if zero else '> 0'}, got {value!r}")
+
+
+def _below(owner, name: str) -> None:
+    value = getattr(owner, name)
+    if value is not None and not (isinstance(value, int | float) and 0.0 <= value <= 1.0):
+        raise ValueError(f"{type(owner).__name__}.{name} must be a score in 0..1 or None (never), got {value!r}")
+
+
+@dataclass(frozen=True)
+class EdgeConfig:
+    """How edges and the target's foreground are found, in the image and in every render of a hypothesis alike."""
+
+    margin: int = 24  #: pixels around the target's box where the nearest-edge maps are filled
+    windows: tuple[int, ...] = (64, 96, 128, 192, 256)  #: sides of the solver's square look-up windows
+    min_edges: int = 8  #: edge pixels an image needs for a target to count as seen
+    mask_widening: float = 2.25  #: noisy images: the foreground's Gaussian over the edges' (a dim face's region)
+    max_smoothing: float = 8.0  #: noisy images: the widest the foreground's Gaussian gets (px)
+    outline_smoothing: float = 1.0  #: the blur (px) of a foreground mask whose outline gives the edges
+    outline_share: float = 0.25  #: noisy images with fewer ridge pixels than this share of the outline's use it
+
+    def __post_init__(self):
+        _positive(self, "margin", "min_edges", integer=True)
+        _positive(self, "mask_widening", "max_smoothing", "outline_smoothing", "outline_share")
+        if not self.windows or any(not (isinstance(s, int) and s >= 8) for s in self.windows):
+            raise ValueError(f"EdgeConfig.windows must be window sides >= 8 px, got {self.windows!r}")
+        object.__setattr__(self, "windows", tuple(sorted(self.windows)))
+
+
+@dataclass(frozen=True)
+class ScoreConfig:
+    """The render-and-compare score (0..1) that ranks hypotheses and is the answer's confidence."""
+
+    #: Extra blur (px) of render and image before their normalised cross-correlation is taken.
+    ncc_blur: float = 2.0
+    #: Under noise, the share of unexplained energy that scores 1 / e: the truth turned by 1, 2, 3, 5 and 10 deg
+    #: leaves median shares 0.002, 0.007, 0.012, 0.034 and 0.087 on 30 paper-scale gaussian-1 images
+    #: (experiments/appearance_scale.py), so 3 deg scores about 0.9, 5 deg 0.7 and 10 deg 0.4.
+    appearance_scale: float = 0.1
+
+    def __post_init__(self):
+        _positive(self, "ncc_blur", "appearance_scale")
+
+
+@dataclass(frozen=True)
+class FlipConfig:
+    """The flip retry: a weak best fit is often the right outline with the wrong face forward; the best fit turned
+    by each of the cube's 23 rotations in the body frame is refined too."""
+
+    below: float | None = 0.9  #: runs when the best score is below this (None: never)
+
+    def __post_init__(self):
+        _below(self, "below")
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """The classifier-free global search over lit silhouettes, for when no start found the target.
+
+    On paper-scale flight-1k's 60 worst images (experiments/search_sweep.py, the search alone), seeds / shortlist /
+    keep of 24 / 64 / 8 found 4 within 2 deg, 96 / 64 / 64 found 22, 192 / 192 / 48 found 32, 192 / 256 / 64 32."""
+
+    below: float | None = 0.9  #: runs when the best score after the flip retry is below this (None: never)
+    directions: int = 300  #: Thomson directions of the search's attitudes
+    rolls: int = 16  #: rolls about each (300 x 16: 4800 attitudes, about 12 deg apart)
+    shrink: int = 3  #: the silhouettes' resolution is the camera's divided by this
+    steps: tuple[float, ...] = (10.0, 5.0)  #: local steps (deg) about the best silhouettes' attitudes
+    seeds: int = 192  #: distinct attitudes each local step turns
+    shortlist: int = 192  #: distinct attitudes rendered in full and scored
+    keep: int = 48  #: distinct attitudes refined
+
+    def __post_init__(self):
+        _below(self, "below")
+        _positive(self, "directions", "rolls", "shrink", "seeds", "shortlist", "keep", integer=True)
+        if any(not (isinstance(s, int | float) and s > 0) for s in self.steps):
+            raise ValueError(f"SearchConfig.steps must be angles > 0 deg, got {self.steps!r}")
+
+
+@dataclass(frozen=True)
+class PolishConfig:
+    """Noisy images only: the answer's last alignment to the pixels, Levenberg-Marquardt on the smoothed residual
+    with a finite-difference Jacobian (one render per axis)."""
+
+    turn_deg: float = 0.5  #: the finite-difference step of a turn (deg)
+    shift: float = 0.005  #: the finite-difference step of a shift, as a share of the range
+    iterations: int = 10  #: most Levenberg-Marquardt steps
+
+    def __post_init__(self):
+        _positive(self, "turn_deg", "shift")
+        _positive(self, "iterations", integer=True, zero=True)
+
+
+@dataclass(frozen=True)
+class ConvergedConfig:
+    """A result counts as converged when its score, its inlier share and its last step pass these."""
+
+    score: float = 0.8  #: the render-and-compare score at least
+    inliers: float = 0.5  #: the weighted share of edge points within 1 px of their edge at least
+    step: float = 2e-3  #: the solver's last step (radians plus metres over range) at most
+
+    def __post_init__(self):
+        _positive(self, "score", "inliers", "step", zero=True)
+
+
+#: (Cauchy scale in pixels, iterations) of each stage; visibility is refreshed before each.
+DEFAULT_STAGES = ((3.0, 6), (2.0, 5), (1.0, 5), (0.7, 5), (0.5, 5))
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """All of a :class:`~jaxpose.refine.Refiner`'s settings. The defaults are what every committed result used."""
+
+    stages: tuple[tuple[float, int], ...] = DEFAULT_STAGES  #: (Cauchy scale px, iterations) of each stage
+    max_points: int = 768  #: edge points lifted from each render at most (evenly thinned beyond)
+    keep: int = 3  #: hypotheses that go on after the first stage (the best by score)
+    #: A fallback's answer replaces the one before only when it scores higher by this much (scores of good fits
+    #: vary by a few hundredths; a near-symmetric view's wrong twin must not win on that).
+    switch_margin: float = 0.02
+    #: A start whose target is further than this many model half-diagonals away is skipped (a speck well under a
+    #: pixel, and the renderer's depth range would fail on it).
+    max_range_reaches: float = 1e4
+    edges: EdgeConfig = field(default_factory=EdgeConfig)
+    score: ScoreConfig = field(default_factory=ScoreConfig)
+    flips: FlipConfig = field(default_factory=FlipConfig)
+    search: SearchConfig = field(default_factory=SearchConfig)
+    polish: PolishConfig = field(default_factory=PolishConfig)
+    converged: ConvergedConfig = field(default_factory=ConvergedConfig)
+
+    def __post_init__(self):
+        try:
+            stages = tuple((float(s), int(n)) for s, n in self.stages)
+        except (TypeError, ValueError):
+            stages = ()
+        if not stages or any(not (s > 0 and n >= 1) for s, n in stages):
+            raise ValueError(f"stages must be (scale > 0 px, iterations >= 1) pairs, got {self.stages!r}")
+        object.__setattr__(self, "stages", stages)
+        if not (isinstance(self.max_points, int) and self.max_points >= 16):
+            raise ValueError(f"max_points must be an integer >= 16, got {self.max_points!r}")
+        _positive(self, "keep", integer=True)
+        _positive(self, "switch_margin", zero=True)
+        _positive(self, "max_range_reaches")
+        for name, kind in (("edges", EdgeConfig), ("score", ScoreConfig), ("flips", FlipConfig)):
+            _nested(self, name, kind)
+        for name, kind in (("search", SearchConfig), ("polish", PolishConfig), ("converged", ConvergedConfig)):
+            _nested(self, name, kind)
+
+    def replace(self, **fields) -> RefineConfig:
+        """This config with ``fields`` changed (checked again)."""
+        return dataclasses.replace(self, **fields)
+
+    def without_fallbacks(self) -> RefineConfig:
+        """This config with the flip retry and the global search turned off (quick checks only)."""
+        return self.replace(flips=FlipConfig(below=None), search=dataclasses.replace(self.search, below=None))
+
+
+def _nested(owner, name: str, kind: type) -> None:
+    if not isinstance(getattr(owner, name), kind):
+        raise ValueError(f"RefineConfig.{name} must be a {kind.__name__}, got {getattr(owner, name)!r}")
