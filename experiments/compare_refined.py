@@ -2,11 +2,11 @@
 
     .venv/bin/python experiments/compare_refined.py FOLDER_A FOLDER_B DATASET [--within 2]
 
-For two ``jaxpose eval --refine --out FOLDER`` folders of one dataset (for example the same 1000 flight-1k images
+For two ``jaxpose refine --out FOLDER`` folders of one dataset (for example the same 1000 flight-1k images
 refined from two classifiers' starts), on the images both hold: how many are within ``--within`` deg of the truth
 in A only, in B only, in both and in neither; how many are more than 20 deg off in each; and where each folder's
 answers came from (the starts themselves, the flip retry or the global search: a record's ``source``). The
-means of ``jaxpose eval --refine`` hide this: a handful of gross errors moves them by tenths of a degree.
+means of ``jaxpose refine`` hide this: a handful of gross errors moves them by tenths of a degree.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 
 from jaxpose.datasets import store
 from jaxpose.learn import metrics
-from jaxpose.learn.refined import RECORDS, _answers, _read_records
+from jaxpose.pipeline import RECORDS, answers, read_records
 
 SOURCES = ("starts", "flips", "search")
 
@@ -31,7 +31,7 @@ def compare(a: dict, b: dict, q_true: np.ndarray, within: float = 2.0) -> dict:
         raise SystemExit("compare_refined: the two folders share no image")
     err = {}
     for name, recs in (("A", a), ("B", b)):
-        _, q, _, found = _answers([recs[i] for i in ids])
+        _, q, _, found = answers([recs[i] for i in ids])
         # an image without an answer is the worst answer, as the refined summary scores it
         err[name] = np.where(found, metrics.rotation_error_deg(q_true[ids], q), 180.0)
     good_a, good_b = err["A"] < within, err["B"] < within
@@ -53,7 +53,7 @@ def compare(a: dict, b: dict, q_true: np.ndarray, within: float = 2.0) -> dict:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(prog="compare_refined", description=__doc__.split("\n")[0])
-    ap.add_argument("a", type=Path, help="a refined folder (jaxpose eval --refine --out FOLDER)")
+    ap.add_argument("a", type=Path, help="a refined folder (jaxpose refine --out FOLDER)")
     ap.add_argument("b", type=Path, help="another refined folder of the same dataset")
     ap.add_argument("dataset", type=Path)
     ap.add_argument("--within", type=float, default=2.0, help="an answer this close to the truth (deg) is right")
@@ -64,7 +64,7 @@ def main(argv=None) -> dict:
         raise SystemExit(f"compare_refined: error: {e}") from None
     recs = {}
     for name, folder in (("A", args.a), ("B", args.b)):
-        recs[name] = _read_records(folder / RECORDS)
+        recs[name] = read_records(folder / RECORDS)
         if not recs[name]:
             raise SystemExit(f"compare_refined: {folder / RECORDS}: no records")
     out = compare(recs["A"], recs["B"], ds.poses["q"], args.within)

@@ -5,7 +5,7 @@
 
 A record counts as converged when its score is at least 0.8, half its edges lie within 1 px of their match and
 its last step was small (docs/refinement.md). A look-alike (the target turned 90 or 180 degrees, a near-symmetric
-view) can pass all three. For each ``jaxpose eval --refine --out FOLDER`` folder, from its ``records.jsonl``
+view) can pass all three. For each ``jaxpose refine --out FOLDER`` folder, from its ``records.jsonl``
 (the converged flag, the score) and its ``summary.json`` (each image's E_R, from the dataset's true poses): how
 many answers are converged, their mean E_R, how many of them are more than each ``--over`` degrees off, and how
 many answers within 2 deg were not called converged. Then, pooled over the clean folders (a noisy image's score
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpose.learn.refined import RECORDS, SUMMARY, _read_records
+from jaxpose.pipeline import RECORDS, SUMMARY, read_records
 
 #: An answer this close to the truth (deg) is a right one.
 RIGHT_DEG = 2.0
@@ -31,7 +31,7 @@ RIGHT_DEG = 2.0
 def folder_rows(folder: Path) -> dict:
     """A refined folder's answers: ids, E_R (deg, the summary's), scores and converged flags (the records'), and
     whether its images are noisy (the summary's dataset name)."""
-    summary, records = folder / SUMMARY, _read_records(folder / RECORDS)
+    summary, records = folder / SUMMARY, read_records(folder / RECORDS)
     if not summary.exists() or not records:
         raise SystemExit(f"converged_precision: {folder}: not a refined folder (needs {SUMMARY} and {RECORDS})")
     s = json.loads(summary.read_text())
@@ -113,7 +113,7 @@ def _pool(rows: list[dict]) -> dict:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(prog="converged_precision", description=__doc__.split("\n")[0])
-    ap.add_argument("folders", type=Path, nargs="+", help="refined folders (jaxpose eval --refine --out FOLDER)")
+    ap.add_argument("folders", type=Path, nargs="+", help="refined folders (jaxpose refine --out FOLDER)")
     ap.add_argument(
         "--over", type=float, nargs="+", default=[5.0, 10.0], help="a converged answer this far off is wrong"
     )

@@ -2,7 +2,7 @@
 
     .venv/bin/python experiments/error_cdf.py FOLDER [FOLDER ...] [--figure FILE.png] [--json FILE.json]
 
-Each FOLDER is a ``jaxpose eval --refine --out FOLDER`` folder; its ``summary.json`` holds every image's E_R
+Each FOLDER is a ``jaxpose refine --out FOLDER`` folder; its ``summary.json`` holds every image's E_R
 (``per_image``, from the dataset's true poses), so nothing is rendered or refined and the script runs on the
 committed ``results/`` as they are. It prints, per folder, the share of images within 0.5 / 1 / 2 / 5 / 10 / 20
 deg, and the median and the 90th and 99th percentiles of E_R. ``--figure`` draws the cumulative share against
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpose.learn.refined import SUMMARY
+from jaxpose.pipeline import SUMMARY
 
 #: The angles (deg) at which the table gives the share of images within them.
 WITHIN_DEG = (0.5, 1.0, 2.0, 5.0, 10.0, 20.0)
@@ -93,7 +93,7 @@ def _figure(rows: list[dict], path: Path) -> None:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(prog="error_cdf", description=__doc__.split("\n")[0])
-    ap.add_argument("folders", type=Path, nargs="+", help="refined folders (jaxpose eval --refine --out FOLDER)")
+    ap.add_argument("folders", type=Path, nargs="+", help="refined folders (jaxpose refine --out FOLDER)")
     ap.add_argument("--figure", type=Path, help="draw the cumulative share of images against E_R here")
     ap.add_argument("--json", type=Path, help="write the shares and percentiles here as well")
     args = ap.parse_args(argv)

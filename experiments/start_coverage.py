@@ -3,9 +3,9 @@
     .venv/bin/python experiments/start_coverage.py RUN DATASET [--split all] [--limit 1000] [--out FILE.json]
 
 For a run (for example ``results/paper/runs/net8``) on a dataset's split (a fixed random ``--limit`` of its
-images, drawn with seed 0 as ``jaxpose eval --refine --limit`` draws them), it prints the share of images whose
+images, drawn with seed 0 as ``jaxpose refine --limit`` draws them), it prints the share of images whose
 true attitude lies within 20 deg of one of the top-1, top-5 and top-10 attitudes, for each view the classifier
-can be shown (``jaxpose eval --refine --view`` offers all but the first):
+can be shown (``jaxpose refine --view`` offers all but the first):
 
 - ``as-is``: the images as they are;
 - ``shift``: each target more than 10 px off centre moved onto the centre by whole pixels (``refine.centred``);
@@ -32,8 +32,8 @@ import numpy as np
 
 from jaxpose.datasets import store
 from jaxpose.learn import metrics
-from jaxpose.learn.refined import START_WITHIN_DEG, range_constant, subset_ids, turned_attitudes
 from jaxpose.learn.run import load_run
+from jaxpose.pipeline import START_WITHIN_DEG, ClassifierView, range_constant, subset_ids, turned_attitudes
 from jaxpose.pose import estimate
 from jaxpose.pose.posegrid import PoseGrid
 from jaxpose.refine import CENTRE_BEYOND, VIEWS, target_centroid, target_extent
@@ -99,8 +99,8 @@ def main(argv=None) -> dict:
         "views": {},
     }
     for name in ("as-is", *VIEWS):
-        seen = {"centre": None} if name == "as-is" else {"centre": CENTRE_BEYOND, "view": name}
-        probs = run.predict(ds, ids=ids, range_constant=constant, **seen)[0]
+        seen = None if name == "as-is" else ClassifierView(name, camera, CENTRE_BEYOND, constant, grid.radii)
+        probs = run.predict(ds, ids=ids, view=seen)[0]
         q_label = np.asarray(estimate.topk_attitudes(probs, grid, args.k)[0], np.float64)
         q_start = np.stack([turned_attitudes(q_label[j], centroids[j], camera) for j in range(len(ids))])
         near_start = metrics.rotation_error_deg(q_true[:, None, :], q_start)

@@ -2,7 +2,7 @@
 
 Every process compiles its own XLA programs. The refinement's worker processes compile about 165 small ones each
 (the renders' edge look-ups, the solver at each stage's shape, the scores): 16-19 s per process before its first
-image, again in every ``jaxpose eval --refine`` and in each of its workers. With the cache on, the first process
+image, again in every ``jaxpose refine`` and in each of its workers. With the cache on, the first process
 writes each program to disk and the others read it back (docs/timings.md, "Compiled programs kept on disk", has the
 measurement).
 

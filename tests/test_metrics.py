@@ -149,19 +149,19 @@ def test_a_record_is_resumed_only_from_the_starts_it_was_refined_from():
     """A refinement record matches the run's starts when it holds the same top-k attitudes in the same order and
     the same ranges up to float32 rounding; another k, another order or a range 1 cm off at 10 m does not match,
     and a record older than the starts check (no start keys) cannot be checked, so it is resumed."""
-    from jaxpose.learn.refined import _same_starts, _starts_fields
+    from jaxpose.pipeline import same_starts, starts_fields
 
     a, r = np.array([17, 3, 250]), np.array([9.8, 10.1, 11.4])
-    rec = _starts_fields(a, r)
-    assert _same_starts(rec, a, r) and _same_starts(rec, a, r.astype(np.float32))
-    assert not _same_starts(rec, a[:2], r[:2]) and not _same_starts(rec, a[::-1], r[::-1])
-    assert not _same_starts(rec, a, r + np.array([0.0, 0.01, 0.0]))
-    assert not _same_starts(_starts_fields(a, r[:2]), a, r)
-    assert _same_starts({"id": 4, "q": [1.0, 0.0, 0.0, 0.0]}, a, r)
+    rec = starts_fields(a, r)
+    assert same_starts(rec, a, r) and same_starts(rec, a, r.astype(np.float32))
+    assert not same_starts(rec, a[:2], r[:2]) and not same_starts(rec, a[::-1], r[::-1])
+    assert not same_starts(rec, a, r + np.array([0.0, 0.01, 0.0]))
+    assert not same_starts(starts_fields(a, r[:2]), a, r)
+    assert same_starts({"id": 4, "q": [1.0, 0.0, 0.0, 0.0]}, a, r)
 
 
 def test_start_coverage_counts_starts_within_the_basin_as_scipy_measures_them():
-    from jaxpose.learn.refined import start_coverage
+    from jaxpose.pipeline import start_coverage
 
     rng = np.random.default_rng(3)
     n, k = 40, 6
@@ -192,7 +192,7 @@ def test_turned_starts_are_the_attitudes_seen_along_the_pinhole_line_of_sight():
     align_vectors), has attitude q_virtual there; the start turned onto the ray of the target's pinhole projection
     is its attitude in the real camera. At a corner of the paper's field of view the label attitude misses the
     truth by the off-axis angle (beyond the 20 deg basin), the turned start by nothing."""
-    from jaxpose.learn.refined import start_coverage, turned_attitudes
+    from jaxpose.pipeline import start_coverage, turned_attitudes
     from jaxpose.pose.camera import Camera
 
     cam = Camera.from_fov(227, fov_deg=31.5)

@@ -247,7 +247,7 @@ def test_a_refined_summary_scores_the_labels_of_the_refined_poses(tiny):
     from scipy.spatial.transform import Rotation
 
     from jaxpose.datasets import store
-    from jaxpose.learn.refined import refined_labels
+    from jaxpose.pipeline import refined_labels
     from jaxpose.pose.posegrid import PoseGrid
 
     def right(rec, ds, level, grid) -> bool:
@@ -295,7 +295,7 @@ def test_a_summary_measures_the_starts_of_the_view_its_records_came_from(tiny, t
     from jaxpose.paper.reproduce import CACHE
 
     res = json.loads((tiny / "results.json").read_text())
-    ln = next(c for c in res["commands"] if " --refine " in c and "net8" in c and "flight-1k" in c)
+    ln = next(c for c in res["commands"] if c.startswith("jaxpose refine ") and "net8" in c and "flight-1k" in c)
     base = shlex.split(ln.replace(CACHE, str(cache_root())))[1:]
     folder = Path(ln.rsplit("--out ", 1)[1])
     centred_summary = json.loads((folder / "summary.json").read_text())
@@ -364,14 +364,14 @@ def test_a_summary_measures_the_starts_of_the_view_its_records_came_from(tiny, t
 
 
 def test_each_refine_command_of_the_report_resumes_its_records(tiny, capsys, tmp_path):
-    """The report's ``jaxpose eval ... --refine`` lines rerun on this machine (the cache written as a shell
+    """The report's ``jaxpose refine ...`` lines rerun on this machine (the cache written as a shell
     variable) and find every image done; an interrupted file (a torn last line, a lost record) is finished by
     refining only what is missing, to the same answer; a record from other starts is refined again, and kept."""
     from jaxpose._files import cache_root
     from jaxpose.paper.reproduce import CACHE
 
     res = json.loads((tiny / "results.json").read_text())
-    lines = [c for c in res["commands"] if " --refine " in c]
+    lines = [c for c in res["commands"] if c.startswith("jaxpose refine ")]
     assert len(lines) == sum(len(s) for s in REFINED.values()) and all(CACHE in ln for ln in lines)
     ln = lines[-1]
     args = shlex.split(ln.replace(CACHE, str(cache_root())))[1:]
@@ -749,15 +749,15 @@ def test_refinement_in_worker_processes_gives_one_processs_records(tiny, tmp_pat
     """refine_split's spawned workers (eight images or more) write the records one process writes, on the
     reproduction's own net8 and flight-like set (everything but the timings)."""
     from jaxpose.datasets import store
-    from jaxpose.learn.refined import RECORDS, refine_split
+    from jaxpose.pipeline import RECORDS, refine_split
+    from jaxpose.refine import RefineConfig
 
     ds = store.Dataset(json.loads((tiny / "refine" / "net8-flight-1k" / "summary.json").read_text())["dataset"])
     records = {}
     for processes in (1, 2):
         out = tmp_path / f"x{processes}"
-        refine_split(
-            tiny / "runs" / "net8", ds, out, limit=8, k=2, fallbacks=False, processes=processes, progress=False
-        )
+        quick = RefineConfig().without_fallbacks()
+        refine_split(tiny / "runs" / "net8", ds, out, limit=8, k=2, config=quick, processes=processes, progress=False)
         lines = [json.loads(line) for line in (out / RECORDS).read_text().splitlines()]
         records[processes] = {r["id"]: {k: v for k, v in r.items() if k != "seconds"} for r in lines}
     assert len(records[1]) == 8

@@ -18,7 +18,7 @@ flight-train   2500 other rendezvous, 6-14 m, target centred    3000     50000
 pointing errors up to a fifth of the image), so its E_T measures a translation estimate and not only the range
 class. ``flight-train`` is jaxpose's too: flight-1k's recipe on other orbits (its own random stream, so none of
 flight-1k's rendezvous), with the target on the boresight, as the classifier sees a flight image once it is
-centred (``jaxpose eval --refine``'s default view). It is a training set for classifiers that should start the
+centred (``jaxpose refine``'s default view). It is a training set for classifiers that should start the
 refinement on flight-like images; ``jaxpose synth --images --trajectories`` sizes it.
 
 ``scale`` shrinks the number of camera locations ``n`` (never the ranges, rolls or label grids). Every image

@@ -30,9 +30,8 @@ from jaxpose.learn.config import TrainConfig, TrainingError
 from jaxpose.learn.features import cached_features
 from jaxpose.learn.heads import build_model
 from jaxpose.learn.trunks import Trunk
-from jaxpose.refine.ranging import VIEWS
 
-__all__ = ["VIEWS", "Run", "RunFolder", "load_run", "predict"]
+__all__ = ["Run", "RunFolder", "load_run", "predict"]
 
 
 def _normal(identity):
@@ -165,46 +164,24 @@ class Run:
         probs = np.asarray(jax.nn.softmax(logits))
         return (probs, np.asarray(h)) if hidden else probs
 
-    def inputs(
-        self,
-        ds: store.Dataset,
-        ids: np.ndarray,
-        progress: bool = False,
-        centre: float | None = None,
-        view: str = "shift",
-        range_constant: float | None = None,
-    ) -> np.ndarray:
+    def inputs(self, ds: store.Dataset, ids: np.ndarray, progress: bool = False, view=None) -> np.ndarray:
         """What the model reads for images ``ids`` of ``ds``: cached trunk features, or the images (end to end).
 
-        With ``centre`` (a share of the image's width, such as :data:`jaxpose.refine.CENTRE_BEYOND`) each target
-        lying further than that from the image's centre is first brought onto it: the view a classifier trained on
-        boresight-centred images knows. ``view`` says how (:func:`jaxpose.refine.classifier_view`): ``"shift"``
-        moves the pixels (:func:`jaxpose.refine.centred`), ``"turn"`` resamples the image as the camera turned onto
-        the target sees it (:func:`jaxpose.refine.turned_view`); ``"shift+range"`` and ``"turn+range"`` then zoom
-        the view so that the target looks as large as at the nearest of the run's grid ranges, its range estimated
-        from its extent with ``range_constant`` (:func:`jaxpose.refine.extent_constant`). Those inputs are
-        computed, not cached."""
-        if view not in VIEWS:
-            raise ValueError(f"view must be one of {', '.join(VIEWS)}, got {view!r}")
-        if "+range" in view and range_constant is None:
-            raise ValueError(f"view {view!r} needs range_constant (jaxpose.refine.extent_constant)")
-        if centre is None or len(ids) == 0:
+        ``view``: a function of one image to the image the classifier is shown instead (None: the images as they
+        are). :class:`jaxpose.pipeline.ClassifierView` is the one jaxpose uses: each target lying off the image's
+        centre brought onto it, the view a classifier trained on boresight-centred images knows, and zoomed to the
+        run's grid ranges. Those inputs are computed, not cached."""
+        if view is None or len(ids) == 0:
             if self.config.train_trunk:
                 return ds.check().images(ids)
             return np.asarray(cached_features(ds, self.trunk, progress=progress)[ids])
-        from jaxpose.pose.posegrid import PoseGrid
-        from jaxpose.refine.ranging import classifier_view
-
+        if not callable(view):
+            raise ValueError(f"view must be a function of one image (or None), got {view!r}")
         ds.check()
-        camera, radii = ds.camera(), PoseGrid.preset(self.config.level).radii
-
-        def seen(im):
-            return classifier_view(im, camera, view, beyond=centre, constant=range_constant, radii=radii)[0]
-
         parts, chunk = [], 256
-        bar = progress_bar(progress, total=len(ids), unit="img", desc=f"{view} views")
+        bar = progress_bar(progress, total=len(ids), unit="img", desc=f"{getattr(view, 'name', 'classifier')} views")
         for s in range(0, len(ids), chunk):
-            images = np.stack([seen(im) for im in ds.images(ids[s : s + chunk])])
+            images = np.stack([view(im) for im in ds.images(ids[s : s + chunk])])
             if not self.config.train_trunk:
                 images = in_batches(lambda x: (self.trunk.apply(x),), images, 16, 1)[0]
             parts.append(images)
@@ -220,14 +197,12 @@ class Run:
         progress: bool = False,
         *,
         ids: np.ndarray | None = None,
-        centre: float | None = None,
-        view: str = "shift",
-        range_constant: float | None = None,
+        view=None,
     ):
         """Probabilities (N, L), ids and penultimate activations (N, H) of a split of ``ds`` (or of images ``ids``);
-        ``centre``, ``view`` and ``range_constant``: see :meth:`inputs`."""
+        ``view``: see :meth:`inputs`."""
         ids = ds.split_ids(split) if ids is None else np.asarray(ids, np.int64)
-        x = self.inputs(ds, ids, progress, centre, view, range_constant)
+        x = self.inputs(ds, ids, progress, view)
         probs, feats = in_batches(lambda xb: self.probs(xb, hidden=True), x, batch_size, 2)
         return probs, ids, feats
 

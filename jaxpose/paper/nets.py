@@ -120,7 +120,7 @@ REFINED = {
     "net8-15000-factored-centred": ("clean-3k", "imitation-25", "flight-1k"),
 }
 
-#: Refined sets whose classifier sees the images as they are (``jaxpose eval --refine --no-centre``), not the
+#: Refined sets whose classifier sees the images as they are (``jaxpose refine --no-centre``), not the
 #: centred view: gaussian-1's targets lie on the boresight at 3 m, as net1's training images do, and at that range
 #: the lit centroid of most of them lies more than 10 px off centre, the attitude's doing (the centred view moved
 #: 294 of the 320 test images and net1's arg-max mean E_R rose from 68.3 to 79.7 deg).

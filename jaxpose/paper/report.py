@@ -8,8 +8,9 @@ import re
 
 import numpy as np
 
-from jaxpose.learn.refined import START_WITHIN_DEG
 from jaxpose.paper.nets import NETS, PAPER, PEERS, TYPE1_TESTS, WHOLE_SETS
+from jaxpose.pipeline import START_WITHIN_DEG
+from jaxpose.refine import RefineConfig
 
 __all__ = ["render_report", "summary_lines", "table", "type1_trends"]
 
@@ -481,6 +482,8 @@ def _refined(res: dict) -> list[str]:
     first = next(iter(next(iter(ref.values())).values()))
     limit = first["limit"]
     peers = PEERS
+    cfg = RefineConfig()  # the settings every refined folder of the report was made with (the defaults)
+    attitudes = cfg.search.directions * cfg.search.rolls
     return [
         "## Refined poses: the top-k labels into a continuous pose (`jaxpose.refine`)\n",
         table(header, rows),
@@ -488,12 +491,13 @@ def _refined(res: dict) -> list[str]:
         "edges of the model, rendered at each hypothesis, to the image's sub-pixel edges (Levenberg-Marquardt over "
         "SE(3) in JAX); the best render-and-compare score (silhouette IoU x (1 - capped chamfer) x the "
         "correlation of render and image; on a noisy image the render's agreement with the image pixel by pixel, "
-        "as the noisy sensor reads it) wins and is the confidence; a best fit scoring under 0.9 is retried "
-        "turned by the cube's 23 rotations, and a still weak one by a search over 4800 attitudes' lit silhouettes"
+        f"as the noisy sensor reads it) wins and is the confidence; a best fit scoring under {cfg.flips.below:g} is "
+        f"retried turned by the cube's 23 rotations, and one still under {cfg.search.below:g} by a search over "
+        f"{attitudes} attitudes' lit silhouettes"
         + ("" if first.get("fallbacks", True) else " (not at this scale: a quick check only)")
         + "; a noisy image's answer is last aligned to its pixels (Levenberg-Marquardt on the smoothed residual). "
-        "'Converged' is a score of "
-        "at least 0.8 with most edges matched (the share, and the mean E_R on those images). 'Truth within "
+        f"'Converged' is a score of at least {cfg.converged.score:g} with most edges matched (the share, and the "
+        "mean E_R on those images). 'Truth within "
         f"{START_WITHIN_DEG:g} deg' is the share of images whose true attitude is within {START_WITHIN_DEG:g} deg of "
         "one of the starts the classifier hands the solver (whose basin is a few tens of degrees): the 5 (or k) most "
         "probable label attitudes, each turned onto the target's line of sight (the ray of its image centroid) as "

@@ -425,8 +425,8 @@ def _refine_nets(nets, ds, out: Path, results: dict, commands: list[str], scale_
     """Stage 4: the top-k labels of the nets of :data:`REFINED` refined into continuous poses (jaxpose.refine) on
     their own test split (a fixed random subset at most ``refine_limit`` large) and on the flight-like sets; the
     outline montage."""
-    from jaxpose.learn.refined import refine_split
-    from jaxpose.refine import CENTRE_BEYOND
+    from jaxpose.pipeline import refine_split
+    from jaxpose.refine import CENTRE_BEYOND, RefineConfig
 
     results["refined"] = {}
     for name in (n for n in REFINED if n in nets):
@@ -443,12 +443,12 @@ def _refine_nets(nets, ds, out: Path, results: dict, commands: list[str], scale_
                 k=scale_cfg.refine_k,
                 limit=limit,
                 progress=progress,
-                fallbacks=scale_cfg.refine_fallbacks,
+                config=RefineConfig() if scale_cfg.refine_fallbacks else RefineConfig().without_fallbacks(),
                 centre=None if plain else CENTRE_BEYOND,
             )
             results["refined"].setdefault(name, {})[recipe] = s
             commands.append(
-                f"jaxpose eval {out / 'runs' / name} {_cached(ds[recipe].path)} --split {split} --refine "
+                f"jaxpose refine {out / 'runs' / name} {_cached(ds[recipe].path)} --split {split} "
                 f"--top-k {scale_cfg.refine_k}"
                 + (f" --limit {limit}" if limit else "")
                 + ("" if scale_cfg.refine_fallbacks else " --no-fallbacks")
@@ -461,11 +461,12 @@ def _refine_nets(nets, ds, out: Path, results: dict, commands: list[str], scale_
 
 def _refined_montage(summary: dict, ds: store.Dataset, out: Path) -> str:
     """imitation-25 images with the refined pose's silhouette outlined, and each image's errors."""
-    from jaxpose.learn.refined import RECORDS, _read_records, dataset_camera, dataset_lighting, dataset_model
+    from jaxpose.datasets.origin import dataset_camera, dataset_lighting, dataset_model
+    from jaxpose.pipeline import RECORDS, read_records
     from jaxpose.render import Renderer
 
     folder = Path(summary["records"]).parent
-    recs = _read_records(folder / RECORDS)
+    recs = read_records(folder / RECORDS)
     ids = np.array(summary["per_image"]["id"][:12])
     q = np.array([recs[int(i)]["q"] for i in ids], np.float64)
     t = np.array([recs[int(i)]["t"] for i in ids], np.float64)

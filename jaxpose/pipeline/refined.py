@@ -1,17 +1,19 @@
 """A trained run's top-k labels refined into continuous poses, image by image, measured with the ESA score.
 
-:func:`refine_split` is what ``jaxpose eval RUN DATA --refine`` runs. Each image's top-``k`` labels (the run's
-class probabilities) become ``k`` starts (:func:`jaxpose.refine.starts_from_labels`: the label's attitude and
-range, put on the ray of the target's image centroid), which :class:`jaxpose.refine.Refiner` refines; its best
-fit is the answer. One JSON line per image goes to ``records.jsonl`` in the output folder as soon as it is done,
-so an interrupted run resumes where it stopped; the images are spread over worker processes, each with its own
-renderer. Each record keeps its starts: a resume refines again an image whose record came from other starts than
-the run gives it (a run trained again, another ``k``), the old record appended to ``records.replaced.jsonl``.
+:func:`refine_split` is what ``jaxpose refine RUN DATA`` runs. Each image's top-``k`` labels (the run's class
+probabilities on the :class:`ClassifierView` of the image) become ``k`` starts
+(:func:`jaxpose.refine.starts_from_labels`: the label's attitude and range, put on the ray of the target's image
+centroid), which :class:`jaxpose.refine.Refiner` refines; its best fit is the answer. One JSON line per image goes
+to ``records.jsonl`` in the output folder as soon as it is done, so an interrupted run resumes where it stopped;
+the images are spread over worker processes, each with its own renderer and one frozen :class:`WorkerSettings`.
+Each record keeps its starts: a resume refines again an image whose record came from other starts than the run
+gives it (a run trained again, another ``k``), the old record appended to ``records.replaced.jsonl``.
 ``summary.json`` holds the errors' statistics and the ESA scores.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -24,19 +26,25 @@ from jaxpose._files import atomic_write_bytes, json_bytes
 from jaxpose._progress import progress_bar
 from jaxpose._spawn import BrokenProcessPool, WorkerProcessError, spawned_pool, stop, worker_died
 from jaxpose.datasets import store
+from jaxpose.datasets.origin import dataset_lighting, dataset_model
 from jaxpose.learn import metrics
 from jaxpose.pose import estimate
-from jaxpose.refine.features import CENTRE_BEYOND
+from jaxpose.refine import CENTRE_BEYOND, VIEWS, RefineConfig
 
 __all__ = [
+    "ClassifierView",
+    "WorkerSettings",
+    "answers",
     "range_constant",
+    "read_records",
     "refine_split",
     "refined_labels",
+    "same_starts",
+    "start_coverage",
+    "starts_fields",
     "subset_ids",
     "summarise",
-    "dataset_camera",
-    "dataset_lighting",
-    "dataset_model",
+    "turned_attitudes",
 ]
 
 RECORDS = "records.jsonl"
@@ -47,66 +55,76 @@ SUMMARY = "summary.json"
 START_WITHIN_DEG = 20.0
 
 
-def dataset_camera(ds: store.Dataset):
-    return ds.camera()
+@dataclasses.dataclass(frozen=True)
+class ClassifierView:
+    """The view a classifier trained on boresight-centred images at its grid's ranges is shown of an image: the
+    target lying further than ``beyond`` (a share of the width) off centre brought onto it (``kind`` ``"shift"``
+    moves the pixels, ``"turn"`` turns the camera onto it) and, with ``+range``, zoomed to the grid's ``radii``
+    with the extent ``constant`` (:func:`range_constant`). Call it on an image for the view
+    (:meth:`jaxpose.learn.Run.inputs` does); :meth:`change` says how one image's view was made."""
+
+    kind: str
+    camera: object
+    beyond: float = CENTRE_BEYOND
+    constant: float | None = None
+    radii: tuple[float, ...] | None = None
+
+    def __post_init__(self):
+        if self.kind not in VIEWS:
+            raise ValueError(f"view must be one of {', '.join(VIEWS)}, got {self.kind!r}")
+        if "+range" in self.kind and (self.constant is None or self.radii is None):
+            raise ValueError(f"view {self.kind!r} needs the extent constant and the grid's radii (range_constant)")
+
+    @property
+    def name(self) -> str:
+        return self.kind
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        from jaxpose.refine import classifier_view
+
+        return classifier_view(image, self.camera, self.kind, **self._args())[0]
+
+    def change(self, image: np.ndarray, centroid=None):
+        """How the view of ``image`` is made (:func:`jaxpose.refine.view_change`), without resampling it."""
+        from jaxpose.refine import view_change
+
+        return view_change(image, self.camera, self.kind, centroid=centroid, **self._args())
+
+    def _args(self) -> dict:
+        return {"beyond": self.beyond, "constant": self.constant, "radii": self.radii}
 
 
-def dataset_lighting(ds: store.Dataset):
-    from jaxpose.render import Lighting
+@dataclasses.dataclass(frozen=True)
+class WorkerSettings:
+    """All that a refinement worker is given: the dataset's folder, the model's file (None: the Tango, or a Model
+    object in the parent's own process), the refiner's config, the classifier's view (None: the images as they
+    are) and the parent's JAX precision (its records are one process's)."""
 
-    fields = dict(ds.manifest["params"]["lighting"])
-    for key in ("sun", "fill_direction"):
-        fields[key] = tuple(fields[key])
-    return Lighting(**fields)
-
-
-def dataset_model(ds: store.Dataset, model=None):
-    """The model a dataset was rendered from: ``model`` (a path or Model), or the Tango when the manifest says
-    so; refused when its digest is not the manifest's (refining against another model is meaningless)."""
-    from jaxpose.datasets.recipes import model_digest
-    from jaxpose.render import scene
-
-    info = ds.manifest["params"]["model"]
-    if model is None:
-        if info["name"] != "tango":
-            raise ValueError(f"{ds.path} was rendered from model {info['name']!r}: pass it with --model PATH")
-        model = scene.tango()
-    elif not isinstance(model, scene.Model):
-        model = scene.load(model)
-    if model_digest(model) != info["sha256"]:
-        raise ValueError(
-            f"the model {model.name!r} is not the one {ds.path} was rendered from (sha256 {info['sha256'][:12]}...)"
-        )
-    return model
+    dataset: str
+    model_path: str | None
+    config: RefineConfig
+    view: ClassifierView | None
+    x64: bool = False
 
 
 # ---------------------------------------------------------------------------------------------------------------
 _WORKER: dict = {}
 
 
-def _refiner(ds: store.Dataset, model, fallbacks: bool):
-    from jaxpose.refine import Refiner
-
-    off = {} if fallbacks else {"retry_below": None, "search_below": None}
-    return Refiner(model, dataset_camera(ds), lighting=dataset_lighting(ds), **off)
-
-
-def _worker_init(
-    ds_path: str,
-    model_path: str | None,
-    k: int,
-    fallbacks: bool = True,
-    centre: float | None = None,
-    view: str = "shift",
-    ranging: tuple | None = None,
-    x64: bool = False,
-) -> None:
+def _worker_init(settings: WorkerSettings) -> None:
     import jax
 
     jax.config.update("jax_platforms", "cpu")
-    jax.config.update("jax_enable_x64", x64)  # the parent's precision: its records are one process's
-    ds = store.Dataset(ds_path)
-    _local_init(ds, dataset_model(ds, model_path), k, fallbacks, centre, view, ranging)
+    jax.config.update("jax_enable_x64", settings.x64)
+    ds = store.Dataset(settings.dataset)
+    _local_init(ds, dataset_model(ds, settings.model_path), settings)
+
+
+def _local_init(ds: store.Dataset, model, settings: WorkerSettings) -> None:
+    from jaxpose.refine import Refiner
+
+    refiner = Refiner(model, ds.camera(), lighting=dataset_lighting(ds), config=settings.config)
+    _WORKER.update(ds=ds, refiner=refiner, settings=settings)
 
 
 def _refine_chunk(jobs) -> list[dict]:
@@ -123,21 +141,17 @@ def _unordered(pool, jobs, chunk: int):
 
 
 def _refine_one(job) -> dict:
-    from jaxpose.refine import image_edges, starts_from_labels, view_change
+    from jaxpose.refine import image_edges, starts_from_labels
 
     image_id, q_label, r_label = job
-    ds, refiner = _WORKER["ds"], _WORKER["refiner"]
+    ds, refiner, view = _WORKER["ds"], _WORKER["refiner"], _WORKER["settings"].view
     t0 = time.perf_counter()
     image = ds.images(np.array([image_id]))[0]
-    feats = image_edges(image)
-    centre, view = _WORKER["centre"], _WORKER["view"]
+    feats = image_edges(image, config=refiner.config.edges)
     # how the view the classifier saw was made (the same rule, on the same centroid, as Run.inputs applied)
     change = None
-    if centre is not None:
-        constant, radii = _WORKER["ranging"] or (None, None)
-        change = view_change(
-            image, refiner.camera, view, beyond=centre, constant=constant, radii=radii, centroid=feats.centroid
-        )
+    if view is not None:
+        change = view.change(image, centroid=feats.centroid)
         # a zoomed view showed the target `zoom` times nearer than it is: the label's range, times the zoom
         r_label = r_label * change.zoom
     if feats.found:
@@ -146,17 +160,16 @@ def _refine_one(job) -> dict:
     else:
         out = refiner.refine(image, q_label, np.stack([np.zeros_like(r_label)] * 2 + [r_label], 1), features=feats)
     centroid = [float(c) for c in feats.centroid] if feats.found else None  # the line of sight the starts turn onto
-    rec = {
+    return {
         "id": int(image_id),
         **out.as_record(),
-        "view": "as-is" if change is None else view,
+        "view": "as-is" if change is None else view.kind,
         "view_shift": None if change is None or change.shift is None else list(change.shift),
         "view_turn": None if change is None or change.turn is None else list(change.turn),
         "view_zoom": 1.0 if change is None else change.zoom,
         "centroid": centroid,
         "seconds": time.perf_counter() - t0,
     }
-    return rec
 
 
 def _record_view(rec: dict) -> str:
@@ -180,7 +193,7 @@ def _moved(rec: dict) -> bool:
     return moved or rec.get("view_zoom", 1.0) != 1.0
 
 
-def _read_records(path: Path) -> dict[int, dict]:
+def read_records(path: Path) -> dict[int, dict]:
     """Records already written (a torn last line, from an interruption, is dropped and redone)."""
     done = {}
     if path.exists():
@@ -193,13 +206,13 @@ def _read_records(path: Path) -> dict[int, dict]:
     return done
 
 
-def _starts_fields(attitudes, ranges) -> dict:
+def starts_fields(attitudes, ranges) -> dict:
     """What a record keeps of the starts it was refined from: the top-k attitude indices
     (:func:`jaxpose.pose.estimate.topk_attitude_ids`) and the labels' ranges (m, before any zoom of the view)."""
     return {"start_attitudes": [int(a) for a in attitudes], "start_ranges": [float(x) for x in ranges]}
 
 
-def _same_starts(rec: dict, attitudes, ranges) -> bool:
+def same_starts(rec: dict, attitudes, ranges) -> bool:
     """Whether record ``rec`` was refined from these starts (true for a record that predates records keeping them:
     it cannot be checked, and the summary counts it as unchecked)."""
     if "start_attitudes" not in rec:
@@ -235,7 +248,7 @@ def _by_fallbacks(records: list[dict], e_r: np.ndarray) -> dict:
     }
 
 
-def _answers(records: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def answers(records: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Ids, attitudes (N, 4) and translations (N, 3) of refined records, in their order, and which are answers
     (finite): an image without an answer holds the identity and the origin, the worst answer the metrics score
     (180 deg, and the whole range off)."""
@@ -250,7 +263,7 @@ def summarise(records: list[dict], ds: store.Dataset) -> dict:
     """Errors of refined poses against the dataset's truth: E_R statistics (mean, median, p90, shares below 1, 2,
     5 deg), E_T (m and relative), the ESA score in every variant, the converged share and the errors on it."""
     records = sorted(records, key=lambda r: r["id"])
-    ids, q_eval, t_eval, found = _answers(records)
+    ids, q_eval, t_eval, found = answers(records)
     conv = np.array([r["converged"] for r in records], bool)
     q_true, t_true = ds.poses["q"][ids], ds.poses["t"][ids]
     e_r = metrics.rotation_error_deg(q_true, q_eval)
@@ -283,7 +296,7 @@ def summarise(records: list[dict], ds: store.Dataset) -> dict:
 
 def subset_ids(ids: np.ndarray, limit: int | None, seed: int = 0) -> np.ndarray:
     """A fixed random ``limit`` of image ids ``ids`` (drawn with ``seed``, in their order): the images
-    ``jaxpose eval --refine --limit`` refines; all of them when ``limit`` is None or not smaller."""
+    ``jaxpose refine --limit`` refines; all of them when ``limit`` is None or not smaller."""
     if limit is None or limit >= len(ids):
         return ids
     return ids[np.sort(np.random.default_rng(seed).choice(len(ids), size=limit, replace=False))]
@@ -301,20 +314,25 @@ def refine_split(
     model=None,
     processes: int | None = None,
     progress: bool = True,
-    fallbacks: bool = True,
+    config: RefineConfig | None = None,
     centre: float | None = CENTRE_BEYOND,
     view: str = "shift",
 ) -> dict:
     """Refine the top-``k`` labels of run ``run`` on ``split`` of ``ds`` (a fixed random ``limit`` of its images
     when given, drawn with ``seed``) into folder ``out``; returns :func:`summarise` of every image done.
-    ``fallbacks=False`` turns off the refiner's flip retry and global search (quick checks only). ``centre``: the
+    ``config``: the refiner's settings (:class:`jaxpose.refine.RefineConfig`; its ``without_fallbacks()`` for quick
+    checks). ``centre``: the
     classifier sees each target that lies further than this share of the width off centre brought onto the centre
-    (None: the images as they are, as the Type 2 tables see them); ``view``: how (``Run.inputs``: ``"shift"``,
+    (None: the images as they are, as the Type 2 tables see them); ``view``: how (:class:`ClassifierView`: ``"shift"``,
     :func:`jaxpose.refine.centred`; ``"turn"``, :func:`jaxpose.refine.turned_view`; with ``"+range"`` zoomed to
     the grid's ranges, the constant from :func:`range_constant`, and each start's range the label's times the
     zoom)."""
-    from jaxpose.learn.run import VIEWS, load_run
+    from jaxpose.learn.run import load_run
     from jaxpose.pose.posegrid import PoseGrid
+
+    config = RefineConfig() if config is None else config
+    if not isinstance(config, RefineConfig):
+        raise ValueError(f"config must be a RefineConfig, got {config!r}")
 
     if not (isinstance(k, int) and k >= 1):
         raise ValueError(f"--top-k must be a positive integer, got {k!r}")
@@ -328,32 +346,24 @@ def refine_split(
     grid = PoseGrid.preset(r.config.level)
     constants = {}
 
-    def constant(kind: str) -> float | None:  # the extent constant of a +range view, rendered once
-        if "+range" not in kind:
+    def seen(kind: str, beyond: float | None = CENTRE_BEYOND) -> ClassifierView | None:  # None: "as-is"
+        if kind == "as-is" or beyond is None:
             return None
-        if "value" not in constants:
+        if "+range" in kind and "value" not in constants:  # the extent constant of a +range view, rendered once
             constants["value"] = range_constant(ds, r.config.level, model)
-        return constants["value"]
+        ranged = "+range" in kind
+        return ClassifierView(kind, ds.camera(), beyond, constants.get("value") if ranged else None, grid.radii)
 
     ids = subset_ids(ds.split_ids(split), limit, seed)
-    probs, ids, _ = r.predict(
-        ds,
-        ids=ids,
-        centre=centre,
-        view=view,
-        range_constant=None if centre is None else constant(view),
-        progress=progress and centre is not None,
-    )
+    this_view = seen(view, centre)
+    probs, ids, _ = r.predict(ds, ids=ids, view=this_view, progress=progress and centre is not None)
     k = min(k, grid.attitudes_per_range)
     current = "as-is" if centre is None else view
     path = out / RECORDS
-    done = _read_records(path)
+    done = read_records(path)
 
     def seen_by(kind: str, kids: np.ndarray) -> np.ndarray:  # the classifier's output on view `kind` of images kids
-        seen = {"centre": None}
-        if kind != "as-is":
-            seen = {"centre": CENTRE_BEYOND, "view": kind, "range_constant": constant(kind)}
-        return r.predict(ds, ids=kids, **seen)[0]
+        return r.predict(ds, ids=kids, view=seen(kind))[0]
 
     def tops(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # top-k attitude ids, attitudes, ranges
         q, rr, _ = (np.asarray(x, np.float64) for x in estimate.topk_attitudes(p, grid, k))
@@ -367,7 +377,7 @@ def refine_split(
     for kind in sorted(set(views) - {current}):
         probs_seen[views == kind] = seen_by(kind, ids[views == kind])
     a_seen, q_seen, r_seen = tops(probs_seen) if np.any(views != current) else (a_top, q_top.copy(), r_top)
-    stale = [j for j, i in enumerate(ids) if int(i) in done and not _same_starts(done[int(i)], a_seen[j], r_seen[j])]
+    stale = [j for j, i in enumerate(ids) if int(i) in done and not same_starts(done[int(i)], a_seen[j], r_seen[j])]
     if stale:
         _set_aside(out / REPLACED, [done.pop(int(ids[j])) for j in stale])
         probs_seen[stale], q_seen[stale] = probs[stale], q_top[stale]  # refined again from this call's view
@@ -380,24 +390,24 @@ def refine_split(
             )
     if path.exists():  # rewrite without a torn line (or the records set aside) before appending
         atomic_write_bytes(path, "".join(json.dumps(done[i]) + "\n" for i in sorted(done)).encode())
-    starts = {int(i): _starts_fields(a_top[j], r_top[j]) for j, i in enumerate(ids)}
+    starts = {int(i): starts_fields(a_top[j], r_top[j]) for j, i in enumerate(ids)}
     jobs = [(int(i), q_top[j], r_top[j]) for j, i in enumerate(ids) if int(i) not in done]
     model_path = str(model) if isinstance(model, str | Path) else None
     workers = max(1, min(processes or len(os.sched_getaffinity(0)), len(jobs)))
     if model is not None and model_path is None:
         workers = 1  # a Model object does not travel to worker processes; a path does
-    ranging = None if centre is None or constant(view) is None else (constant(view), grid.radii)
+    settings = WorkerSettings(str(ds.path), model_path, config, this_view)
     bar = progress_bar(progress, total=len(ids), initial=len(ids) - len(jobs), unit="img", desc="refine")
     with open(path, "a") as f:
         if workers == 1 or len(jobs) < 8:
-            _local_init(ds, dataset_model(ds, model), k, fallbacks, centre, view, ranging)
+            _local_init(ds, dataset_model(ds, model), settings)
             results = map(_refine_one, jobs)
             pool = None
         else:
             import jax
 
-            setup = (str(ds.path), model_path, k, fallbacks, centre, view, ranging, bool(jax.config.jax_enable_x64))
-            pool = spawned_pool(workers, _worker_init, setup)
+            x64 = bool(jax.config.jax_enable_x64)  # the parent's precision: its records are one process's
+            pool = spawned_pool(workers, _worker_init, (dataclasses.replace(settings, x64=x64),))
             results = _unordered(pool, jobs, chunk=4)
         try:
             for rec in results:
@@ -448,7 +458,7 @@ def refine_split(
             "limit": limit,
             "seed": seed,
             "records": str(path),
-            "fallbacks": fallbacks,
+            "fallbacks": config.flips.below is not None or config.search.below is not None,
             "centre": centre,
             # the view the records' starts came from (resumed records keep theirs)
             "view": _common_view(wanted),
@@ -479,7 +489,7 @@ def refined_labels(records: list[dict], ds: store.Dataset, level: str, ids: np.n
 
     position = {int(i): k for k, i in enumerate(ids)}
     records = [r for r in records if int(r["id"]) in position]
-    ids, q, t, found = _answers(records)
+    ids, q, t, found = answers(records)
     argmax = np.asarray(argmax)[[position[int(i)] for i in ids]].reshape(-1)
     with jax.enable_x64(True):
         # an image without an answer is an error whatever its label: any positive range will do for it
@@ -500,7 +510,7 @@ def refined_labels(records: list[dict], ds: store.Dataset, level: str, ids: np.n
 def _centroids(ds: store.Dataset, ids: np.ndarray, done: dict[int, dict]) -> np.ndarray:
     """Each image's target centroid (N, 2) (NaN where none was seen): the record's, or found in the image for a
     record written before records held it."""
-    from jaxpose.refine.features import target_centroid
+    from jaxpose.refine import target_centroid
 
     out = np.full((len(ids), 2), np.nan)
     for j, i in enumerate(ids):
@@ -516,7 +526,7 @@ def turned_attitudes(q_label, centroid, camera) -> np.ndarray:
     """The attitudes (k, 4) of the starts the solver gets from label attitudes ``q_label`` (k, 4) for a target whose
     image centroid is ``centroid`` (u, v): turned onto its line of sight as
     :func:`jaxpose.refine.starts_from_labels` turns them (unchanged where no target was seen: NaN centroid)."""
-    from jaxpose.refine.refiner import starts_from_labels
+    from jaxpose.refine import starts_from_labels
 
     q_label = np.asarray(q_label, np.float64)
     if not np.all(np.isfinite(centroid)):
@@ -541,18 +551,6 @@ def start_coverage(q_true, q_starts, within_deg: float = START_WITHIN_DEG) -> di
         "topk": float(np.mean(nearest.min(axis=1) <= within_deg)) if len(nearest) else float("nan"),
         "k": int(q_starts.shape[1]),
     }
-
-
-def _local_init(
-    ds: store.Dataset,
-    model,
-    k: int,
-    fallbacks: bool = True,
-    centre: float | None = None,
-    view: str = "shift",
-    ranging: tuple | None = None,
-) -> None:
-    _WORKER.update(ds=ds, refiner=_refiner(ds, model, fallbacks), k=k, centre=centre, view=view, ranging=ranging)
 
 
 def range_constant(ds: store.Dataset, level: str, model=None) -> float:
