@@ -1,4 +1,4 @@
-"""``jaxpose eval --refine`` with and without the command's compiled programs kept on disk (``jaxpose.compile_cache``).
+"""``jaxpose refine`` with and without the command's compiled programs kept on disk (``jaxpose.compile_cache``).
 
     .venv/bin/python bench/bench_compile_cache.py [RUN DATASET] [--limit 30] [--processes 2]
 
@@ -61,8 +61,8 @@ def main() -> None:
         for name, extra in (("warm-up", {"JAXPOSE_COMPILE_CACHE": "off"}), ("off", {"JAXPOSE_COMPILE_CACHE": "off"}),
                             ("cold", {}), ("warm", {})):  # fmt: skip
             out = tmp / name
-            cmd = [sys.executable, "-m", "jaxpose.cli", "eval", args.run, args.dataset, "--split", "test"]
-            cmd += ["--refine", "--top-k", "10", "--limit", str(args.limit), "--processes", str(args.processes)]
+            cmd = [sys.executable, "-m", "jaxpose.cli", "refine", args.run, args.dataset, "--split", "test"]
+            cmd += ["--top-k", "10", "--limit", str(args.limit), "--processes", str(args.processes)]
             cmd += ["--out", str(out)]
             t0 = time.perf_counter()
             subprocess.run(cmd, env={**base, **extra}, check=True, capture_output=True)

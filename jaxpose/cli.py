@@ -203,10 +203,10 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _eval_refined(args: argparse.Namespace) -> int:
+def _refine(args: argparse.Namespace) -> int:
     from jaxpose.datasets import store
-    from jaxpose.learn.refined import RECORDS, REPLACED, SUMMARY, refine_split
-    from jaxpose.refine.features import CENTRE_BEYOND
+    from jaxpose.pipeline import RECORDS, REPLACED, SUMMARY, refine_split
+    from jaxpose.refine import CENTRE_BEYOND, RefineConfig
 
     ds = store.Dataset(args.dataset)
     out = Path(args.out) if args.out else Path(args.run) / f"refine-{ds.path.name}-{args.split}"
@@ -220,7 +220,7 @@ def _eval_refined(args: argparse.Namespace) -> int:
         seed=args.seed,
         model=args.model,
         processes=args.processes,
-        fallbacks=not args.no_fallbacks,
+        config=RefineConfig().without_fallbacks() if args.no_fallbacks else RefineConfig(),
         centre=None if args.no_centre else CENTRE_BEYOND,
         view=args.view,
     )
@@ -270,8 +270,6 @@ def _eval(args: argparse.Namespace) -> int:
     from jaxpose import learn
     from jaxpose.datasets import store
 
-    if args.refine:
-        return _eval_refined(args)
     r = learn.evaluate(args.run, store.Dataset(args.dataset), args.split, k=args.topk)
     top = f"top{args.topk}"
     print(
@@ -419,16 +417,7 @@ def _camera_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from jaxpose.learn.config import HEADS, TRUNKS, TUNABLE_BLOCKS, TrainConfig
-    from jaxpose.paper.nets import NETS, REFINED, SCALES
-    from jaxpose.pose.posegrid import PRESETS
-    from jaxpose.render.gl import Lighting
-
-    train_defaults, light = _defaults(TrainConfig), _defaults(Lighting)
-    parser = _Parser(prog="jaxpose", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-
+def _grids_parser(sub) -> None:
     grids = sub.add_parser("grids", help="the paper's pose-label grids and their quantisation error (the E_R floor)")
     grids.add_argument("levels", nargs="*", help="presets to show (default: all of 6 18 648 3000 15000)")
     grids.add_argument(
@@ -438,6 +427,8 @@ def build_parser() -> argparse.ArgumentParser:
     grids.add_argument("--json", action="store_true", help="print JSON instead of a Markdown table")
     grids.set_defaults(func=_grids)
 
+
+def _montage_parser(sub) -> None:
     montage = sub.add_parser("montage", help="render a model at several poses and ranges into one captioned PNG")
     montage.add_argument("--model", help="mesh file (OBJ/glTF/PLY/STL...); default: the procedural Tango")
     montage.add_argument("--scale", type=_POSITIVE, default=1.0, help="file units to metres (default 1)")
@@ -453,6 +444,11 @@ def build_parser() -> argparse.ArgumentParser:
     montage.add_argument("--seed", type=_SEED, default=0)
     montage.set_defaults(func=_montage)
 
+
+def _synth_parser(sub) -> None:
+    from jaxpose.render.gl import Lighting
+
+    light = _defaults(Lighting)
     synth = sub.add_parser("synth", help="build one of the paper's datasets (resumable; shards for many processes)")
     synth.add_argument("recipe", help="clean, clean-18, clean-648, clean-3k, gaussian-1/5/10, uncentered-1/2/3, ...")
     synth.add_argument(
@@ -493,10 +489,18 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--processes", type=_int_at_least(1), help="render processes (default: one per core)")
     synth.set_defaults(func=_synth)
 
+
+def _merge_parser(sub) -> None:
     merge = sub.add_parser("merge", help="merge the parts of writers whose shards were gathered into one folder")
     merge.add_argument("dir", type=_input_folder)
     merge.set_defaults(func=_merge)
 
+
+def _train_parser(sub) -> None:
+    from jaxpose.learn.config import HEADS, TRUNKS, TUNABLE_BLOCKS, TrainConfig
+    from jaxpose.paper.nets import NETS
+
+    train_defaults = _defaults(TrainConfig)
     train = sub.add_parser("train", help="train a pose classifier on cached frozen-trunk features (resumable)")
     train.add_argument("datasets", nargs="+", help="dataset folders to train on (their train splits)")
     train.add_argument("--net", choices=list(NETS), help="the paper's network: sets --level, --flip and --max-train")
@@ -562,43 +566,60 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() first (multi-host)")
     train.set_defaults(func=_train)
 
-    evaluate = sub.add_parser("eval", help="the paper's metrics of a trained run on a dataset split")
+
+def _evaluate_parser(sub) -> None:
+    evaluate = sub.add_parser("eval", help="the paper's metrics of a trained run's classifier on a dataset split")
     evaluate.add_argument("run", type=_input_folder)
     evaluate.add_argument("dataset")
     evaluate.add_argument("--split", default="test")
     evaluate.add_argument(
-        "--topk", "--top-k", dest="topk", type=_int_at_least(1), default=5, help="k of the top-k estimate and starts"
+        "--topk", "--top-k", dest="topk", type=_int_at_least(1), default=5, help="k of the top-k estimate"
     )
     evaluate.add_argument("--json", type=_output_file, help="also write every number to this JSON file")
-    evaluate.add_argument(
-        "--refine", action="store_true", help="refine the top-k labels into a continuous pose (jaxpose.refine)"
+    evaluate.set_defaults(func=_eval)
+
+
+def _refine_parser(sub) -> None:
+    from jaxpose.refine import VIEWS
+
+    refine = sub.add_parser(
+        "refine", help="a trained run's top-k labels refined into continuous poses on a dataset split (resumable)"
     )
-    evaluate.add_argument("--limit", type=_int_at_least(1), help="with --refine: a fixed random subset of this size")
-    evaluate.add_argument("--seed", type=_SEED, default=0, help="with --limit: the subset's seed")
-    evaluate.add_argument("--model", help="with --refine: the model file the dataset was rendered from (default Tango)")
-    evaluate.add_argument(
-        "--no-fallbacks", action="store_true", help="with --refine: no flip retry or global search (quick checks)"
+    refine.add_argument("run", type=_input_folder)
+    refine.add_argument("dataset")
+    refine.add_argument("--split", default="test")
+    refine.add_argument(
+        "--topk", "--top-k", dest="topk", type=_int_at_least(1), default=5, help="starts per image: the top-k labels"
     )
-    evaluate.add_argument(
+    refine.add_argument("--limit", type=_int_at_least(1), help="a fixed random subset of this many images")
+    refine.add_argument("--seed", type=_SEED, default=0, help="with --limit: the subset's seed")
+    refine.add_argument("--model", help="the model file the dataset was rendered from (default: the Tango)")
+    refine.add_argument("--no-fallbacks", action="store_true", help="no flip retry or global search (quick checks)")
+    refine.add_argument(
         "--no-centre",
         action="store_true",
-        help="with --refine: the classifier sees the images as they are (default: an off-centre target is moved "
-        "onto the image's centre first, as its boresight-centred training images showed it)",
+        help="the classifier sees the images as they are (default: an off-centre target is moved onto the image's "
+        "centre first, as its boresight-centred training images showed it)",
     )
-    evaluate.add_argument(
+    refine.add_argument(
         "--view",
-        choices=["shift", "turn", "shift+range", "turn+range"],
+        choices=list(VIEWS),
         default="shift",
-        help="with --refine: how an off-centre target is brought onto the centre: shift its pixels (default), or "
-        "turn the camera onto it (the image resampled as the turned camera sees it); with +range the view is then "
-        "zoomed so that the target looks as large as at the nearest of the grid's ranges (its range estimated "
-        "from its extent), and the starts' ranges are the labels' times the zoom",
+        help="how an off-centre target is brought onto the centre: shift its pixels (default), or turn the camera "
+        "onto it (the image resampled as the turned camera sees it); with +range the view is then zoomed so that "
+        "the target looks as large as at the nearest of the grid's ranges (its range estimated from its extent), "
+        "and the starts' ranges are the labels' times the zoom",
     )
-    evaluate.add_argument("--processes", type=_int_at_least(1), help="with --refine: worker processes (default: cores)")
-    evaluate.add_argument(
-        "--out", type=_output_folder, help="with --refine: folder of records.jsonl + summary.json (resumable)"
+    refine.add_argument("--processes", type=_int_at_least(1), help="worker processes (default: one per core)")
+    refine.add_argument(
+        "--out", type=_output_folder, help="folder of records.jsonl + summary.json (default: inside the run folder)"
     )
-    evaluate.set_defaults(func=_eval)
+    refine.set_defaults(func=_refine)
+
+
+def _reproduce_parser(sub) -> None:
+    from jaxpose.learn.config import TRUNKS
+    from jaxpose.paper.nets import NETS, REFINED, SCALES
 
     reproduce = sub.add_parser("reproduce", help="the paper's experiments end to end, with a report")
     reproduce.add_argument("--scale", default="small", choices=list(SCALES))
@@ -625,10 +646,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     reproduce.set_defaults(func=_reproduce)
 
+
+def _verify_parser(sub) -> None:
     verify = sub.add_parser("verify", help="check every checksum and count of a dataset folder")
     verify.add_argument("dir", type=_input_folder)
     verify.set_defaults(func=_verify)
 
+
+def _export_parser(sub) -> None:
     export = sub.add_parser("export-speed", help="write a dataset as PNGs + SPEED-style JSON labels")
     export.add_argument("dir", type=_input_folder)
     export.add_argument("out", type=_output_folder)
@@ -637,6 +662,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     export.set_defaults(func=_export_speed)
 
+
+def _roll_parser(sub) -> None:
     roll = sub.add_parser(
         "augment-roll",
         help="rolled copies of a dataset's training images about the boresight: new images of exactly known pose",
@@ -650,6 +677,10 @@ def build_parser() -> argparse.ArgumentParser:
     roll.add_argument("--seed", type=_SEED, default=0, help="seed of the roll angles")
     roll.set_defaults(func=_augment_roll)
 
+
+def _imp_parser(sub) -> None:
+    from jaxpose.pose.posegrid import PRESETS
+
     imp = sub.add_parser("import-speed", help="read a SPEED-layout folder (images + JSON) as a jaxpose dataset")
     imp.add_argument("dir", type=_input_folder)
     imp.add_argument("out", type=_output_folder)
@@ -658,6 +689,30 @@ def build_parser() -> argparse.ArgumentParser:
     )
     imp.add_argument("--seed", type=_SEED, default=0)
     imp.set_defaults(func=_import_speed)
+
+
+_PARSERS = (
+    _grids_parser,
+    _montage_parser,
+    _synth_parser,
+    _merge_parser,
+    _train_parser,
+    _evaluate_parser,
+    _refine_parser,
+    _reproduce_parser,
+    _verify_parser,
+    _export_parser,
+    _roll_parser,
+    _imp_parser,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``jaxpose`` command line: one sub-parser per command, each made by its own function below."""
+    parser = _Parser(prog="jaxpose", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    for add in _PARSERS:
+        add(sub)
     return parser
 
 
@@ -669,9 +724,17 @@ _EXTRAS = {
 }
 
 
+def _moved_commands(argv: list[str]) -> list[str]:
+    """``jaxpose eval ... --refine`` is ``jaxpose refine ...`` now: the old spelling still runs, and says so."""
+    if argv[:1] == ["eval"] and "--refine" in argv:
+        print("jaxpose: `eval --refine` is now its own command, `jaxpose refine` (same options)", file=sys.stderr)
+        return ["refine", *(a for a in argv[1:] if a != "--refine")]
+    return argv
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_moved_commands(sys.argv[1:] if argv is None else list(argv)))
     from jaxpose import compile_cache
 
     compile_cache.enable()  # before the first compilation: what this command and its workers compile is kept

@@ -88,3 +88,21 @@ def test_reproduce_help_names_the_nets_it_refines_by_default(capsys):
     said = text[start : text.index("no refinement", start)]
     named = {n for n in NETS if f" {n}," in said or f" {n} " in said}
     assert named == set(REFINED)
+
+
+def test_refine_is_its_own_command_and_the_old_eval_refine_spelling_says_where_it_went(tmp_path, capsys):
+    """``jaxpose refine`` has the options that ``eval --refine`` had; ``eval`` keeps the classifier's metrics only;
+    ``eval ... --refine`` still parses as ``refine`` and says so."""
+    from jaxpose.cli import build_parser
+
+    parser = build_parser()
+    args = parser.parse_args(["refine", str(tmp_path), "data", "--top-k", "3", "--view", "turn+range"])
+    assert (args.command, args.topk, args.view, args.no_fallbacks) == ("refine", 3, "turn+range", False)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["eval", str(tmp_path), "data", "--limit", "5"])  # a refine option, not an eval one
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        main(["eval", str(tmp_path / "missing"), "data", "--refine", "--limit", "5"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2
+    assert "now its own command, `jaxpose refine`" in err and "missing" in err
