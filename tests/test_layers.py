@@ -156,3 +156,56 @@ def test_the_learn_layer_names_resolve_to_what_they_say():
         importlib.import_module(f"jaxpose.learn.{info.name}")
     for name in learn.__all__:
         assert not isinstance(getattr(learn, name), type(learn)), f"jaxpose.learn.{name} is a module"
+
+
+# Which of jaxpose's own layers each layer may import (docs/architecture.md's table): every import in the package,
+# at module top or inside a function, is read from the source, so a back-arrow fails here, not in review.
+_HELPERS = {"_files", "_progress", "_spawn", "compile_cache", "jaxpose"}
+_MAY_IMPORT = {
+    "pose": {"_files"},
+    "render": {"pose"} | _HELPERS,
+    "refine": {"pose", "render", "_progress"},
+    "datasets": {"pose", "render"} | _HELPERS,
+    "learn": {"pose", "datasets"} | _HELPERS,
+    "pipeline": {"pose", "render", "refine", "datasets", "learn"} | _HELPERS,
+    "paper": {"pose", "render", "refine", "datasets", "learn", "pipeline"} | _HELPERS,
+    "_files": set(),
+    "_progress": set(),
+    "_spawn": set(),
+    "compile_cache": {"_files"},
+}
+
+
+def _jaxpose_imports(path: Path) -> set[str]:
+    """The jaxpose layers (``pose``, ``refine``, ``_files``, ...) a module's source imports, wherever it does."""
+    import ast
+
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names if node.module == "jaxpose"]
+        found |= {n.split(".")[1] for n in names if n.startswith("jaxpose.")}
+        found |= {"jaxpose" for n in names if n == "jaxpose"}
+    return found
+
+
+def test_no_layer_imports_a_layer_above_it():
+    package = ROOT / "jaxpose"
+    wrong = []
+    for path in sorted(package.rglob("*.py")):
+        parts = path.relative_to(package).with_suffix("").parts
+        layer = parts[0]
+        if layer in ("__init__", "cli"):
+            continue  # the package's names (pose only, checked above) and the command line (every layer)
+        allowed = _MAY_IMPORT[layer] | {layer}
+        wrong += [f"{path.relative_to(ROOT)} imports jaxpose.{t}" for t in sorted(_jaxpose_imports(path) - allowed)]
+    assert not wrong, "imports against the layer table of docs/architecture.md:\n" + "\n".join(wrong)
+
+
+def test_the_layer_check_sees_a_back_arrow(tmp_path):
+    """The check reads function-level imports too: learn importing refine inside a function is found."""
+    bad = tmp_path / "bad.py"
+    bad.write_text("def f():\n    from jaxpose.refine import Refiner\n    import jaxpose.pipeline.refined\n")
+    assert _jaxpose_imports(bad) == {"refine", "pipeline"}
+    assert _jaxpose_imports(bad) - _MAY_IMPORT["learn"] == {"refine", "pipeline"}
