@@ -260,9 +260,18 @@ def _refine(args: argparse.Namespace) -> int:
     if s["records_replaced"] or s["records_unchecked"]:
         print(
             f"  records: {s['records_replaced']} refined again, their starts not this run's (the old ones in "
-            f"{out / REPLACED}); {s['records_unchecked']} resumed unchecked, written before records kept their starts"
+            f"{out / REPLACED}); {s['records_unchecked']} resumed unchecked, their starts not recorded"
         )
     print(f"  per image: {out / RECORDS}; summary: {out / SUMMARY}")
+    return 0
+
+
+def _migrate(args: argparse.Namespace) -> int:
+    from jaxpose.pipeline import RECORD_FORMAT, migrate_records
+
+    for folder in args.folders:
+        n = migrate_records(Path(folder))
+        print(f"{folder}: {n['upgraded']} records upgraded to format {RECORD_FORMAT}, {n['current']} already current")
     return 0
 
 
@@ -579,6 +588,14 @@ def _evaluate_parser(sub) -> None:
     evaluate.set_defaults(func=_eval)
 
 
+def _migrate_parser(sub) -> None:
+    migrate = sub.add_parser(
+        "migrate-records", help="rewrite refined folders' records.jsonl in the current record format (once)"
+    )
+    migrate.add_argument("folders", nargs="+", type=_input_folder, help="folders written by `jaxpose refine`")
+    migrate.set_defaults(func=_migrate)
+
+
 def _refine_parser(sub) -> None:
     from jaxpose.refine import VIEWS
 
@@ -699,6 +716,7 @@ _PARSERS = (
     _train_parser,
     _evaluate_parser,
     _refine_parser,
+    _migrate_parser,
     _reproduce_parser,
     _verify_parser,
     _export_parser,

@@ -148,7 +148,8 @@ def test_topk_attitudes_sum_over_ranges_by_brute_force():
 def test_a_record_is_resumed_only_from_the_starts_it_was_refined_from():
     """A refinement record matches the run's starts when it holds the same top-k attitudes in the same order and
     the same ranges up to float32 rounding; another k, another order or a range 1 cm off at 10 m does not match,
-    and a record older than the starts check (no start keys) cannot be checked, so it is resumed."""
+    and a record whose starts were not recorded (migrated from before records kept them) cannot be checked, so it is
+    resumed."""
     from jaxpose.pipeline import same_starts, starts_fields
 
     a, r = np.array([17, 3, 250]), np.array([9.8, 10.1, 11.4])
@@ -157,7 +158,7 @@ def test_a_record_is_resumed_only_from_the_starts_it_was_refined_from():
     assert not same_starts(rec, a[:2], r[:2]) and not same_starts(rec, a[::-1], r[::-1])
     assert not same_starts(rec, a, r + np.array([0.0, 0.01, 0.0]))
     assert not same_starts(starts_fields(a, r[:2]), a, r)
-    assert same_starts({"id": 4, "q": [1.0, 0.0, 0.0, 0.0]}, a, r)
+    assert same_starts({"id": 4, "start_attitudes": None, "start_ranges": None}, a, r)
 
 
 def test_start_coverage_counts_starts_within_the_basin_as_scipy_measures_them():

@@ -223,7 +223,6 @@ def test_the_refined_records_say_how_the_classifier_saw_each_image(tiny):
             ds = store.Dataset(s["dataset"])
             records = [json.loads(x) for x in Path(s["records"]).read_text().splitlines()]
             command = next(c for c in res["commands"] if c.endswith(f"--out {tiny / 'refine' / f'{name}-{recipe}'}"))
-            assert s["records_without_view"] == 0
             if (name, recipe) in PLAIN_VIEW:
                 assert s["centre"] is None and s["centred_images"] == 0 and "--no-centre" in command
                 assert all("view_shift" in rec and rec["view_shift"] is None for rec in records)
@@ -285,10 +284,11 @@ def test_a_refined_summary_scores_the_labels_of_the_refined_poses(tiny):
     assert checked == sum(len(s) for s in REFINED.values())
 
 
-def test_a_summary_measures_the_starts_of_the_view_its_records_came_from(tiny, tmp_path):
+def test_a_summary_measures_the_starts_of_the_view_its_records_came_from(tiny, tmp_path, capsys):
     """Resumed under the other view setting, a folder's arg-max and start coverage stay those of the view its
     records were refined from: centred records rerun with --no-centre keep the centred numbers, and records
-    without a view (written before it existed) rerun centred get the plain view's numbers."""
+    without a view (format 1, written before it existed) are refused until migrated, then rerun centred get the
+    plain view's numbers."""
     import shutil
 
     from jaxpose._files import cache_root
@@ -312,21 +312,31 @@ def test_a_summary_measures_the_starts_of_the_view_its_records_came_from(tiny, t
     plain = run(tmp_path / "plain", "--no-centre")  # refined afresh from the images as they are
     shutil.copytree(folder, tmp_path / "b")
     lines = (tmp_path / "b" / "records.jsonl").read_text().splitlines()
-    # records as they were written before the view keys (and so before the starts' keys, which came later)
-    older_keys = ("view", "view_shift", "view_turn", "start_attitudes", "start_ranges")
+    # records as they were written before the view keys (and so before the starts' keys, which came later), with
+    # no format: refused, naming the migration; migrated, they are the images as they are
+    older_keys = ("view", "view_shift", "view_turn", "view_zoom", "start_attitudes", "start_ranges")
+    older_keys += ("format", "unrecorded")
     old = [{k: v for k, v in json.loads(x).items() if k not in older_keys} for x in lines]
     (tmp_path / "b" / "records.jsonl").write_text("".join(json.dumps(r) + "\n" for r in old))
+    capsys.readouterr()
+    assert main([a for a in base[: base.index("--out")]] + ["--out", str(tmp_path / "b")]) == 2
+    assert "a record of format 1, not 2; `jaxpose migrate-records" in capsys.readouterr().err
+    assert main(["migrate-records", str(tmp_path / "b")]) == 0
     older = run(tmp_path / "b")
-    assert older["records_without_view"] == len(old) and older["centred_images"] == 0
+    migrated = [json.loads(x) for x in (tmp_path / "b" / "records.jsonl").read_text().splitlines()]
+    assert all(r["view"] == "as-is" and r["unrecorded"] == ["start_attitudes", "start_ranges"] for r in migrated)
+    assert older["centred_images"] == 0 and older["view"] == "as-is" and older["records_unchecked"] == len(old)
     assert older["starts"] == plain["starts"] and older["argmax"] == plain["argmax"]
     assert plain["starts"] != centred_summary["starts"] or plain["argmax"] != centred_summary["argmax"]
     # the starts are measured turned onto each target's line of sight: records without their centroid (written
     # before records held it) get it from the image, the same centroid
     assert all(r["centroid"] is None or len(r["centroid"]) == 2 for r in map(json.loads, lines))
     shutil.copytree(folder, tmp_path / "c")
+    dropped = ("centroid", "format", "unrecorded")
     (tmp_path / "c" / "records.jsonl").write_text(
-        "".join(json.dumps({k: v for k, v in json.loads(x).items() if k != "centroid"}) + "\n" for x in lines)
+        "".join(json.dumps({k: v for k, v in json.loads(x).items() if k not in dropped}) + "\n" for x in lines)
     )
+    assert main(["migrate-records", str(tmp_path / "c")]) == 0
     assert run(tmp_path / "c")["starts"] == centred_summary["starts"]
     assert set(centred_summary["starts"]["label_attitudes"]) == set(centred_summary["starts"]) - {"label_attitudes"}
     # the turned view: its records say so (each moved target's turn, a unit quaternion), and a folder of them
@@ -389,9 +399,11 @@ def test_each_refine_command_of_the_report_resumes_its_records(tiny, capsys, tmp
         np.testing.assert_allclose(after[i]["q"], rec["q"], atol=1e-6)
         np.testing.assert_allclose(after[i]["t"], rec["t"], atol=1e-6)
     # a record refined from other starts than the run gives its image (here: its starts' order changed) is set
-    # aside, not lost, and refined again, to the same answer; a record without its starts (written before records
-    # kept them) is resumed, and counted as unchecked (in a copy of the folder, which other tests read)
+    # aside, not lost, and refined again, to the same answer; a record without its starts (migrated from before
+    # records kept them) is resumed, and counted as unchecked (in a copy of the folder, which other tests read)
     import shutil
+
+    from jaxpose.pipeline import upgrade
 
     capsys.readouterr()
     shutil.copytree(folder, tmp_path / "copy")
@@ -401,7 +413,8 @@ def test_each_refine_command_of_the_report_resumes_its_records(tiny, capsys, tmp
     assert all(r["start_attitudes"] and len(r["start_attitudes"]) == len(r["start_ranges"]) for r in recs)
     moved, old = dict(recs[0], start_attitudes=recs[0]["start_attitudes"][::-1]), recs[1]
     assert moved["start_attitudes"] != recs[0]["start_attitudes"]  # more than one start, so the order counts
-    unchecked = {k: v for k, v in old.items() if k not in ("start_attitudes", "start_ranges")}
+    unchecked = upgrade({k: v for k, v in old.items() if k not in ("start_attitudes", "start_ranges", "format")})
+    assert unchecked["start_attitudes"] is None and unchecked["unrecorded"] == ["start_attitudes", "start_ranges"]
     (folder / "records.jsonl").write_text("".join(json.dumps(r) + "\n" for r in [moved, unchecked, *recs[2:]]))
     assert main(args) == 0
     said = capsys.readouterr()
@@ -555,20 +568,8 @@ def test_the_trunk_table_shows_the_zoom_variant_and_says_it_is_not_the_papers():
     assert "efficientnet-zoom" not in SCALES["small"].compare_trunks
 
 
-def test_the_report_names_rows_whose_starts_were_measured_on_the_label_attitudes():
-    """A summary written before the turned starts were measured (no ``label_attitudes``) is named in the refined
-    table's note; one measured both ways is not."""
-    from jaxpose.paper.report import _label_start_note
-
-    turned = {"starts": {"top5": 0.9, "topk": 0.95, "label_attitudes": {"top5": 0.8, "topk": 0.9}}}
-    older = {"starts": {"top5": 0.8, "topk": 0.9}}
-    note = _label_start_note({"net8": {"flight-1k": older, "clean-3k": turned}, "net7": {"clean-648": {}}})
-    assert "net8 on flight-1k" in note and "clean-3k" not in note and "clean-648" not in note
-    assert _label_start_note({"net8": {"clean-3k": turned}}) == ""
-
-
 def test_the_report_names_rows_resumed_from_records_whose_starts_were_not_checked(tiny):
-    """A summary with records resumed unchecked (written before records kept their starts) is named in the refined
+    """A summary with records resumed unchecked (their starts not recorded: migrated records) is named in the refined
     table's note with how many; the tiny reproduction's own records all carry their starts, so its report has no
     such note."""
     from jaxpose.paper.report import _unchecked_note
@@ -576,7 +577,7 @@ def test_the_report_names_rows_resumed_from_records_whose_starts_were_not_checke
     some = {"images": 100, "records_unchecked": 37}
     note = _unchecked_note({"net8": {"flight-1k": some, "clean-3k": {"images": 100, "records_unchecked": 0}}})
     assert "net8 on flight-1k (37 of 100)" in note and "clean-3k" not in note
-    assert _unchecked_note({"net7": {"clean-648": {"images": 5}}}) == ""
+    assert _unchecked_note({"net7": {"clean-648": {"images": 5, "records_unchecked": 0}}}) == ""
     res = json.loads((tiny / "results.json").read_text())
     assert all(s["records_unchecked"] == 0 for sets in res["refined"].values() for s in sets.values())
     assert "predate the check of their starts" not in (tiny / "report.md").read_text()

@@ -356,33 +356,19 @@ def _imitation(res: dict) -> list[str]:
 
 
 def _starts(summary: dict) -> str:
-    """The classifier's share of images with a start in the solver's basin (a summary written before it: '-')."""
-    st = summary.get("starts")
-    return f"{_pct(st['top5'])} / {_pct(st['topk'])}" if st else "-"
-
-
-def _label_start_note(ref: dict) -> str:
-    """The rows whose start coverage was measured on the label attitudes as they are, not turned onto the line of
-    sight (summaries written before the turned starts were measured), named."""
-    old = [f"{name} on {recipe}" for name, sets in ref.items() for recipe, s in sets.items() if _label_only(s)]
-    if not old:
-        return ""
-    return (
-        "Measured on the label attitudes as they are, not turned (summaries written before the turned starts were: "
-        "the same on a target near the boresight, up to the off-axis angle on an off-centre one): "
-        + ", ".join(old)
-        + ". "
-    )
+    """The classifier's share of images with a start in the solver's basin, by its top 5 and its top k."""
+    st = summary["starts"]
+    return f"{_pct(st['top5'])} / {_pct(st['topk'])}"
 
 
 def _unchecked_note(ref: dict) -> str:
-    """The rows with records resumed without a check of their starts (written before records kept them, perhaps
-    from another classifier's top-k), named with how many of their images."""
+    """The rows with records resumed without a check of their starts (migrated from before records kept them,
+    perhaps from another classifier's top-k), named with how many of their images."""
     old = [
         f"{name} on {recipe} ({s['records_unchecked']} of {s['images']})"
         for name, sets in ref.items()
         for recipe, s in sets.items()
-        if s.get("records_unchecked")
+        if s["records_unchecked"]
     ]
     if not old:
         return ""
@@ -392,21 +378,14 @@ def _unchecked_note(ref: dict) -> str:
     )
 
 
-def _label_only(summary: dict) -> bool:
-    st = summary.get("starts")
-    return bool(st) and "label_attitudes" not in st
-
-
 def _view_note(ref: dict) -> str:
     """What the classifier was shown for the starts, set by set: the centred view (and on how many images it moved
-    the target), the images as they are, or records older than the centred view."""
+    the target), or the images as they are."""
     groups: dict[str, list[str]] = {}
     named = {"as-is": "the images as they are", "shift": "the centred view", "turn": "the turned view"}
     for name, sets in ref.items():
         for recipe, s in sets.items():
-            if s.get("records_without_view"):
-                kind = "the images as they are, in records made before the centred view"
-            elif "view" in s:  # the view the records came from
+            if "view" in s:  # the view the records came from
                 kind = named.get(s["view"], "views that differ from record to record")
             elif s.get("centre") is None:
                 kind = "the images as they are"
@@ -502,7 +481,6 @@ def _refined(res: dict) -> list[str]:
         "one of the starts the classifier hands the solver (whose basin is a few tens of degrees): the 5 (or k) most "
         "probable label attitudes, each turned onto the target's line of sight (the ray of its image centroid) as "
         "the solver's starts are. "
-        + _label_start_note(ref)
         + (
             f"At most {limit} images per set: where 'images' is smaller than the set's test split (imitation-25 "
             "and flight-1k: the whole set), a fixed random subset (seed 0). "

@@ -4,9 +4,11 @@ The layer above :mod:`jaxpose.learn` (the classifier) and :mod:`jaxpose.refine` 
 imports the other, and this layer joins them. :func:`refine_split` (``jaxpose refine RUN DATA``) predicts the top-k
 labels of each image's :class:`ClassifierView`, refines them with :class:`jaxpose.refine.Refiner` in worker
 processes (each given one :class:`WorkerSettings`), writes one record per image as it is done (resumable) and a
-summary of the errors and the ESA scores.
+summary of the errors and the ESA scores. :mod:`~jaxpose.pipeline.records` is the records' format (version 2)
+and its migration.
 """
 
+from jaxpose.pipeline.records import FIELDS, RECORD_FORMAT, RecordFormatError, migrate_records, read_records, upgrade
 from jaxpose.pipeline.refined import (
     RECORDS,
     REPLACED,
@@ -16,7 +18,6 @@ from jaxpose.pipeline.refined import (
     WorkerSettings,
     answers,
     range_constant,
-    read_records,
     refine_split,
     refined_labels,
     same_starts,
@@ -28,6 +29,11 @@ from jaxpose.pipeline.refined import (
 )
 
 __all__ = [
+    "FIELDS",
+    "RECORD_FORMAT",
+    "RecordFormatError",
+    "migrate_records",
+    "upgrade",
     "RECORDS",
     "REPLACED",
     "START_WITHIN_DEG",

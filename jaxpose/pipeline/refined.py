@@ -28,6 +28,7 @@ from jaxpose._spawn import BrokenProcessPool, WorkerProcessError, spawned_pool, 
 from jaxpose.datasets import store
 from jaxpose.datasets.origin import dataset_lighting, dataset_model
 from jaxpose.learn import metrics
+from jaxpose.pipeline.records import FIELDS, RECORD_FORMAT, read_records
 from jaxpose.pose import estimate
 from jaxpose.refine import CENTRE_BEYOND, VIEWS, RefineConfig
 
@@ -36,7 +37,6 @@ __all__ = [
     "WorkerSettings",
     "answers",
     "range_constant",
-    "read_records",
     "refine_split",
     "refined_labels",
     "same_starts",
@@ -172,38 +172,23 @@ def _refine_one(job) -> dict:
     }
 
 
-def _record_view(rec: dict) -> str:
-    """How the classifier's view of a record's image was made: ``"as-is"`` or one of :data:`jaxpose.refine.VIEWS`
-    (records written before the ``view`` key: a shift where they hold one, else the image as it is)."""
-    if "view" in rec:
-        return rec["view"]
-    return "shift" if isinstance(rec.get("view_shift"), list) else "as-is"
+def _current(fields: dict) -> dict:
+    """A record in the current format (:mod:`~jaxpose.pipeline.records`) of a refinement that recorded every field."""
+    return {**{name: fields[name] for name in FIELDS}, "format": RECORD_FORMAT, "unrecorded": []}
 
 
 def _common_view(records: list[dict]) -> str | None:
-    """The view every record came from (:func:`_record_view`), ``"mixed"`` when they differ, None for none."""
-    kinds = {_record_view(r) for r in records}
+    """The view every record came from (``"as-is"`` or one of :data:`jaxpose.refine.VIEWS`), ``"mixed"`` when they
+    differ, None for none."""
+    kinds = {r["view"] for r in records}
     return kinds.pop() if len(kinds) == 1 else ("mixed" if kinds else None)
 
 
 def _moved(rec: dict) -> bool:
     """Whether the classifier's view moved the record's target (a non-zero shift, a turn or a zoom)."""
-    turn = rec.get("view_turn")
-    moved = any(rec.get("view_shift") or ()) or (isinstance(turn, list) and turn[0] != 1.0)
-    return moved or rec.get("view_zoom", 1.0) != 1.0
-
-
-def read_records(path: Path) -> dict[int, dict]:
-    """Records already written (a torn last line, from an interruption, is dropped and redone)."""
-    done = {}
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                rec = json.loads(line)
-                done[int(rec["id"])] = rec
-            except (ValueError, KeyError, TypeError, RecursionError):
-                continue
-    return done
+    turn = rec["view_turn"]
+    moved = any(rec["view_shift"] or ()) or (isinstance(turn, list) and turn[0] != 1.0)
+    return moved or rec["view_zoom"] != 1.0
 
 
 def starts_fields(attitudes, ranges) -> dict:
@@ -213,11 +198,11 @@ def starts_fields(attitudes, ranges) -> dict:
 
 
 def same_starts(rec: dict, attitudes, ranges) -> bool:
-    """Whether record ``rec`` was refined from these starts (true for a record that predates records keeping them:
-    it cannot be checked, and the summary counts it as unchecked)."""
-    if "start_attitudes" not in rec:
+    """Whether record ``rec`` was refined from these starts (true for a record whose starts were not recorded, one
+    migrated from before records kept them: it cannot be checked, and the summary counts it as unchecked)."""
+    if rec["start_attitudes"] is None:
         return True
-    kept_r = np.asarray(rec.get("start_ranges", ()), np.float64)
+    kept_r = np.asarray(rec["start_ranges"], np.float64)
     return rec["start_attitudes"] == [int(a) for a in attitudes] and (
         kept_r.shape == np.shape(ranges) and bool(np.allclose(kept_r, ranges, rtol=1e-4, atol=0.0))
     )
@@ -235,8 +220,8 @@ def _set_aside(path: Path, records: list[dict]) -> None:
 
 def _by_fallbacks(records: list[dict], e_r: np.ndarray) -> dict:
     """Images, mean seconds and mean E_R for each set of fallbacks that ran (``"none"``, ``"flips"``,
-    ``"flips+search"``; ``"unknown"`` for records written before they were recorded)."""
-    keys = np.array(["+".join(r["tried"]) or "none" if "tried" in r else "unknown" for r in records])
+    ``"flips+search"``; ``"unknown"`` for records that did not record them)."""
+    keys = np.array(["unknown" if r["tried"] is None else "+".join(r["tried"]) or "none" for r in records])
     seconds = np.array([r["seconds"] for r in records], np.float64)
     return {
         key: {
@@ -373,7 +358,7 @@ def refine_split(
     # each image's output on the view its record came from (this call's view for an image without a record): a
     # record is resumed only if it was refined from the starts that this output gives
     probs_seen = probs.copy()
-    views = np.array([_record_view(done[int(i)]) if int(i) in done else current for i in ids])
+    views = np.array([done[int(i)]["view"] if int(i) in done else current for i in ids])
     for kind in sorted(set(views) - {current}):
         probs_seen[views == kind] = seen_by(kind, ids[views == kind])
     a_seen, q_seen, r_seen = tops(probs_seen) if np.any(views != current) else (a_top, q_top.copy(), r_top)
@@ -411,7 +396,11 @@ def refine_split(
             results = _unordered(pool, jobs, chunk=4)
         try:
             for rec in results:
-                rec.update(starts[rec["id"]])
+                rec = {
+                    **{k: {**rec, **starts[rec["id"]]}[k] for k in FIELDS},
+                    "format": RECORD_FORMAT,
+                    "unrecorded": [],
+                }
                 f.write(json.dumps(rec) + "\n")
                 f.flush()
                 done[rec["id"]] = rec
@@ -433,8 +422,7 @@ def refine_split(
                 _WORKER.pop("refiner").close()
     wanted = [done[int(i)] for i in ids if int(i) in done]
     summary = summarise(wanted, ds)
-    # the arg-max and the starts' coverage of the view each record's starts came from (records written before the
-    # centred view, or with --no-centre, came from the images as they are)
+    # the arg-max and the starts' coverage of the view each record's starts came from (its "view")
     probs, q_top = probs_seen, q_seen
     # the arg-max label's errors on the very same images: the column the refined errors are compared with
     q_arg, t_arg = (np.asarray(x, np.float64) for x in estimate.argmax_pose(probs, grid))
@@ -464,14 +452,13 @@ def refine_split(
             "view": _common_view(wanted),
             # the extent constant (m px) of a +range view's zoom (None: no +range view)
             "range_constant": constants.get("value"),
-            # records say how the classifier's view was made; ones without the key predate the centred view
+            # records say how the classifier's view was made
             "centred_images": sum(1 for r in wanted if _moved(r)),
-            "zoomed_images": sum(1 for r in wanted if r.get("view_zoom", 1.0) != 1.0),
-            "records_without_view": sum(1 for r in wanted if "view_shift" not in r),
+            "zoomed_images": sum(1 for r in wanted if r["view_zoom"] != 1.0),
             # records set aside by this call because their starts were not this run's (kept in REPLACED), and
-            # records resumed unchecked because they predate records keeping their starts
+            # records resumed unchecked because their starts were not recorded (migrated from format 1)
             "records_replaced": len(stale),
-            "records_unchecked": sum(1 for r in wanted if "start_attitudes" not in r),
+            "records_unchecked": sum(1 for r in wanted if r["start_attitudes"] is None),
         }
     )
     atomic_write_bytes(out / SUMMARY, json_bytes(summary))
@@ -508,17 +495,17 @@ def refined_labels(records: list[dict], ds: store.Dataset, level: str, ids: np.n
 
 
 def _centroids(ds: store.Dataset, ids: np.ndarray, done: dict[int, dict]) -> np.ndarray:
-    """Each image's target centroid (N, 2) (NaN where none was seen): the record's, or found in the image for a
-    record written before records held it."""
+    """Each image's target centroid (N, 2) (NaN where none was seen): the record's, or found in the image where the
+    record did not record it."""
     from jaxpose.refine import target_centroid
 
     out = np.full((len(ids), 2), np.nan)
     for j, i in enumerate(ids):
-        rec = done.get(int(i), {})
-        if "centroid" in rec:
-            out[j] = np.nan if rec["centroid"] is None else rec["centroid"]
-        else:
+        rec = done.get(int(i))
+        if rec is None or "centroid" in rec["unrecorded"]:
             out[j] = target_centroid(ds.images(np.array([i]))[0])
+        else:
+            out[j] = np.nan if rec["centroid"] is None else rec["centroid"]
     return out
 
 
