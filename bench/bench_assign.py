@@ -89,9 +89,9 @@ def main() -> None:
     agree_kd = float(np.mean(kd == ours))
     assert np.array_equal(loop, ours[:k]), "loop and jaxpose disagree"
     print(f"grid {args.grid}: {grid.num_labels} labels, {args.images} images, backend {jax.default_backend()}")
-    from jaxpose.pose.posegrid import _candidate_table
+    from jaxpose.pose.posegrid import candidate_table
 
-    table = _candidate_table(grid.n, grid.m, grid.seed)
+    table = candidate_table(grid.n, grid.m, grid.seed)
     if table is not None:
         per_cell = np.array([len(set(row)) for row in table])
         print(

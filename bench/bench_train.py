@@ -109,7 +109,7 @@ def main() -> None:
 
     best = {}
     for name in ("alexnet-torchvision", "alexnet", "efficientnet"):
-        # jaxpose's trunks compile with Eigen's convolutions (jaxpose.learn._compile.conv_jit); "XLA default" is the
+        # jaxpose's trunks compile with Eigen's convolutions (jaxpose.learn.conv.conv_jit); "XLA default" is the
         # same trunk under XLA:CPU's default (YNNPACK) convolutions, JAXPOSE_CPU_CONV=xla.
         for conv in ("eigen", "xla"):
             os.environ["JAXPOSE_CPU_CONV"] = conv

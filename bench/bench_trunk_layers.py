@@ -3,7 +3,7 @@
     .venv/bin/python bench/bench_trunk_layers.py [--batch 32]
 
 For conv2..conv5 of the torchvision-layout AlexNet (227 x 227 input), at one batch size, in one run:
-- jaxpose's path, Eigen's convolutions (``jaxpose.learn._compile.conv_jit``);
+- jaxpose's path, Eigen's convolutions (``jaxpose.learn.conv.conv_jit``);
 - XLA:CPU's default, YNNPACK's convolutions (plain ``jax.jit``);
 - PyTorch 2.13 CPU (oneDNN), NCHW and channels_last.
 Then the paper's grouped conv2 (96 -> 256, 2 groups) as ``feature_group_count`` against one convolution per
@@ -20,8 +20,8 @@ import jax
 import numpy as np
 import torch
 
-from jaxpose.learn._compile import conv_jit
 from jaxpose.learn.alexnet import grouped_conv
+from jaxpose.learn.conv import conv_jit
 
 # (name, input side, in channels, out channels, kernel, padding) of the torchvision layout at 227 x 227
 LAYERS = [

@@ -120,9 +120,9 @@ def table(rows: list[dict]) -> str:
 
 
 def figure(rows: list[dict], path: Path, paper: float = 0.994) -> None:
-    from jaxpose.paper.figures import _pyplot, _save
+    from jaxpose.paper.figures import pyplot, save
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.2, 3.4))
     for trunk in dict.fromkeys(r["trunk"] for r in rows):
         mine = sorted((r for r in rows if r["trunk"] == trunk), key=lambda r: r["train_images"])
@@ -138,7 +138,7 @@ def figure(rows: list[dict], path: Path, paper: float = 0.994) -> None:
     ax.set_title("net6: test accuracy against training images", fontsize=10)
     ax.legend(fontsize=8, loc="lower right")
     ax.grid(alpha=0.3)
-    _save(fig, path, dpi=120)
+    save(fig, path, dpi=120)
 
 
 def main(argv=None) -> None:

@@ -7,7 +7,7 @@ import pytest
 from flax import nnx
 
 from jaxpose.learn import alexnet
-from jaxpose.learn._compile import conv_jit
+from jaxpose.learn.conv import conv_jit
 
 torch = pytest.importorskip("torch", reason="the reference forward pass needs PyTorch (pip install torch==2.13.0)")
 nn = torch.nn

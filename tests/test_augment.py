@@ -52,7 +52,7 @@ def test_a_rolled_image_puts_a_point_where_the_rolled_pose_projects_it(camera):
         vv, uu = np.mgrid[0 : camera.height, 0 : camera.width]
         centroid = np.array([(uu * rolled).sum(), (vv * rolled).sum()]) / rolled.sum()
         # the square was drawn at the rounded projection: the centroid moves by the rounding, mapped by the roll
-        shift = augment._pixel_map(phi, camera.fx, camera.fy) @ np.array([iu - u, iv - v])
+        shift = augment.pixel_map(phi, camera.fx, camera.fy) @ np.array([iu - u, iv - v])
         np.testing.assert_allclose(centroid, np.array([u2, v2]) + shift, atol=0.05)
 
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.signal import correlate
 
-from jaxpose.learn import _compile
-from jaxpose.learn._compile import conv_jit, conv_options
+from jaxpose.learn import conv
+from jaxpose.learn.conv import conv_jit, conv_options
 
 
 def _conv(x, w):
@@ -62,9 +62,9 @@ def test_environment_switch(monkeypatch):
 
 def test_an_unknown_option_falls_back_to_the_default(monkeypatch):
     """A jaxlib that does not know the option keeps XLA's defaults instead of failing to compile."""
-    monkeypatch.setattr(_compile, "_EIGEN_CONV", {"xla_cpu_no_such_option_anywhere": "1"})
-    _compile._supported.cache_clear()
+    monkeypatch.setattr(conv, "EIGEN_CONV", {"xla_cpu_no_such_option_anywhere": "1"})
+    conv.supported.cache_clear()
     try:
         assert conv_options() is None
     finally:
-        _compile._supported.cache_clear()
+        conv.supported.cache_clear()

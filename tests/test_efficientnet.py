@@ -11,8 +11,8 @@ import pytest
 from flax import nnx
 
 from jaxpose.learn import efficientnet as E
-from jaxpose.learn._compile import conv_jit
 from jaxpose.learn.alexnet import WeightsError
+from jaxpose.learn.conv import conv_jit
 from jaxpose.learn.pth import PthError, load_pth
 
 torch = pytest.importorskip("torch")

@@ -173,11 +173,8 @@ def test_labels_under_a_trace_flag_bad_inputs_with_minus_one():
 def test_a_grid_first_used_inside_jit_works(tmp_path, monkeypatch):
     """A grid whose sphere points and attitudes are computed for the first time inside a trace (its constants
     are evaluated then, not traced)."""
-    from jaxpose.pose import sphere as sphere_mod
-
     monkeypatch.setenv("JAXPOSE_CACHE", str(tmp_path))
-    sphere_mod._sphere_points_cached.cache_clear()
-    posegrid._attitudes.cache_clear()
+    posegrid.clear_caches()
     grid = PoseGrid((8.0,), n=14, m=3)  # a shape no other test uses
     q = _quats(50, (5,))
     got = jax.jit(lambda q: posegrid.assign_labels(q, 8.0, grid))(q)

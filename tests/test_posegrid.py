@@ -194,8 +194,8 @@ def test_assign_labels_keeps_leading_batch_axes():
 def test_the_boresight_table_prunes_the_papers_grids():
     """The lookup table leaves a few sphere points per cell on the 3000- and 15000-label grids (60 and 300
     points), and none where it cannot pay (m = 1)."""
-    from jaxpose.pose.posegrid import _candidate_table
+    from jaxpose.pose.posegrid import candidate_table
 
-    assert _candidate_table(60, 10, 0).shape[1] <= 6
-    assert _candidate_table(300, 10, 0).shape[1] <= 20
-    assert _candidate_table(162, 1, 0) is None
+    assert candidate_table(60, 10, 0).shape[1] <= 6
+    assert candidate_table(300, 10, 0).shape[1] <= 20
+    assert candidate_table(162, 1, 0) is None

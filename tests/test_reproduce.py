@@ -554,15 +554,15 @@ def test_the_centred_variant_runs_only_on_a_trunk_that_has_a_centred_view(tmp_pa
 
 
 def test_the_trunk_table_shows_the_zoom_variant_and_says_it_is_not_the_papers():
-    from jaxpose.paper.report import _trunks
+    from jaxpose.paper.report import trunks_section
 
     plain = {"efficientnet": {"accuracy": 0.9302, "weights": "ImageNet"}}
     zoom = {**plain, "efficientnet-zoom": {"accuracy": 0.94271, "weights": "ImageNet"}}
-    text = "\n".join(_trunks({"trunks": zoom}))
+    text = "\n".join(trunks_section({"trunks": zoom}))
     rows = {r[0]: r for r in _table(text, "| trunk |")}
     assert rows["efficientnet"][2] == "93.0" and rows["efficientnet-zoom"][2] == "94.3"
     assert "`efficientnet-zoom` is jaxpose's variant" in text and "not the paper's protocol" in text
-    assert "jaxpose's variant" not in "\n".join(_trunks({"trunks": plain}))
+    assert "jaxpose's variant" not in "\n".join(trunks_section({"trunks": plain}))
     # the paper scale's trunk comparison trains it; the small scale leaves it out for the main job's time
     assert "efficientnet-zoom" in SCALES["paper"].compare_trunks
     assert "efficientnet-zoom" not in SCALES["small"].compare_trunks
@@ -572,12 +572,12 @@ def test_the_report_names_rows_resumed_from_records_whose_starts_were_not_checke
     """A summary with records resumed unchecked (their starts not recorded: migrated records) is named in the refined
     table's note with how many; the tiny reproduction's own records all carry their starts, so its report has no
     such note."""
-    from jaxpose.paper.report import _unchecked_note
+    from jaxpose.paper.report import unchecked_note
 
     some = {"images": 100, "records_unchecked": 37}
-    note = _unchecked_note({"net8": {"flight-1k": some, "clean-3k": {"images": 100, "records_unchecked": 0}}})
+    note = unchecked_note({"net8": {"flight-1k": some, "clean-3k": {"images": 100, "records_unchecked": 0}}})
     assert "net8 on flight-1k (37 of 100)" in note and "clean-3k" not in note
-    assert _unchecked_note({"net7": {"clean-648": {"images": 5, "records_unchecked": 0}}}) == ""
+    assert unchecked_note({"net7": {"clean-648": {"images": 5, "records_unchecked": 0}}}) == ""
     res = json.loads((tiny / "results.json").read_text())
     assert all(s["records_unchecked"] == 0 for sets in res["refined"].values() for s in sets.values())
     assert "predate the check of their starts" not in (tiny / "report.md").read_text()

@@ -585,15 +585,15 @@ def test_runs_of_one_model_structure_share_one_compiled_forward_pass():
     import jax.numpy as jnp
     from flax import nnx
 
-    from jaxpose.learn import _steps
+    from jaxpose.learn import steps
     from jaxpose.learn.heads import Head
 
     x = jnp.asarray(np.random.default_rng(0).normal(size=(4, 40)), jnp.float32)
-    program = _steps._shared(False, str(learn._compile.conv_options()))
+    program = steps.shared_program(False, str(learn.conv.conv_options()))
     before = program._cache_size()
     for seed in (1, 2):
         graphdef, params, other = nnx.split(Head(40, (16,), 7, 0.5, rngs=nnx.Rngs(seed)), nnx.Param, ...)
-        logits, hidden = _steps.forward_fn(graphdef, other, hidden=True)(params, x)
+        logits, hidden = steps.forward_fn(graphdef, other, hidden=True)(params, x)
         closure = jax.jit(lambda p, x, g=graphdef, o=other: nnx.merge(g, p, o)(x, return_hidden=True))
         want, want_hidden = closure(params, x)
         np.testing.assert_array_equal(np.asarray(logits), np.asarray(want))
@@ -612,7 +612,7 @@ def test_runs_of_one_model_structure_share_one_compiled_forward_pass():
     with pytest.raises(TypeError):
         hash(graphdef)
     images = jnp.asarray(np.random.default_rng(1).normal(size=(2, 6, 6)), jnp.float32)
-    got = _steps.forward_fn(graphdef, other)(params, images)
+    got = steps.forward_fn(graphdef, other)(params, images)
     np.testing.assert_allclose(np.asarray(got), np.asarray(model(images)), rtol=1e-6, atol=1e-6)
     assert program._cache_size() == before + 1
 

@@ -46,7 +46,7 @@ def roll_poses(q: np.ndarray, t: np.ndarray, phi: np.ndarray) -> tuple[np.ndarra
     return q_new, t_new
 
 
-def _pixel_map(phi: float, fx: float, fy: float) -> np.ndarray:
+def pixel_map(phi: float, fx: float, fy: float) -> np.ndarray:
     """The 2 x 2 map of pixel offsets from the principal point, (du, dv) -> (du', dv'), of a roll by ``phi``."""
     c, s = math.cos(phi), math.sin(phi)
     return np.array([[c, -s * fx / fy], [s * fy / fx, c]])
@@ -64,7 +64,7 @@ def roll_images(images: np.ndarray, phi: np.ndarray, camera) -> np.ndarray:
     out = np.empty_like(images)
     for k in range(n):
         # each output pixel takes the value of the input pixel that the roll moved onto it
-        src = np.linalg.inv(_pixel_map(float(phi[k]), camera.fx, camera.fy)) @ d_out
+        src = np.linalg.inv(pixel_map(float(phi[k]), camera.fx, camera.fy)) @ d_out
         x, y = src[0] + camera.cx, src[1] + camera.cy
         x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
         fx_, fy_ = x - x0, y - y0

@@ -34,12 +34,12 @@ from jaxpose._files import check_memory
 from jaxpose._progress import progress_bar
 from jaxpose.datasets import store
 from jaxpose.learn import checkpoints
-from jaxpose.learn._steps import forward_fn
 from jaxpose.learn.batching import epoch_batches, in_batches, pad
 from jaxpose.learn.config import SOFT_NEIGHBOURS, TrainConfig, TrainingError
 from jaxpose.learn.features import cached_features, dataset_digest
 from jaxpose.learn.heads import build_model
 from jaxpose.learn.run import RunFolder
+from jaxpose.learn.steps import forward_fn
 
 __all__ = ["train", "make_steps"]
 
@@ -74,7 +74,7 @@ def _optimizer(config: TrainConfig, steps_per_epoch: int):
 def make_steps(graphdef, tx, other_state, conv: bool = False):
     """Jitted train and logits functions; ``other_state`` is the non-parameter state (never differentiated). ``conv``:
     the model has convolutions (end-to-end training), so its forward-only logits compile with
-    :func:`jaxpose.learn._compile.conv_jit`; the train step keeps XLA's default (with Eigen's convolutions an AlexNet
+    :func:`jaxpose.learn.conv.conv_jit`; the train step keeps XLA's default (with Eigen's convolutions an AlexNet
     end-to-end step was no faster: the backward convolutions lose what the forward ones gain)."""
 
     def loss_fn(params, x, y, w, key):
@@ -96,7 +96,7 @@ def make_steps(graphdef, tx, other_state, conv: bool = False):
         updates, opt_state = tx.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss, correct
 
-    logits_fn = forward_fn(graphdef, other_state, conv=conv)  # one program per model structure (learn._steps)
+    logits_fn = forward_fn(graphdef, other_state, conv=conv)  # one program per model structure (learn.steps)
 
     return jax.jit(train_step, donate_argnums=(0, 1)), logits_fn
 

@@ -24,11 +24,11 @@ from jaxpose._files import atomic_write_bytes, json_bytes, read_json
 from jaxpose._progress import progress_bar
 from jaxpose.datasets import store
 from jaxpose.learn import checkpoints
-from jaxpose.learn._steps import forward_fn
 from jaxpose.learn.batching import in_batches
 from jaxpose.learn.config import TrainConfig, TrainingError
 from jaxpose.learn.features import cached_features
 from jaxpose.learn.heads import build_model
+from jaxpose.learn.steps import forward_fn
 from jaxpose.learn.trunks import Trunk
 
 __all__ = ["Run", "RunFolder", "load_run", "predict"]
@@ -229,7 +229,7 @@ def load_run(out: str | Path, first: store.Dataset) -> Run:
         ) from None
     finally:
         best.close()
-    # one compiled program per model structure and batch shape, whichever run it is (learn._steps)
+    # one compiled program per model structure and batch shape, whichever run it is (learn.steps)
     logits_fn = forward_fn(graphdef, other_state, conv=bool(config.train_trunk or config.tune_blocks), hidden=True)
     return Run(folder, config, trunk, num_classes, lambda x: logits_fn(params, x))
 

@@ -12,8 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from jaxpose.learn._compile import conv_jit, conv_options
 from jaxpose.learn.config import CENTRED_TRUNKS, EFFICIENTNET_TRUNKS, TRUNKS
+from jaxpose.learn.conv import conv_jit, conv_options
 
 __all__ = ["Frozen", "Tail", "Trunk", "centroid_centred", "make_trunk"]
 
@@ -197,7 +197,7 @@ def make_trunk(
     trunks) cuts it before its last that-many blocks, which :attr:`Trunk.tail` gives to train.
 
     Built once per process for the same arguments, weights file (path, size, modification time) and
-    :func:`jaxpose.learn._compile.conv_options`, since a trunk is immutable: training and then evaluating a run
+    :func:`jaxpose.learn.conv.conv_options`, since a trunk is immutable: training and then evaluating a run
     builds and compiles it once."""
     stamp = None
     if weights is not None and Path(weights).is_file():

@@ -10,7 +10,7 @@ import numpy as np
 __all__ = ["bar_chart", "discretisation", "montage", "pose_caption", "tsne_by_range"]
 
 
-def _pyplot():
+def pyplot():
     """matplotlib.pyplot on the Agg backend (files only, no display needed)."""
     import matplotlib
 
@@ -20,13 +20,13 @@ def _pyplot():
     return plt
 
 
-def _save(fig, path: str | Path, dpi: int, tight: bool = True) -> Path:
+def save(fig, path: str | Path, dpi: int, tight: bool = True) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if tight:
         fig.tight_layout()
     fig.savefig(path, dpi=dpi, bbox_inches="tight", pad_inches=0.08)  # nothing cut off, captions included
-    _pyplot().close(fig)
+    pyplot().close(fig)
     return path
 
 
@@ -52,7 +52,7 @@ def montage(
 
     ``outlines`` (N, H, W) bool draws each mask's outline in green over its image; ``crop`` shows only the
     ``2 crop + 1`` pixels around the image's bright pixels (small targets), the same window for both."""
-    plt = _pyplot()
+    plt = pyplot()
 
     images = np.asarray(images)
     if images.ndim != 3 or len(images) == 0:
@@ -87,14 +87,14 @@ def montage(
         ax.text(0.5, -0.03, cap, transform=ax.transAxes, ha="center", va="top", fontsize=6.5, family="monospace")
     if title:
         fig.suptitle(title, fontsize=10)
-    return _save(fig, path, dpi=110, tight=False)  # the grid's spacing leaves room for the captions
+    return save(fig, path, dpi=110, tight=False)  # the grid's spacing leaves room for the captions
 
 
 def tsne_by_range(
     features: np.ndarray, ranges: np.ndarray, path: str | Path, *, seed: int = 0, title: str = ""
 ) -> Path:
     """The paper's t-SNE figure: 2-D embedding (scikit-learn TSNE) of penultimate features, coloured by range."""
-    plt = _pyplot()
+    plt = pyplot()
     from sklearn.manifold import TSNE
 
     features = np.asarray(features, dtype=np.float64)
@@ -110,14 +110,14 @@ def tsne_by_range(
     ax.set_xticks([])
     ax.set_yticks([])
     ax.set_title(title or "t-SNE of the penultimate layer", fontsize=9)
-    return _save(fig, path, dpi=120)
+    return save(fig, path, dpi=120)
 
 
 def bar_chart(
     values: dict[str, dict[str, float]], path: str | Path, *, ylabel: str = "accuracy", title: str = ""
 ) -> Path:
     """Grouped bars: ``values[group][series]`` (e.g. accuracy per dataset per network), as the paper's figure."""
-    plt = _pyplot()
+    plt = pyplot()
 
     groups = list(values)
     series = sorted({s for g in values.values() for s in g})
@@ -136,7 +136,7 @@ def bar_chart(
     ax.legend(fontsize=7, ncol=min(len(series), 5))
     if title:
         ax.set_title(title, fontsize=9)
-    return _save(fig, path, dpi=120)
+    return save(fig, path, dpi=120)
 
 
 def discretisation(
@@ -145,7 +145,7 @@ def discretisation(
     """The paper's two discretisation figures side by side: ``spheres`` concentric spheres with ``per_sphere``
     Thomson camera locations each (every location looks at the target at the centre), and ``locations`` camera
     locations on the unit sphere coloured by the nearest of ``labels`` label locations (black)."""
-    plt = _pyplot()
+    plt = pyplot()
     from jaxpose.pose.sphere import sphere_points
 
     fig = plt.figure(figsize=(10, 4.8))
@@ -175,4 +175,4 @@ def discretisation(
     ax.set_title(f"{locations} camera locations coloured by their nearest of {labels} labels (black)", fontsize=9)
     ax.set_box_aspect((1, 1, 1))
     ax.set_axis_off()
-    return _save(fig, path, dpi=120)
+    return save(fig, path, dpi=120)

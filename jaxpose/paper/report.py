@@ -361,7 +361,7 @@ def _starts(summary: dict) -> str:
     return f"{_pct(st['top5'])} / {_pct(st['topk'])}"
 
 
-def _unchecked_note(ref: dict) -> str:
+def unchecked_note(ref: dict) -> str:
     """The rows with records resumed without a check of their starts (migrated from before records kept them,
     perhaps from another classifier's top-k), named with how many of their images."""
     old = [
@@ -488,7 +488,7 @@ def _refined(res: dict) -> list[str]:
             else "Every test image. "
         )
         + _view_note(ref)
-        + _unchecked_note(ref)
+        + unchecked_note(ref)
         + (
             "The arg-max columns are the same net's arg-max label on the same images, of the view it was shown.\n"
             if all("argmax" in s for sets in ref.values() for s in sets.values())
@@ -593,7 +593,7 @@ def _discretisation(res: dict) -> list[str]:
     return out
 
 
-def _trunks(res: dict) -> list[str]:
+def trunks_section(res: dict) -> list[str]:
     if not res.get("trunks"):
         return []
     rows = [[k, v["weights"], _pct(v["accuracy"])] for k, v in res["trunks"].items()]
@@ -671,7 +671,7 @@ def render_report(res: dict) -> str:
     lines = [ln for section in sections for ln in section(res)]
     if res.get("skipped"):
         lines.append(f"**Not run in this report:** {', '.join(res['skipped'])}.\n")
-    for section in (_trunks, _datasets, _settings, _times):
+    for section in (trunks_section, _datasets, _settings, _times):
         lines += section(res)
     return "\n".join(lines) + "\n"
 

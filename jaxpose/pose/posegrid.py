@@ -37,6 +37,8 @@ __all__ = [
     "LabelPoses",
     "PoseGrid",
     "assign_labels",
+    "candidate_table",
+    "clear_caches",
     "nearest_attitude",
     "nearest_grid_attitude",
     "grid_floors",
@@ -179,6 +181,15 @@ PRESETS: dict[str, PoseGrid] = {
 }
 
 
+def clear_caches() -> None:
+    """Forget the grids' attitudes and the sphere points held in memory (the next use computes them again, or reads
+    the sphere points from the disk cache): frees the memory, and makes a grid's first use a first use again."""
+    from jaxpose.pose.sphere import _sphere_points_cached
+
+    _attitudes.cache_clear()
+    _sphere_points_cached.cache_clear()
+
+
 @functools.lru_cache(maxsize=32)
 def _attitudes(n: int, m: int, seed: int) -> np.ndarray:
     pts = sphere_points(n, seed)
@@ -298,7 +309,7 @@ def _cube_cell(b: Array, bins: int) -> Array:
 
 
 @functools.lru_cache(maxsize=32)
-def _candidate_table(n: int, m: int, seed: int) -> np.ndarray | None:
+def candidate_table(n: int, m: int, seed: int) -> np.ndarray | None:
     """For each cube-map cell of image boresight directions, the sphere points that can hold the nearest label
     (``(cells, K)`` int32, padded with the cell's first point), or None where pruning cannot pay (m = 1, or
     candidates for more than half the points).
@@ -346,7 +357,7 @@ def _grid_kernel(q: Array, base: Array, table: Array | None, packed: Array | Non
     sphere point costs two products once ``d_w = <q, q_j>`` and ``d_z`` are known. And ``A_j = |(d_w, d_z)| =
     cos(beta_j / 2)``, ``beta_j`` the angle between the image's and the label's boresight directions, bounds
     every roll's ``|dot|`` (the attitude angle bounds the direction angle), while the best roll of the point of
-    largest ``A`` reaches at least ``A_max cos(pi / 2m)``. :func:`_candidate_table` turns that bound into a
+    largest ``A`` reaches at least ``A_max cos(pi / 2m)``. :func:`candidate_table` turns that bound into a
     short list of points per cell of boresight directions: an image looks up its cell and searches the rolls
     of those points only. Without a table (m = 1, or a grid where pruning cannot pay) every point is searched.
     """
@@ -408,7 +419,7 @@ def _assign(q, ranges, radii, base, table, m: int, chunk: int) -> Array:
 
 def _grid_arrays(grid: PoseGrid, dtype) -> tuple[Array, Array | None]:
     base = jnp.asarray(grid.attitudes()[:: grid.m], dtype)  # roll 0 of every sphere point
-    table = _candidate_table(grid.n, grid.m, grid.seed)
+    table = candidate_table(grid.n, grid.m, grid.seed)
     return base, None if table is None else jnp.asarray(table)
 
 

@@ -16,18 +16,20 @@ import os
 import jax
 import numpy as np
 
-__all__ = ["conv_jit", "conv_options"]
+__all__ = ["EIGEN_CONV", "conv_jit", "conv_options", "supported"]
 
-# Library fusions YNNPACK keeps: dots only, so convolutions fall back to XLA's Eigen convolution thunk.
-_EIGEN_CONV = {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_DOT"}
+#: The compiler options of Eigen's convolutions: YNNPACK keeps dot fusions only, so convolutions fall back to
+#: XLA's Eigen convolution thunk.
+EIGEN_CONV = {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_DOT"}
 
 
 @functools.cache
-def _supported(backend: str) -> bool:
+def supported(backend: str) -> bool:
+    """Whether this jaxlib on ``backend`` compiles with :data:`EIGEN_CONV` (the CPU only; cached per backend)."""
     if backend != "cpu":
         return False
     try:
-        jax.jit(lambda x: x + 1, compiler_options=_EIGEN_CONV).lower(np.float32(0)).compile()
+        jax.jit(lambda x: x + 1, compiler_options=EIGEN_CONV).lower(np.float32(0)).compile()
     except Exception:  # an older or newer jaxlib without the option: keep XLA's default
         return False
     return True
@@ -38,9 +40,9 @@ def conv_options() -> dict[str, str] | None:
     choice = os.environ.get("JAXPOSE_CPU_CONV", "eigen")
     if choice not in ("eigen", "xla"):
         raise ValueError(f"JAXPOSE_CPU_CONV must be 'eigen' (the default) or 'xla', got {choice!r}")
-    if choice == "xla" or not _supported(jax.default_backend()):
+    if choice == "xla" or not supported(jax.default_backend()):
         return None
-    return dict(_EIGEN_CONV)
+    return dict(EIGEN_CONV)
 
 
 def conv_jit(fn=None, **jit_kwargs):

@@ -19,9 +19,9 @@ import functools
 import jax
 from flax import nnx
 
-from jaxpose.learn._compile import conv_jit, conv_options
+from jaxpose.learn.conv import conv_jit, conv_options
 
-__all__ = ["forward_fn"]
+__all__ = ["forward_fn", "shared_program"]
 
 
 def _call(params, x, other_state, *, graphdef, hidden):
@@ -33,13 +33,15 @@ def _jit(conv: bool):
 
 
 @functools.cache
-def _shared(conv: bool, options: str):  # options: conv_jit's, read when the program is made (a cache key here)
+def shared_program(conv: bool, options: str):
+    """The one compiled forward program of every model structure (a static argument) for ``conv`` and the compiler
+    ``options`` (:func:`~jaxpose.learn.conv.conv_options`, read when the program is made: a cache key here)."""
     return _jit(conv)(_call, static_argnames=("graphdef", "hidden"))
 
 
 def forward_fn(graphdef, other_state, *, conv: bool = False, hidden: bool = False):
     """``f(params, x)``: the model's logits of a batch (and its penultimate activations, with ``hidden``); ``conv``:
-    compiled with :func:`jaxpose.learn._compile.conv_jit` (a model with convolutions).
+    compiled with :func:`jaxpose.learn.conv.conv_jit` (a model with convolutions).
 
     A structure that cannot be hashed (flax's ``nnx.Conv`` keeps explicit padding as a list, as AlexNet's layers
     have it) cannot be a static argument: its ``f`` is a program of its own, as a closure's was."""
@@ -48,7 +50,7 @@ def forward_fn(graphdef, other_state, *, conv: bool = False, hidden: bool = Fals
     except TypeError:
         program = _jit(conv)(functools.partial(_call, graphdef=graphdef, hidden=hidden))
     else:
-        program = functools.partial(_shared(bool(conv), str(conv_options())), graphdef=graphdef, hidden=hidden)
+        program = functools.partial(shared_program(bool(conv), str(conv_options())), graphdef=graphdef, hidden=hidden)
 
     def f(params, x):
         return program(params, x, other_state)
