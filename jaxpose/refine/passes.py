@@ -16,7 +16,7 @@ import numpy as np
 
 from jaxpose.pose import so3
 from jaxpose.pose.camera import Camera
-from jaxpose.pose.rotations import matrix_to_quat, quat_to_matrix
+from jaxpose.pose.rotations import matrix_to_quat, quat_to_matrix, rotation_between
 from jaxpose.refine.config import RefineConfig
 from jaxpose.refine.edges import ImageEdges, look
 from jaxpose.refine.hypotheses import Hypotheses
@@ -124,6 +124,28 @@ class Fitter:
     def centre_of(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Where poses ``q`` (K, 4), ``t`` (K, 3) put the model's centre in the camera frame (K, 3)."""
         return np.einsum("kij,j->ki", quat_to_matrix(q), self.centre) + t
+
+    def recentred(self, qs: np.ndarray, ts: np.ndarray, centroid) -> tuple[np.ndarray, np.ndarray]:
+        """Each start turned about the camera centre until its model centre lies on the ray through ``centroid``
+        (u, v): the image it predicts shifts across the sensor and stays otherwise the same."""
+        centre = self.centre_of(qs, ts)
+        ray = self.camera.ray(np.asarray(centroid, np.float64))
+        turn = jnp.asarray(rotation_between(centre, np.broadcast_to(ray, centre.shape)))
+        qs = np.asarray(so3.multiply(turn, jnp.asarray(qs)), np.float64)
+        return qs, np.asarray(so3.rotate(turn, jnp.asarray(ts)), np.float64)
+
+    def blind_start(self, feats: ImageEdges) -> tuple[np.ndarray, np.ndarray]:
+        """One start ``q0`` (1, 4), ``t0`` (1, 3) for an image of edges ``feats`` with no classifier: the model
+        unturned with its centre on the ray through the target's image centroid, at the range where a sphere of its
+        half-diagonal covers the foreground's area (the image centre at 10 half-diagonals when no target is found)."""
+        cam = self.camera
+        area = float(feats.mask.sum()) if feats.found else 0.0
+        if area > 0:
+            uv = np.asarray(feats.centroid, np.float64)
+            rng = self.reach * np.sqrt(np.pi * cam.fx * cam.fy / area)
+        else:
+            uv, rng = np.array([cam.cx, cam.cy]), 10.0 * self.reach
+        return self.aimed(np.array([[1.0, 0.0, 0.0, 0.0]]), np.array([rng]), uv[None])
 
     def moved(self, q: np.ndarray, t: np.ndarray, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pose ``q`` (4,), ``t`` (3,) moved by each row of ``steps`` (K, 6): a turn (rotation vector, rad, camera

@@ -184,10 +184,10 @@ class Refiner:
             return Refinement.failed("no target found in the image (no foreground or too few edges)", len(q0))
         qs, ts = q0[ok] / np.linalg.norm(q0[ok], axis=1, keepdims=True), t0[ok]
         if recentre:
-            qs, ts = self._recentred(qs, ts, feats.centroid)
+            qs, ts = self.fitter.recentred(qs, ts, feats.centroid)
         obs = Observation.of(feats, self.config)
         hyps, tried, source = self.run(staged_pass(self.fitter, qs, ts, obs, start=np.flatnonzero(ok)), obs)
-        return Refinement.of(hyps, len(q0), self._converged(hyps), tried, source)
+        return Refinement.of(hyps, len(q0), _converged(self.config, hyps), tried, source)
 
     def run(self, hyps: Hypotheses, obs: Observation) -> tuple[Hypotheses, list[str], str]:
         """The pieces after the starts' pass: the final hypotheses, the fallbacks that ran and the answer's
@@ -205,34 +205,9 @@ class Refiner:
                 hyps, source = more, piece.name
         return hyps, tried, source
 
-    def _recentred(self, qs: np.ndarray, ts: np.ndarray, centroid) -> tuple[np.ndarray, np.ndarray]:
-        """Each start turned about the camera centre until its model centre lies on the centroid's ray: the image
-        it predicts shifts across the sensor and stays otherwise the same."""
-        centre = self.fitter.centre_of(qs, ts)
-        ray = self.camera.ray(np.asarray(centroid, np.float64))
-        turn = jnp.asarray(rotation_between(centre, np.broadcast_to(ray, centre.shape)))
-        qs = np.asarray(so3.multiply(turn, jnp.asarray(qs)), np.float64)
-        return qs, np.asarray(so3.rotate(turn, jnp.asarray(ts)), np.float64)
-
-    def _converged(self, hyps: Hypotheses) -> bool:
-        rule, best = self.config.converged, hyps.best
-        return bool(
-            hyps.score[best] >= rule.score and hyps.inliers[best] >= rule.inliers and hyps.last[best] <= rule.step
-        )
-
     def blind_start(self, feats: ImageEdges) -> tuple[np.ndarray, np.ndarray]:
-        """One start ``q0`` (1, 4), ``t0`` (1, 3) for an image of edges ``feats`` (:func:`image_edges`) with no
-        classifier: the model unturned with its centre on the ray through the target's image centroid, at the range
-        where a sphere of its half-diagonal covers the foreground's area (the image centre at 10 half-diagonals
-        when no target is found)."""
-        cam, reach = self.camera, self.fitter.reach
-        area = float(feats.mask.sum()) if feats.found else 0.0
-        if area > 0:
-            uv = np.asarray(feats.centroid, np.float64)
-            rng = reach * np.sqrt(np.pi * cam.fx * cam.fy / area)
-        else:
-            uv, rng = np.array([cam.cx, cam.cy]), 10.0 * reach
-        return self.fitter.aimed(np.array([[1.0, 0.0, 0.0, 0.0]]), np.array([rng]), uv[None])
+        """:meth:`Fitter.blind_start <jaxpose.refine.passes.Fitter.blind_start>`: one start with no classifier."""
+        return self.fitter.blind_start(feats)
 
     def refine_many(self, images, q0, t0, *, recentre: bool = True, progress: bool = False) -> list[Refinement]:
         """:meth:`refine` of each image ``(N, H, W)`` with its own starts ``q0`` (N, K, 4), ``t0`` (N, K, 3), with a
@@ -253,6 +228,11 @@ class Refiner:
             bar.update(1)
         bar.close()
         return out
+
+
+def _converged(config: RefineConfig, hyps: Hypotheses) -> bool:
+    rule, best = config.converged, hyps.best
+    return bool(hyps.score[best] >= rule.score and hyps.inliers[best] >= rule.inliers and hyps.last[best] <= rule.step)
 
 
 def refine(image, model, camera: Camera = PAPER_CAMERA, q0=None, t0=None, *, config=None, **kwargs) -> Refinement:
