@@ -2,7 +2,7 @@
 flight-like poses, under named conditions that the refiner is not told of.
 
     PYOPENGL_PLATFORM=egl .venv/bin/python experiments/domain_shift.py [--images 40] \\
-        [--conditions default sun camera earth pyrender] [--json FILE.json]
+        [--conditions default sun camera earth pyrender] [--json FILE.json] [--montage FILE.png]
 
 The poses: ``flight_set_poses(--images, seed=3, trajectories=--images // 4)``, flight-like rendezvous at 6-14 m
 with the target off the boresight by up to a few degrees (not a label grid's). The refiner is
@@ -128,6 +128,7 @@ def main(argv=None) -> int:
     parser.add_argument("--images", type=int, default=40)
     parser.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=CONDITIONS)
     parser.add_argument("--json", type=Path, help="write the rows here too")
+    parser.add_argument("--montage", type=Path, help="also write a PNG of 4 images under every condition")
     args = parser.parse_args(argv)
 
     from jaxpose.datasets.trajectory import flight_set_poses
@@ -143,12 +144,13 @@ def main(argv=None) -> int:
     truth = Rotation.from_quat(q[:, [1, 2, 3, 0]])
     q0 = _wxyz(Rotation.from_rotvec(np.radians(10.0) * axes) * truth)
     t0 = t * (1 + rng.choice([-0.05, 0.05], size=(len(q), 1)))
-    rows = []
+    rows, shown = [], {}
     print("| images | mean / median E_R [deg] | within 2 deg | mean E_T / range | converged (their mean E_R) | s/img |")
     print("|---|---|---|---|---|---|")
     with Refiner(scene.tango()) as refiner:
         for condition in args.conditions:
             images = images_for(condition, q, t, refiner.renderer, PAPER_CAMERA)
+            shown[condition] = images[:4]
             start = time.perf_counter()
             out = [refiner.refine(images[i], q0[i], t0[i]) for i in range(len(q))]
             seconds = (time.perf_counter() - start) / len(q)
@@ -182,7 +184,25 @@ def main(argv=None) -> int:
             )
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
+    if args.montage:
+        montage(shown, args.montage)
     return 0
+
+
+def montage(shown: dict, path: Path) -> None:
+    """A PNG with one row per condition (its name on the left) and one column per image."""
+    from PIL import Image, ImageDraw
+
+    names = list(shown)
+    h, w = next(iter(shown.values())).shape[1:]
+    label = 90
+    sheet = Image.new("L", (label + w * max(len(v) for v in shown.values()), h * len(names)), 0)
+    draw = ImageDraw.Draw(sheet)
+    for r, name in enumerate(names):
+        draw.text((6, r * h + h // 2 - 6), name, fill=255)
+        for c, image in enumerate(shown[name]):
+            sheet.paste(Image.fromarray(image), (label + c * w, r * h))
+    sheet.save(path)
 
 
 if __name__ == "__main__":
