@@ -197,12 +197,9 @@ class SensorStack:
     def apply(self, images: np.ndarray, seed: int = 0, indices=None) -> np.ndarray:
         """uint8 images (N, H, W) through the stack: image ``indices[i]`` (default ``i``) draws from
         ``fold_in(key(seed), indices[i])``; JPEG last, at a quality drawn from the same stream."""
-        images = np.asarray(images)
-        if images.dtype != np.uint8 or images.ndim != 3:
-            raise ValueError(f"images must be uint8 (N, H, W), got {images.dtype} {images.shape}")
-        indices = np.arange(len(images)) if indices is None else np.asarray(indices)
-        if indices.shape != (len(images),):
-            raise ValueError(f"indices must have shape ({len(images)},), got {indices.shape}")
+        from jaxpose.render.sensor import image_batch
+
+        images, indices = image_batch(images, indices)
         keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(int(seed)), i))(jnp.asarray(indices))
         x = jnp.asarray(images, jnp.float32) / 255.0
         out = np.asarray(_batch(x, keys, jnp.asarray(self.ranges()), float(self.full_well), float(self.erase)))

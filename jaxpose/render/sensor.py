@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-__all__ = ["PAPER_VARIANCES", "gaussian_noise", "image_rng"]
+__all__ = ["PAPER_VARIANCES", "gaussian_noise", "image_batch", "image_rng"]
 
 #: Noise variances of gaussian-1, gaussian-5 and gaussian-10.
 PAPER_VARIANCES = {"gaussian-1": 0.01, "gaussian-5": 0.05, "gaussian-10": 0.1}
@@ -21,6 +21,18 @@ PAPER_VARIANCES = {"gaussian-1": 0.01, "gaussian-5": 0.05, "gaussian-10": 0.1}
 def image_rng(seed: int, index: int) -> np.random.Generator:
     """The generator of image ``index`` under ``seed`` (independent streams, stable across batchings)."""
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
+
+
+def image_batch(images, indices=None) -> tuple[np.ndarray, np.ndarray]:
+    """``images`` checked to be uint8 (N, H, W), and their ids within their dataset (N,) (default ``0..N-1``): what
+    every per-image effect is seeded by."""
+    images = np.asarray(images)
+    if images.dtype != np.uint8 or images.ndim != 3:
+        raise ValueError(f"images must be uint8 (N, H, W), got {images.dtype} {images.shape}")
+    indices = np.arange(len(images)) if indices is None else np.asarray(indices)
+    if indices.shape != (len(images),):
+        raise ValueError(f"indices must have shape ({len(images)},), got {indices.shape}")
+    return images, indices
 
 
 def gaussian_noise(
@@ -34,12 +46,7 @@ def gaussian_noise(
 
     if not (isinstance(variance, int | float) and math.isfinite(variance) and variance >= 0):
         raise ValueError(f"noise variance must be a finite number >= 0, got {variance!r}")
-    images = np.asarray(images)
-    if images.dtype != np.uint8 or images.ndim != 3:
-        raise ValueError(f"images must be uint8 (N, H, W), got {images.dtype} {images.shape}")
-    indices = np.arange(len(images)) if indices is None else np.asarray(indices)
-    if indices.shape != (len(images),):
-        raise ValueError(f"indices must have shape ({len(images)},), got {indices.shape}")
+    images, indices = image_batch(images, indices)
     out = np.empty_like(images)
     for k, (img, idx) in enumerate(zip(images, indices, strict=True)):
         noisy = random_noise(img.astype(np.float64) / 255.0, mode="gaussian", var=variance, rng=image_rng(seed, idx))
