@@ -17,7 +17,11 @@ measures). The conditions, all in one process (each renderer keeps its own EGL d
 - ``earth``: the default images over a bright Earth-like disk filling part of the frame (a limb, a brightness
   falling off towards it, smooth cloud bands), laid in where the depth pass sees space;
 - ``pyrender``: an independent renderer (pyrender's physically based shading of the packaged ``tango.obj``, a
-  directional sun along the default sun's direction and an ambient term): no pixel from jaxpose's shaders.
+  directional sun along the default sun's direction and an ambient term): no pixel from jaxpose's shaders;
+- ``sun-told`` (not run by default): ``sun``'s images, the refiner given their true lighting.
+
+With ``--geometry-score`` the refiner's score leaves the shading out (``ScoreConfig(shading=False)``: silhouette IoU
+x (1 - capped chamfer)), on every condition.
 
 Per condition it prints the mean and median E_R (scipy's angle between the true and the refined rotation), the
 share within 2 deg, the mean E_T over the range, the converged share and the mean E_R of the converged answers.
@@ -34,6 +38,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 CONDITIONS = ("default", "sun", "camera", "earth", "pyrender")
+#: Conditions that are measured but are not a shift the refiner is blind to: ``sun-told`` is ``sun``'s images with
+#: the refiner given their true lighting (how much of the sun's damage is the lighting the refiner assumes).
+TOLD = ("sun-told",)
 OTHER_SUN = {"sun": (0.55, -0.45, -0.70), "frame": "camera", "intensity": 1.1, "ambient": 0.05}
 
 
@@ -126,15 +133,20 @@ def images_for(condition: str, q: np.ndarray, t: np.ndarray, default, camera) ->
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--images", type=int, default=40)
-    parser.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=CONDITIONS)
+    parser.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=CONDITIONS + TOLD)
     parser.add_argument("--json", type=Path, help="write the rows here too")
     parser.add_argument("--montage", type=Path, help="also write a PNG of 4 images under every condition")
+    parser.add_argument(
+        "--geometry-score",
+        action="store_true",
+        help="the refiner's score without the shading (ScoreConfig(shading=False))",
+    )
     args = parser.parse_args(argv)
 
     from jaxpose.datasets.trajectory import flight_set_poses
     from jaxpose.pose.camera import PAPER_CAMERA
-    from jaxpose.refine import Refiner
-    from jaxpose.render import scene
+    from jaxpose.refine import RefineConfig, Refiner, ScoreConfig
+    from jaxpose.render import Lighting, scene
 
     poses = flight_set_poses(args.images, seed=3, trajectories=max(1, args.images // 4))
     q, t = np.asarray(poses["q"], np.float64), np.asarray(poses["t"], np.float64)
@@ -147,12 +159,17 @@ def main(argv=None) -> int:
     rows, shown = [], {}
     print("| images | mean / median E_R [deg] | within 2 deg | mean E_T / range | converged (their mean E_R) | s/img |")
     print("|---|---|---|---|---|---|")
-    with Refiner(scene.tango()) as refiner:
+    config = RefineConfig(score=ScoreConfig(shading=not args.geometry_score))
+    with Refiner(scene.tango(), config=config) as refiner:
         for condition in args.conditions:
-            images = images_for(condition, q, t, refiner.renderer, PAPER_CAMERA)
+            images = images_for(condition.removesuffix("-told"), q, t, refiner.renderer, PAPER_CAMERA)
             shown[condition] = images[:4]
             start = time.perf_counter()
-            out = [refiner.refine(images[i], q0[i], t0[i]) for i in range(len(q))]
+            if condition == "sun-told":
+                with Refiner(scene.tango(), lighting=Lighting(**OTHER_SUN), config=config) as told:
+                    out = [told.refine(images[i], q0[i], t0[i]) for i in range(len(q))]
+            else:
+                out = [refiner.refine(images[i], q0[i], t0[i]) for i in range(len(q))]
             seconds = (time.perf_counter() - start) / len(q)
             answered = np.array([np.all(np.isfinite(o.q)) for o in out])
             e_r = np.array(

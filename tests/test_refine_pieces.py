@@ -197,3 +197,32 @@ def test_the_solver_composes_with_jit_vmap_and_grad():
         r, w, J, _ = solver.residuals(R[0], t[0], (P[0], n0[0], w0[0]), lookup, cam)
         assert np.all(np.isfinite(np.asarray(g)))
         np.testing.assert_allclose(np.asarray(g), np.asarray((w * r) @ J[:, 3:]), rtol=1e-6, atol=1e-9)
+
+
+def test_the_score_is_iou_times_chamfer_times_shading_and_geometry_alone_when_asked():
+    """Render and compare on arrays, without GL: a lit square against the same square shifted 3 px with its
+    shading reversed. The score is IoU x (1 - chamfer) x NCC, lower for the reversed shading; with
+    ``ScoreConfig(shading=False)`` the geometry alone, the same for both."""
+    from scipy.ndimage import gaussian_filter
+
+    from jaxpose.refine import ScoreConfig, image_edges
+    from jaxpose.refine.score import score
+
+    image = np.zeros((64, 64))
+    image[20:44, 20:44] = np.linspace(0.3, 0.9, 24)[None, :]
+    feats = image_edges(image)
+    render = np.zeros((2, 64, 64))
+    render[0, 20:44, 23:47] = np.linspace(0.3, 0.9, 24)[None, :]
+    render[1, 20:44, 23:47] = np.linspace(0.9, 0.3, 24)[None, :]  # the same outline, the faces' shading reversed
+    masks = render > 0.02
+    smooth = gaussian_filter(render, (0, feats.smoothing, feats.smoothing))
+    chamfer = np.array([0.1, 0.1])
+    iou = (masks & feats.mask).sum(axis=(1, 2)) / (masks | feats.mask).sum(axis=(1, 2))
+    overlap, ncc, full = score((masks, smooth, np.zeros(2)), feats, chamfer)
+    _, _, geometry = score((masks, smooth, np.zeros(2)), feats, chamfer, ScoreConfig(shading=False))
+    np.testing.assert_allclose(overlap, iou, rtol=0.05)
+    np.testing.assert_allclose(geometry, overlap * 0.9)
+    np.testing.assert_allclose(full, overlap * 0.9 * np.maximum(ncc, 0))
+    assert ncc[0] > ncc[1] and full[0] > full[1] and geometry[1] == geometry[0]  # only the shading tells them apart
+    with pytest.raises(ValueError, match="shading"):
+        ScoreConfig(shading=1)

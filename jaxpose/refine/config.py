@@ -69,9 +69,15 @@ class ScoreConfig:
     #: leaves median shares 0.002, 0.007, 0.012, 0.034 and 0.087 on 30 paper-scale gaussian-1 images
     #: (experiments/appearance_scale.py), so 3 deg scores about 0.9, 5 deg 0.7 and 10 deg 0.4.
     appearance_scale: float = 0.1
+    #: Clean images: whether the score weighs the shading's correlation (True: IoU x (1 - chamfer) x NCC, every
+    #: committed result) or the geometry alone (False: IoU x (1 - chamfer), for images whose lighting the refiner
+    #: does not know; experiments/domain_shift.py measures both).
+    shading: bool = True
 
     def __post_init__(self):
         _positive(self, "ncc_blur", "appearance_scale")
+        if not isinstance(self.shading, bool):
+            raise ValueError(f"ScoreConfig.shading must be True or False, got {self.shading!r}")
 
 
 @dataclass(frozen=True)

@@ -65,7 +65,8 @@ def score(
     rendered, feats: ImageEdges, chamfer: np.ndarray, config: ScoreConfig = ScoreConfig()
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Render and compare: silhouette IoU, the normalised cross-correlation of the smoothed render with the
-    smoothed image over both silhouettes, and the score IoU x (1 - capped chamfer) x max(NCC, 0); on a noisy
+    smoothed image over both silhouettes, and the score IoU x (1 - capped chamfer) x max(NCC, 0) (without the NCC
+    where ``config.shading`` is False); on a noisy
     image the score is :func:`appearance` instead (IoU and NCC are still given). ``rendered``: (foregrounds,
     smoothed renders, noise) (K, H, W), (K, H, W), (K,) as :meth:`~jaxpose.refine.passes.Fitter.views` gives them."""
     from scipy.ndimage import gaussian_filter
@@ -86,7 +87,8 @@ def score(
     shading = ncc(gaussian_filter(smooth, (0, blur, blur)), gaussian_filter(image, blur), masks | mask)
     if pixels is not None:
         return overlap, shading, pixels
-    return overlap, shading, overlap * (1.0 - np.clip(chamfer, 0, 1)) * np.maximum(shading, 0.0)
+    geometry = overlap * (1.0 - np.clip(chamfer, 0, 1))
+    return overlap, shading, geometry * np.maximum(shading, 0.0) if config.shading else geometry
 
 
 def in_view(q: np.ndarray, t: np.ndarray) -> np.ndarray:
