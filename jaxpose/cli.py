@@ -597,8 +597,6 @@ def _migrate_parser(sub) -> None:
 
 
 def _refine_parser(sub) -> None:
-    from jaxpose.refine import VIEWS
-
     refine = sub.add_parser(
         "refine", help="a trained run's top-k labels refined into continuous poses on a dataset split (resumable)"
     )
@@ -620,7 +618,9 @@ def _refine_parser(sub) -> None:
     )
     refine.add_argument(
         "--view",
-        choices=list(VIEWS),
+        # jaxpose.refine.VIEWS, written out so that building the parser imports no refinement (every command
+        # builds it); tests/test_ranging.py checks that the two agree
+        choices=["shift", "turn", "shift+range", "turn+range"],
         default="shift",
         help="how an off-centre target is brought onto the centre: shift its pixels (default), or turn the camera "
         "onto it (the image resampled as the turned camera sees it); with +range the view is then zoomed so that "

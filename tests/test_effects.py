@@ -1,6 +1,7 @@
 """Camera effects (jaxpose.render.effects) against independent references: scipy's Gaussian filter, the geometry
 of a blurred point, the noise's measured statistics, Pillow's JPEG; under jit and vmap; reproducible per image."""
 
+import dataclasses
 import io
 
 import jax
@@ -101,6 +102,11 @@ def test_a_stack_is_reproducible_per_image_whatever_the_batch_and_none_is_the_id
     assert not np.array_equal(whole, strong.apply(images, seed=6, indices=np.arange(10, 14)))
     assert np.abs(whole.astype(int) - images).mean() > 1  # it did something
     np.testing.assert_array_equal(effects.PRESETS["none"].apply(images), images)
+    # the per-image chain for one's own JAX code: vmapped with the same keys, it is what apply gives before JPEG
+    no_jpeg = dataclasses.replace(strong, jpeg_quality=None)
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(5), i))(jnp.arange(10, 14))
+    by_hand = np.asarray(jax.jit(jax.vmap(no_jpeg.one))(jnp.asarray(images, jnp.float32) / 255.0, keys))
+    np.testing.assert_array_equal(by_hand, no_jpeg.apply(images, seed=5, indices=np.arange(10, 14)))
     mild = effects.PRESETS["mild"].apply(images)
     noise_free = effects.SensorStack(blur_sigma=0.8, gamma=0.8).apply(images)
     assert 1 < np.abs(mild.astype(int) - noise_free).mean() < 12  # the noise (0.02) and the JPEG

@@ -118,8 +118,3 @@ def migrate_records(folder: Path) -> dict:
             lines.append(json.dumps({**upgrade({k: v for k, v in rec.items() if k not in extra}), **extra}))
         atomic_write_bytes(path, "".join(x + "\n" for x in lines).encode())
     return counts
-
-
-def unrecorded(rec: dict, name: str) -> bool:
-    """Whether record ``rec``'s writer did not record field ``name``."""
-    return name in rec["unrecorded"]

@@ -306,9 +306,9 @@ def refine_split(
     """Refine the top-``k`` labels of run ``run`` on ``split`` of ``ds`` (a fixed random ``limit`` of its images
     when given, drawn with ``seed``) into folder ``out``; returns :func:`summarise` of every image done.
     ``config``: the refiner's settings (:class:`jaxpose.refine.RefineConfig`; its ``without_fallbacks()`` for quick
-    checks). ``centre``: the
-    classifier sees each target that lies further than this share of the width off centre brought onto the centre
-    (None: the images as they are, as the Type 2 tables see them); ``view``: how (:class:`ClassifierView`: ``"shift"``,
+    checks). ``centre``: the classifier sees each target that lies further than this share of the width off centre
+    brought onto the centre (None: the images as they are, as the Type 2 tables see them); ``view``: how
+    (:class:`ClassifierView`: ``"shift"``,
     :func:`jaxpose.refine.centred`; ``"turn"``, :func:`jaxpose.refine.turned_view`; with ``"+range"`` zoomed to
     the grid's ranges, the constant from :func:`range_constant`, and each start's range the label's times the
     zoom)."""

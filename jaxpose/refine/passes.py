@@ -168,6 +168,7 @@ def staged_pass(fitter: Fitter, qs: np.ndarray, ts: np.ndarray, obs: Observation
     start = np.arange(len(qs)) if start is None else np.asarray(start, int)
     alive = np.arange(len(qs))  # hypotheses still refined: after the first stage, the best `keep` by score
     q, t, out, kept = np.array(qs, np.float64), np.array(ts, np.float64), None, None
+    cam = fitter.camera.intrinsics
     for stage, (scale, iterations) in enumerate(config.stages):
         P, n0, w0, rendered = fitter.edge_points(q[alive], t[alive], feats)
         if out is not None:
@@ -179,7 +180,6 @@ def staged_pass(fitter: Fitter, qs: np.ndarray, ts: np.ndarray, obs: Observation
                 kept = kept.take(pick)
         pts = (jnp.asarray(P), jnp.asarray(n0), jnp.asarray(w0))
         R = jnp.asarray(quat_to_matrix(q[alive]))
-        cam = fitter.camera.intrinsics
         out = solve_many(R, jnp.asarray(t[alive]), pts, obs.lookup, cam, scale, iterations)
         q[alive] = matrix_to_quat(np.asarray(out[0], np.float64))
         t[alive] = np.asarray(out[1], np.float64)

@@ -47,6 +47,8 @@ class FlipRetry:
     def __call__(self, fitter: Fitter, hyps: Hypotheses, obs: Observation) -> Hypotheses:
         j = hyps.best
         flips = np.asarray(so3.multiply(jnp.asarray(hyps.q[j])[None], jnp.asarray(_CUBE)), np.float64)
+        # the model centre of the best fit; a matrix product, not Fitter.centre_of's einsum, which rounds differently
+        # and would move the committed answers' last bits
         centre = quat_to_matrix(hyps.q[j : j + 1])[0] @ fitter.centre + hyps.t[j]
         t_flip = fitter.centred_at(flips, centre)  # the same model centre
         return staged_pass(fitter, flips, t_flip, obs, start=np.full(len(flips), -1))
