@@ -71,6 +71,13 @@ def _copy(src: Path, dst: Path) -> Path:
     return dst
 
 
+def _rewrite(folder: Path, manifest: dict) -> None:
+    """Write an edited manifest with its digest made to match (as a careful forger would), so that what is checked
+    next is the edit itself."""
+    manifest["digest"] = store.manifest_digest(manifest)
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+
+
 def test_truncated_and_altered_shards_are_named(small, tmp_path, capsys):
     bad = _copy(small, tmp_path / "bad")
     shard1 = bad / "images" / "shard-00001.npy"
@@ -109,14 +116,14 @@ def test_manifest_paths_that_leave_the_folder_are_refused(small, tmp_path, name,
     outside.write_bytes((bad / "images" / "shard-00000.npy").read_bytes())
     manifest = json.loads((bad / "manifest.json").read_text())
     manifest["shards"][0]["file"] = name
-    (bad / "manifest.json").write_text(json.dumps(manifest))
+    _rewrite(bad, manifest)
     problems = store.verify(bad)
     assert any(re.search(refusal, p) for p in problems), problems
     with pytest.raises(store.StoreError, match=refusal):
         store.Dataset(bad)
     manifest["shards"][0]["file"] = "images/shard-00000.npy"
     manifest["poses"]["file"] = "../poses.npy"
-    (bad / "manifest.json").write_text(json.dumps(manifest))
+    _rewrite(bad, manifest)
     assert any("poses file" in p for p in store.verify(bad))
 
 
@@ -312,7 +319,7 @@ def test_labels_from_another_label_grid_are_refused_and_nothing_is_changed(small
     np.save(bad / "poses.npy", table)
     manifest = json.loads((bad / "manifest.json").read_text())
     manifest["poses"]["sha256"] = store.sha256_file(bad / "poses.npy")
-    (bad / "manifest.json").write_text(json.dumps(manifest))
+    _rewrite(bad, manifest)
     before = _files(bad)
     wrong, checked = store.labels_fit_grid(table, "6")
     assert checked == min(64, len(table)) and wrong > checked // 2
@@ -337,3 +344,71 @@ def test_a_named_pipe_in_a_dataset_is_refused_not_waited_on(small, tmp_path, wha
     os.mkfifo(target)
     with pytest.raises(store.StoreError, match=rf"{target.name}: is a named pipe|{target.name} is a named pipe"):
         store.Dataset(bad).images([0])
+
+
+def test_an_edited_manifest_is_caught_by_its_digest(small, tmp_path):
+    bad = _copy(small, tmp_path / "bad")
+    manifest = json.loads((bad / "manifest.json").read_text())
+    assert manifest["digest"] == store.manifest_digest(manifest)  # the writer's
+    manifest["splits"]["train"], manifest["splits"]["test"] = manifest["splits"]["test"], manifest["splits"]["train"]
+    (bad / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(store.StoreError, match="digest does not match its content"):
+        store.Dataset(bad)
+    assert any("digest does not match" in p for p in store.verify(bad))
+
+
+def test_consistent_looking_shard_entries_that_pair_images_with_other_poses_are_refused(small, tmp_path):
+    """Swapped entries (each with its own file's checksum), a shard file listed twice, and starts or counts that
+    disagree with shard_size all look consistent to checksums; the layout check names each (digests made to
+    match, as a careful forger would)."""
+    manifest = json.loads((small / "manifest.json").read_text())
+    assert len(manifest["shards"]) >= 2
+    edits = {
+        "swapped": lambda m: m["shards"].__setitem__(slice(0, 2), [m["shards"][1], m["shards"][0]]),
+        "files swapped": lambda m: [
+            m["shards"][0].update(file=m["shards"][1]["file"], sha256=m["shards"][1]["sha256"]),
+        ],
+        "start": lambda m: m["shards"][1].update(start=m["shards"][1]["start"] + 1),
+        "shard size": lambda m: m.update(shard_size=m["shard_size"] + 1),
+        "dropped": lambda m: m["shards"].pop(),
+    }
+    for name, edit in edits.items():
+        bad = _copy(small, tmp_path / name.replace(" ", "-"))
+        m = json.loads((bad / "manifest.json").read_text())
+        edit(m)
+        _rewrite(bad, m)
+        with pytest.raises(store.StoreError, match="shard"):
+            store.Dataset(bad)
+        assert store.verify(bad), name
+
+
+def test_a_fortran_ordered_shard_of_the_right_size_is_refused(small, tmp_path):
+    bad = _copy(small, tmp_path / "bad")
+    shard = bad / "images" / "shard-00000.npy"
+    images = np.load(shard)
+    np.save(shard, np.asfortranarray(images))
+    assert shard.stat().st_size == (small / "images" / "shard-00000.npy").stat().st_size  # same byte count
+    with pytest.raises(store.StoreError, match="Fortran-ordered"):
+        store.Dataset(bad)
+    assert any("Fortran-ordered" in p for p in store.verify(bad))
+
+
+def test_pose_table_ids_must_be_the_row_numbers_and_images_refuse_ids_out_of_range(small, tmp_path):
+    ds = store.Dataset(small)
+    with pytest.raises(store.StoreError, match="no image -1"):
+        ds.images([-1])
+    with pytest.raises(store.StoreError, match=f"no image {len(ds)}"):
+        ds.images([0, len(ds)])
+    with pytest.raises(store.StoreError, match="ids must be integers"):
+        ds.images(np.array([0.5]))
+    assert ds.images([]).shape == (0, *ds.image_shape)
+    bad = _copy(small, tmp_path / "bad")
+    table = np.load(bad / "poses.npy")
+    table["id"][[0, 1]] = table["id"][[1, 0]]
+    np.save(bad / "poses.npy", table)
+    manifest = json.loads((bad / "manifest.json").read_text())
+    manifest["poses"]["sha256"] = store.sha256_file(bad / "poses.npy")
+    _rewrite(bad, manifest)
+    with pytest.raises(store.StoreError, match="record 0 has id 1"):
+        store.Dataset(bad)
+    assert any("record 0 has id 1" in p for p in store.verify(bad))

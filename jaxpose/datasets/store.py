@@ -2,7 +2,8 @@
 
 Layout of a dataset folder::
 
-    manifest.json               what it is: recipe, parameters, versions, seed, counts, shards and their sha256
+    manifest.json               what it is: recipe, parameters, versions, seed, counts, shards and their sha256,
+                                and ``digest``: the sha256 of the rest of the manifest (an edit shows)
     poses.npy                   structured array, one row per image: id, q (w, x, y, z), t (m), range (m),
                                 split ("train" / "val" / "test"), label_<level> for every label level
     images/shard-00000.npy      uint8 (count, H, W), memory-mappable (np.load(..., mmap_mode="r"))
@@ -34,7 +35,7 @@ from jaxpose._files import (
 )
 from jaxpose._progress import progress_bar
 
-__all__ = ["FORMAT", "StoreError", "Dataset", "write", "verify", "pose_table", "SPLITS"]
+__all__ = ["FORMAT", "StoreError", "Dataset", "write", "verify", "pose_table", "manifest_digest", "SPLITS"]
 
 FORMAT = "jaxpose-dataset/1"
 SPLITS = ("train", "val", "test")
@@ -106,7 +107,27 @@ def check_manifest(m, where: Path) -> dict:
             and sh["count"] >= 0
         ):
             raise StoreError(f"{where}: shard {i} must be {{file, start, count, sha256}}, got {sh!r:.80}")
+    plan = _plan(m["count"], m["shard_size"])
+    if len(m["shards"]) != len(plan):
+        raise StoreError(
+            f"{where}: {len(m['shards'])} shard entries, but {m['count']} images in shards of {m['shard_size']} "
+            f"make {len(plan)}"
+        )
+    for (i, start, n), sh in zip(plan, m["shards"], strict=True):
+        if (sh["file"], sh["start"], sh["count"]) != (_shard_name(i), start, n):
+            inside(where.parent, sh["file"], what=f"{where}: shard file", error=StoreError)  # a path that leaves
+            raise StoreError(
+                f"{where}: shard {i} must be {_shard_name(i)} holding images {start}..{start + n - 1}, the entry "
+                f"says {sh['file']} from {sh['start']} ({sh['count']} images): entries swapped, duplicated or edited"
+            )
+    if "digest" in m and m["digest"] != manifest_digest(m):
+        raise StoreError(f"{where}: its digest does not match its content (the manifest was edited or damaged)")
     return m
+
+
+def manifest_digest(m: dict) -> str:
+    """The sha256 of a manifest's content without its ``digest`` field (key-sorted JSON): what ``digest`` holds."""
+    return hashlib.sha256(json_bytes({k: v for k, v in m.items() if k != "digest"})).hexdigest()
 
 
 def check_poses(table: np.ndarray, levels: dict, where: Path) -> None:
@@ -115,6 +136,11 @@ def check_poses(table: np.ndarray, levels: dict, where: Path) -> None:
     need = {"id", "q", "t", "split"}
     if table.dtype.names is None or not need <= set(table.dtype.names):
         raise StoreError(f"{where}: not a jaxpose pose table (needs the fields {sorted(need)})")
+    ids = table["id"]
+    wrong = np.flatnonzero(ids != np.arange(len(table)))
+    if len(wrong):
+        i = int(wrong[0])
+        raise StoreError(f"{where}: record {i} has id {ids[i]}; a pose table's ids are its row numbers 0..N-1")
     q, t = table["q"], table["t"]
     norm = np.linalg.norm(q, axis=-1)
     for bad, what in (
@@ -137,12 +163,30 @@ def check_poses(table: np.ndarray, levels: dict, where: Path) -> None:
                 )
 
 
-def _npy_header(path: Path) -> tuple[tuple, np.dtype, int]:
+def _npy_header(path: Path) -> tuple[tuple, bool, np.dtype, int]:
+    """A ``.npy`` file's shape, Fortran order, dtype and the offset of its data."""
     with open(path, "rb") as f:
         version = np.lib.format.read_magic(f)
         read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-        shape, _, dtype = read(f)
-        return shape, dtype, f.tell()
+        shape, fortran, dtype = read(f)
+        return shape, fortran, dtype, f.tell()
+
+
+def _shard_fault(f: Path, entry: dict, image_shape) -> str | None:
+    """What is wrong with shard file ``f`` against its manifest ``entry``, judged by its header and size (not its
+    bytes): None when it holds uint8 (count, H, W) in C order and is exactly that long."""
+    try:
+        shape, fortran, dtype, offset = _npy_header(f)
+    except Exception as e:  # noqa: BLE001 - any header fault is reported, not raised
+        return f"{f}: unreadable .npy header ({e})"
+    want = (entry["count"], *image_shape)
+    if shape != want or dtype != np.uint8 or fortran:
+        order = "Fortran-ordered " if fortran else ""
+        return f"{f}: holds {order}{dtype} {shape}, the manifest says C-ordered uint8 {want}"
+    size, expected = f.stat().st_size, offset + int(np.prod(want))
+    if size != expected:
+        return f"{f}: truncated or padded: {size} bytes, expected {expected}"
+    return None
 
 
 def _shard_name(i: int) -> str:
@@ -271,6 +315,7 @@ def _try_merge(out: Path, header: dict, poses_sha: str) -> bool:
         "poses": {"file": "poses.npy", "sha256": poses_sha},
         "shards": [{"file": _shard_name(i), "start": s, "count": c, "sha256": done[str(i)]} for i, s, c in plan],
     }
+    manifest["digest"] = manifest_digest(manifest)
     atomic_write_bytes(out / "manifest.json", json_bytes(manifest))
     return True
 
@@ -311,17 +356,9 @@ def verify(path: str | Path) -> list[str]:
         if not f.exists():
             problems.append(f"{f}: missing")
             continue
-        try:
-            shape, dtype, offset = _npy_header(f)
-        except Exception as e:  # noqa: BLE001 - any header fault is reported, not raised
-            problems.append(f"{f}: unreadable .npy header ({e})")
-            continue
-        if shape != (s["count"], h, w) or dtype != np.uint8:
-            problems.append(f"{f}: holds {dtype} {shape}, the manifest says uint8 {(s['count'], h, w)}")
-        expected = offset + s["count"] * h * w
-        size = f.stat().st_size
-        if size != expected:
-            problems.append(f"{f}: truncated or padded: {size} bytes, expected {expected}")
+        fault = _shard_fault(f, s, (h, w))
+        if fault is not None:
+            problems.append(fault)
         elif sha256_file(f) != s["sha256"]:
             problems.append(f"{f}: checksum differs from the manifest (altered)")
         total += s["count"]
@@ -336,7 +373,11 @@ def verify(path: str | Path) -> list[str]:
     elif sha256_file(poses) != m["poses"]["sha256"]:
         problems.append(f"{poses}: checksum differs from the manifest (altered)")
     else:
-        table = np.load(poses)
+        table = np.load(poses, allow_pickle=False)
+        try:
+            check_poses(table, m["levels"], poses)
+        except StoreError as e:
+            problems.append(str(e))
         if len(table) != m["count"]:
             problems.append(f"{poses}: {len(table)} rows, the manifest says {m['count']}")
         counts = {s: int((table["split"] == s).sum()) for s in SPLITS}
@@ -393,14 +434,13 @@ class Dataset:
         check_poses(self.poses, self.manifest["levels"], poses)
         if len(self.poses) != self.manifest["count"]:
             raise StoreError(f"{poses}: {len(self.poses)} records, the manifest says {self.manifest['count']}")
-        h, w = self.image_shape
         for s in self.manifest["shards"]:
             f = self._file(s["file"], "shard file")
             if not f.exists():
                 raise StoreError(f"{f}: missing")
-            _, _, offset = _npy_header(f)
-            if f.stat().st_size != offset + s["count"] * h * w:
-                raise StoreError(f"{f}: truncated ({f.stat().st_size} bytes, expected {offset + s['count'] * h * w})")
+            fault = _shard_fault(f, s, self.image_shape)
+            if fault is not None:
+                raise StoreError(fault)
         self._maps: dict[int, np.ndarray] = {}
 
     def __len__(self) -> int:
@@ -477,7 +517,13 @@ class Dataset:
 
     def images(self, ids) -> np.ndarray:
         """uint8 images (len(ids), H, W) of the given ids, in that order (read from the memory maps)."""
-        ids = np.asarray(ids, dtype=np.int64)
+        raw = np.asarray(ids)
+        if raw.size and raw.dtype.kind not in "iu":
+            raise StoreError(f"{self.path}: image ids must be integers, got {raw.dtype}")
+        ids = raw.astype(np.int64).reshape(-1)
+        bad = (ids < 0) | (ids >= len(self))
+        if bad.any():
+            raise StoreError(f"{self.path}: no image {int(ids[bad][0])}; its ids are 0..{len(self) - 1}")
         out = np.empty((len(ids), *self.image_shape), np.uint8)
         shard = ids // self.shard_size
         for i in np.unique(shard):
