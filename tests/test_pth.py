@@ -169,3 +169,42 @@ def test_a_file_whose_name_carries_its_checksum_is_checked(tmp_path):
     named.write_bytes(bytes(data))
     with pytest.raises(PthError, match=rf"does not start with {digest[:8]}"):
         load_pth(named)
+
+
+def _forged(path, storage_pickle: bytes, size=(4,), stride=(1,)):
+    """A zip-format .pth whose one tensor's storage is ``storage_pickle`` (pickle opcodes) instead of a storage the
+    reader loaded: what a forger writes to pick the bytes and the dtype."""
+    args = b"(" + storage_pickle + _int(0) + _tuple(size) + _tuple(stride) + b"\x89"
+    args += _global("collections", "OrderedDict") + b")R" + b"t"
+    body = b"\x80\x02" + _global("collections", "OrderedDict") + b")R"
+    body += _str("w") + _global("torch._utils", "_rebuild_tensor_v2") + args + b"Rs."
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("archive/data.pkl", body)
+    return path
+
+
+@pytest.mark.parametrize("dtype", ["U0", "V0", "S4", "M8[s]", "m8", "O", "float32", "nonsense"])
+def test_a_storage_the_reader_did_not_load_is_refused_whatever_its_dtype(tmp_path, dtype):
+    """Item-size-0, string, datetime, object and made-up dtypes, and even a numeric one, built by the pickle
+    itself: each is a PthError naming the file and the tensor, never a ZeroDivisionError or a TypeError."""
+    forged = b"(" + b"C" + bytes([16]) + b"\x00" * 16 + _str(dtype) + b"l"  # a list [16 bytes, dtype]
+    path = _forged(tmp_path / f"forged-{dtype.replace('[', '').replace(']', '')}.pth", forged)
+    with pytest.raises(PthError, match=r"tensor w: its storage is not one of the file's numeric tensor storages"):
+        load_pth(path)
+
+
+def test_stride_zero_cannot_expand_a_small_file_past_the_cap_of_the_whole_file(tmp_path):
+    """Twelve tensors, each of a GiB through stride 0 over one 4-byte float: each under the per-tensor cap, together
+    over it, refused before any is allocated."""
+    from jaxpose.learn.pth import MAX_BYTES
+
+    n = (1 << 30) // 4  # float32 elements in one GiB
+    tensors = {f"t{i}": (0, (n,), (0,)) for i in range(12)}
+    path = _pth(tmp_path / "bomb.pth", tensors, np.zeros(1, np.float32).tobytes())
+    assert path.stat().st_size < 4096 and 12 * n * 4 > MAX_BYTES
+    together = r"tensor t\d+: too large: the file's tensors up to it hold more than .* bytes together"
+    with pytest.raises(PthError, match=together):
+        load_pth(path)
+    few = _pth(tmp_path / "few.pth", {"a": (0, (3,), (0,)), "b": (0, (2, 2), (0, 0))}, np.ones(1, np.float32).tobytes())
+    out = load_pth(few)
+    assert out["a"].tolist() == [1.0, 1.0, 1.0] and out["b"].tolist() == [[1.0, 1.0], [1.0, 1.0]]

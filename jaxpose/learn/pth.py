@@ -25,7 +25,7 @@ from jaxpose._files import sha256_file
 
 __all__ = ["MAX_BYTES", "PthError", "load_pth"]
 
-#: The most bytes one storage or one tensor of a weights file may hold (AlexNet's largest layer is 151 MB).
+#: The most bytes one storage, or all the tensors of a weights file together, may hold (AlexNet's are 244 MB).
 MAX_BYTES = 4 << 30
 
 _DTYPES = {
@@ -39,6 +39,7 @@ _DTYPES = {
     "ByteStorage": np.uint8,
     "BoolStorage": np.bool_,
 }
+_NUMERIC = frozenset(_DTYPES.values())
 
 
 class PthError(ValueError):
@@ -50,9 +51,20 @@ class _Storage:
         self.dtype = dtype
 
 
+class _Holder:
+    """A storage's bytes (None until the legacy format's tail fills them) and its dtype, one of :data:`_DTYPES`'
+    numeric types. Only the reader's own ``persistent_load`` makes one: a pickle cannot build it, so a tensor whose
+    storage is anything else (a tuple of made-up bytes and a string or datetime dtype) is refused."""
+
+    __slots__ = ("data", "dtype")
+
+    def __init__(self, dtype):
+        self.data, self.dtype = None, dtype
+
+
 class _Tensor:
-    """A tensor as the pickle describes it: a storage (``[bytes or None, dtype]``; the legacy format fills the
-    bytes after the pickle), an offset, a size and a stride, all in elements and none trusted yet."""
+    """A tensor as the pickle describes it: a storage (a :class:`_Holder`, once checked), an offset, a size and
+    a stride, all in elements and none trusted yet."""
 
     def __init__(self, storage, offset, size, stride):
         self.storage, self.offset, self.size, self.stride = storage, offset, size, stride
@@ -70,8 +82,9 @@ def _ints(value, what: str, where: str) -> tuple[int, ...]:
 
 def _materialize(t: _Tensor, where: str) -> np.ndarray:
     """The checked tensor as an owned, contiguous array."""
-    data, dtype = t.storage
-    dtype = np.dtype(dtype)
+    if not isinstance(t.storage, _Holder) or t.storage.dtype not in _NUMERIC:
+        raise PthError(f"{where}: its storage is not one of the file's numeric tensor storages")
+    data, dtype = t.storage.data, np.dtype(t.storage.dtype)
     if not isinstance(data, bytes | bytearray | memoryview):
         raise PthError(f"{where}: its storage has no data")
     if len(data) % dtype.itemsize:
@@ -128,7 +141,7 @@ class _Unpickler(pickle.Unpickler):
         storage, key = pid[1], str(pid[2])
         if key in self.storages:
             return self.storages[key]
-        holder = [None, storage.dtype]
+        holder = _Holder(storage.dtype)
         if self._archive is not None:
             name = f"{self._prefix}/data/{key}"
             try:
@@ -137,7 +150,7 @@ class _Unpickler(pickle.Unpickler):
                 raise PthError(f"{self._path}: storage {key} is missing ({name})") from None
             if info.file_size > MAX_BYTES:
                 raise PthError(f"{self._path}: storage {key} holds {info.file_size} bytes, larger than {MAX_BYTES}")
-            holder[0] = data = self._archive.read(name)
+            holder.data = data = self._archive.read(name)
             item = np.dtype(storage.dtype).itemsize
             if len(data) % item:
                 raise PthError(f"{self._path}: storage {key} of {len(data)} bytes is not a whole number of elements")
@@ -176,13 +189,13 @@ def _load_legacy(path: Path):
             if len(head) != 8:
                 raise PthError(f"{path}: truncated (no byte count for storage {key})")
             count = int(np.frombuffer(head, "<i8")[0])
-            nbytes = count * np.dtype(holder[1]).itemsize
+            nbytes = count * np.dtype(holder.dtype).itemsize
             if count < 0 or nbytes > min(MAX_BYTES, size - f.tell()):
                 raise PthError(f"{path}: storage {key} declares {count} elements, more than the file holds")
             data = f.read(nbytes)
             if len(data) != nbytes:
                 raise PthError(f"{path}: truncated (storage {key} has {len(data)} of {nbytes} bytes)")
-            holder[0] = data
+            holder.data = data
     return obj
 
 
@@ -235,8 +248,17 @@ def load_pth(path: str | Path) -> dict[str, np.ndarray]:
         OverflowError,
         MemoryError,
         RecursionError,
+        ZeroDivisionError,
     ) as e:
         raise PthError(f"{path}: not a readable PyTorch file ({type(e).__name__}: {e})") from None
     if not isinstance(obj, dict) or not all(isinstance(v, _Tensor) for v in obj.values()):
         raise PthError(f"{path}: not a state dict of tensors")
+    total = 0  # a stride of 0 lets a small storage describe a huge tensor: the file as a whole is capped too
+    for k, v in obj.items():
+        where = f"{path}: tensor {k}"
+        size = _ints(v.size, "size", where)
+        item = np.dtype(v.storage.dtype).itemsize if isinstance(v.storage, _Holder) else 0
+        total += math.prod(max(n, 0) for n in size) * item
+        if total > MAX_BYTES:
+            raise PthError(f"{where}: too large: the file's tensors up to it hold more than {MAX_BYTES} bytes together")
     return {str(k): _materialize(v, f"{path}: tensor {k}") for k, v in obj.items()}
