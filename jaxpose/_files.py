@@ -243,12 +243,14 @@ def record_checksum(path: Path) -> None:
 
 def checksum_holds(path: Path) -> bool:
     """Whether a cache file still has the bytes recorded in ``<path>.sha256`` (checked once per process for the
-    same size and time). A file written before checksums were recorded gets its sidecar now and counts as whole."""
+    same size and time). A file without its sidecar (deleted, or written before checksums were recorded) is not
+    whole: nothing vouches for its bytes, so the caller computes the entry again."""
     sidecar = _sidecar(Path(path))
-    if not sidecar.exists():
-        record_checksum(path)
-        return True
-    return sha256_matches(path, sidecar.read_text().strip())
+    try:
+        want = sidecar.read_text().strip()
+    except (OSError, UnicodeDecodeError):
+        return False
+    return sha256_matches(path, want)
 
 
 def _atomic(path: Path, write) -> None:

@@ -163,6 +163,22 @@ def test_corrupt_cache_entry_is_recomputed(tmp_path, monkeypatch):
     np.testing.assert_array_equal(np.load(entry), good)
 
 
+def test_a_cache_entry_without_its_checksum_is_recomputed_not_trusted(tmp_path, monkeypatch):
+    """Altered points of the right shape with their .sha256 deleted: nothing vouches for them, so they are computed
+    again (and the entry rewritten with its checksum), not used."""
+    monkeypatch.setenv("JAXPOSE_CACHE", str(tmp_path))
+    sphere._sphere_points_cached.cache_clear()
+    good = sphere.sphere_points(42)
+    (entry,) = (tmp_path / "sphere").glob("points_n42_*.npy")
+    sidecar = entry.with_name(entry.name + ".sha256")
+    np.save(entry, good[::-1].copy())  # other points, a valid file
+    sidecar.unlink()
+    sphere._sphere_points_cached.cache_clear()
+    np.testing.assert_array_equal(sphere.sphere_points(42), good)
+    np.testing.assert_array_equal(np.load(entry), good)
+    assert sidecar.exists()
+
+
 def test_icospheres_equal_trimeshs_vertex_for_vertex():
     """The icosahedron and its subdivision are jaxpose's own (the pose layer needs no trimesh), in trimesh's
     order: the sphere points, and so every label index built on them, are the ones trimesh gave."""
