@@ -18,6 +18,7 @@ import numpy as np
 
 from jaxpose._progress import progress_bar
 from jaxpose.pose.camera import PAPER_CAMERA, Camera
+from jaxpose.pose.rotations import quat_to_matrix
 from jaxpose.render.gl import Lighting, frame_uniforms, light_matrix
 from jaxpose.render.scene import Model
 
@@ -137,6 +138,29 @@ _PER_POSE = 16 + 3 + 3 + 3 + 2  # floats per instance: mvp, eye, sun, fill, tile
 
 #: Depth passes are drawn into an atlas of (columns, rows) viewports and read back once per atlas.
 DEPTH_TILES = (8, 8)
+
+# The surface pass: per pixel the camera-frame unit normal facing the viewer and the albedo (coverage-weighted
+# under MSAA), for relighting a render under lightings fitted to an image (jaxpose.refine.lighting).
+_SURFACE_FRAGMENT = """
+#version 330
+uniform vec3 eye;            // camera centre in the body frame
+uniform mat3 rot;            // body to camera
+uniform float albedo;
+uniform float specular;
+uniform float shininess;
+uniform bool gloss;          // the second pass: the highlight's weight and exponent instead
+uniform sampler2D albedo_map;
+in vec3 v_position;
+in vec3 v_normal;
+in vec2 v_uv;
+out vec4 frag;
+void main() {
+    vec3 n = normalize(v_normal);
+    if (dot(n, eye - v_position) < 0.0) n = -n;
+    if (gloss) frag = vec4(specular, shininess, 0.0, 1.0);
+    else frag = vec4(rot * n, albedo * texture(albedo_map, v_uv).r);
+}
+"""
 
 _DEPTH_VERTEX = """
 #version 330
@@ -289,13 +313,11 @@ class Renderer:
             )
         self._scratch = np.empty((h, w), np.uint8) if s > 1 else None
         self._atlas: dict = {}  # the tiled passes' framebuffers (depth, and lit), made when first used
+        self._surface = None  # the surface pass's program, vertex arrays and framebuffers, made when first used
         p = self.program
         p["albedo_map"].value = 0
         p["shadow_map"].value = 1
-        p["sun_intensity"].value = lighting.intensity
-        p["ambient"].value = lighting.ambient
-        p["fill"].value = lighting.fill
-        p["use_shadow"].value = bool(lighting.shadows)
+        self._use_lighting(lighting)
         p["normal_offset"].value = 1.5 * self._shadow_texel
         p["depth_bias"].value = 1.0 / shadow_size
 
@@ -353,24 +375,46 @@ class Renderer:
         t: np.ndarray,
         *,
         sun: np.ndarray | None = None,
+        lighting: Lighting | None = None,
         out: np.ndarray | None = None,
         progress: bool = False,
     ) -> np.ndarray:
         """Images ``(N, H, W)`` uint8 of poses ``q`` (N, 4) wxyz and ``t`` (N, 3) metres (``x_C = R x_B + t``).
 
-        ``sun`` overrides the lighting's sun direction, one (3,) or per image (N, 3), in the lighting's frame.
-        ``out`` is an optional preallocated ``(N, H, W)`` uint8 array to fill.
+        ``lighting`` replaces the renderer's own :class:`~jaxpose.render.gl.Lighting` for this call (the next
+        call without it renders with the renderer's again); ``sun`` overrides the direction of the lighting in
+        use, one (3,) or per image (N, 3), in that lighting's frame. ``out`` is an optional preallocated
+        ``(N, H, W)`` uint8 array to fill.
         """
+        q, t = self._poses(q, t, "render")
+        if lighting is None or lighting == self.lighting:
+            return self._render(q, t, self.lighting, sun, out, progress)
+        if not isinstance(lighting, Lighting):
+            raise ValueError(f"lighting must be a jaxpose.render.Lighting, got {lighting!r}")
+        self._use_lighting(lighting)
+        try:
+            return self._render(q, t, lighting, sun, out, progress)
+        finally:
+            self._use_lighting(self.lighting)
+
+    def _use_lighting(self, lighting: Lighting) -> None:
+        """Write ``lighting``'s scalars into the shading program's uniforms (directions go per image)."""
+        p = self.program
+        p["sun_intensity"].value = lighting.intensity
+        p["ambient"].value = lighting.ambient
+        p["fill"].value = lighting.fill
+        p["use_shadow"].value = bool(lighting.shadows)
+
+    def _render(self, q, t, lighting: Lighting, sun, out, progress) -> np.ndarray:
         import moderngl
 
-        q, t = self._poses(q, t, "render")
         n = len(q)
         cam = self.camera
         if out is None:
             out = np.empty((n, cam.height, cam.width), np.uint8)
         elif out.shape != (n, cam.height, cam.width) or out.dtype != np.uint8 or not out.flags.c_contiguous:
             raise ValueError(f"out must be a C-contiguous uint8 array of shape {(n, cam.height, cam.width)}")
-        u = frame_uniforms(self._render_camera, q, t, self._radius, self.lighting, sun)
+        u = frame_uniforms(self._render_camera, q, t, self._radius, lighting, sun)
         mvp, eye32, sun_body = u.mvp, u.eye, u.sun_body
         sun32, fill32 = u.sun_body.astype(np.float32), u.fill_body.astype(np.float32)
         flat = out.reshape(-1)
@@ -378,7 +422,7 @@ class Renderer:
         ctx, p = self.ctx, self.program
         bar = progress_bar(progress, total=n, unit="img", desc="render")
         for i in range(n):
-            if self.lighting.shadows:
+            if lighting.shadows:
                 self._draw_shadow(sun_body[i])
             target = self.ms_fbo or self.fbo
             target.use()
@@ -529,6 +573,79 @@ class Renderer:
         for start, raw in self._tiles(q, t, lit=True, cam=cam):
             out[start : start + len(raw)] = raw
         return out
+
+    @_current
+    def surface(self, q: np.ndarray, t: np.ndarray, gloss: bool = False):
+        """What shading a pose's image needs, per pixel: the camera-frame normals (N, H, W, 3) float32 of the
+        surfaces seen (turned toward the camera; their length falls below 1 where MSAA averages across an edge)
+        and their albedo (N, H, W) float32 (the material's times its texture; 0 where no surface is seen, a
+        coverage-weighted mean on the silhouette's rim), with this renderer's MSAA. A Lambertian image under a sun
+        ``s`` (camera frame) is ``albedo * max(normals @ s, 0)``; see :mod:`jaxpose.refine.lighting`. With
+        ``gloss`` a third array (N, H, W, 2): each pixel's highlight weight and exponent (the materials' specular
+        and shininess, coverage-weighted like the albedo), from a second pass."""
+        import moderngl
+
+        q, t = self._poses(q, t, "surface")
+        if self._surface is None:
+            self._surface = self._surface_pass()
+        program, vaos, ms_fbo, fbo = self._surface
+        cam, s = self.camera, self.supersample
+        w, h = self._size
+        u = frame_uniforms(self._render_camera, q, t, self._radius, self.lighting)
+        rot = quat_to_matrix(q / np.linalg.norm(q, axis=1, keepdims=True))
+        normals = np.empty((len(q), cam.height, cam.width, 3), np.float32)
+        albedo = np.empty((len(q), cam.height, cam.width), np.float32)
+        shine = np.empty((len(q), cam.height, cam.width, 2), np.float32) if gloss else None
+        raw = np.empty((h, w, 4), np.float32)
+        for i in range(len(q)):
+            for second in (False, True) if gloss else (False,):
+                target = ms_fbo or fbo
+                target.use()
+                target.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+                self.ctx.enable(moderngl.DEPTH_TEST)
+                program["mvp"].write(u.mvp[i].tobytes())
+                program["eye"].write(u.eye[i].tobytes())
+                program["rot"].write(rot[i].T.astype(np.float32).tobytes())  # column-major
+                program["gloss"].value = second
+                for vao, (_, _, tex, mat) in zip(vaos, self._draws, strict=True):
+                    tex.use(location=0)
+                    program["albedo"].value = mat.albedo
+                    program["specular"].value = mat.specular
+                    program["shininess"].value = mat.shininess
+                    vao.render(moderngl.TRIANGLES)
+                if ms_fbo is not None:
+                    self.ctx.copy_framebuffer(fbo, ms_fbo)
+                fbo.read_into(raw, components=4, dtype="f4")
+                block = raw.reshape(cam.height, s, cam.width, s, 4).mean(axis=(1, 3)) if s > 1 else raw
+                if second:
+                    shine[i] = block[..., :2]
+                else:
+                    normals[i], albedo[i] = block[..., :3], block[..., 3]
+        return (normals, albedo, shine) if gloss else (normals, albedo)
+
+    def _surface_pass(self):
+        """The surface pass's program, one vertex array per part, and its framebuffers (multisampled and resolved)."""
+        ctx = self.ctx
+        program = ctx.program(vertex_shader=_VERTEX, fragment_shader=_SURFACE_FRAGMENT)
+        program["albedo_map"].value = 0
+        vaos = [
+            ctx.vertex_array(program, [(vbo, "3f 3f 2f", "in_position", "in_normal", "in_uv")], index_buffer=ibo)
+            for vbo, ibo in self._buffers
+        ]
+        w, h = self._size
+        ms_fbo = None
+        if self.samples:
+            ms_fbo = ctx.framebuffer(
+                color_attachments=[ctx.renderbuffer((w, h), 4, samples=self.samples, dtype="f4")],
+                depth_attachment=ctx.depth_renderbuffer((w, h), samples=self.samples),
+            )
+            fbo = ctx.framebuffer(color_attachments=[ctx.renderbuffer((w, h), 4, dtype="f4")])
+        else:
+            fbo = ctx.framebuffer(
+                color_attachments=[ctx.renderbuffer((w, h), 4, dtype="f4")],
+                depth_attachment=ctx.depth_renderbuffer((w, h)),
+            )
+        return program, vaos, ms_fbo, fbo
 
     def _depth_range(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The projection's ``a``, ``b`` (N,) of poses at ``t`` (N, 3) (see :func:`_metres`)."""
