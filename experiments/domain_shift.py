@@ -21,7 +21,8 @@ measures). The conditions, all in one process (each renderer keeps its own EGL d
 - ``sun-told`` (not run by default): ``sun``'s images, the refiner given their true lighting.
 
 With ``--geometry-score`` the refiner's score leaves the shading out (``ScoreConfig(shading=False)``: silhouette IoU
-x (1 - capped chamfer)), on every condition.
+x (1 - capped chamfer)), on every condition. With ``--estimate-lighting`` the refiner is still told nothing, and
+fits each hypothesis' lighting to the image (``LightingConfig(estimate=True)``, :mod:`jaxpose.refine.lighting`).
 
 Per condition it prints the mean and median E_R (scipy's angle between the true and the refined rotation), the
 share within 2 deg, the mean E_T over the range, the converged share and the mean E_R of the converged answers.
@@ -141,11 +142,16 @@ def main(argv=None) -> int:
         action="store_true",
         help="the refiner's score without the shading (ScoreConfig(shading=False))",
     )
+    parser.add_argument(
+        "--estimate-lighting",
+        action="store_true",
+        help="the refiner fits each hypothesis' lighting to the image (LightingConfig(estimate=True))",
+    )
     args = parser.parse_args(argv)
 
     from jaxpose.datasets.trajectory import flight_set_poses
     from jaxpose.pose.camera import PAPER_CAMERA
-    from jaxpose.refine import RefineConfig, Refiner, ScoreConfig
+    from jaxpose.refine import LightingConfig, RefineConfig, Refiner, ScoreConfig
     from jaxpose.render import Lighting, scene
 
     poses = flight_set_poses(args.images, seed=3, trajectories=max(1, args.images // 4))
@@ -159,7 +165,9 @@ def main(argv=None) -> int:
     rows, shown = [], {}
     print("| images | mean / median E_R [deg] | within 2 deg | mean E_T / range | converged (their mean E_R) | s/img |")
     print("|---|---|---|---|---|---|")
-    config = RefineConfig(score=ScoreConfig(shading=not args.geometry_score))
+    config = RefineConfig(
+        score=ScoreConfig(shading=not args.geometry_score), lighting=LightingConfig(estimate=args.estimate_lighting)
+    )
     with Refiner(scene.tango(), config=config) as refiner:
         for condition in args.conditions:
             images = images_for(condition.removesuffix("-told"), q, t, refiner.renderer, PAPER_CAMERA)

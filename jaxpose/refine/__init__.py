@@ -7,8 +7,9 @@ hidden. Needs ``pip install 'jaxpose[render]'``. See ``docs/refinement.md`` and,
 
 The modules, one idea each: :mod:`~jaxpose.refine.config` (every setting), :mod:`~jaxpose.refine.edges` (image
 edges), :mod:`~jaxpose.refine.sensor` (the noise model), :mod:`~jaxpose.refine.masks`, :mod:`~jaxpose.refine.score`
-(render and compare, pure numpy), :mod:`~jaxpose.refine.solver` (the JAX Levenberg-Marquardt),
-:mod:`~jaxpose.refine.passes` (the staged pass), :mod:`~jaxpose.refine.strategies` and
+(render and compare, pure numpy), :mod:`~jaxpose.refine.lighting` (an image's lighting, fitted at each
+hypothesis, for images whose lighting the refiner is not told), :mod:`~jaxpose.refine.solver` (the JAX
+Levenberg-Marquardt), :mod:`~jaxpose.refine.passes` (the staged pass), :mod:`~jaxpose.refine.strategies` and
 :mod:`~jaxpose.refine.search` (the pieces after it), :mod:`~jaxpose.refine.refiner` (the :class:`Refiner` that runs
 them), :mod:`~jaxpose.refine.views` and :mod:`~jaxpose.refine.ranging` (what a classifier is shown).
 """
@@ -18,6 +19,7 @@ from jaxpose.refine.config import (
     ConvergedConfig,
     EdgeConfig,
     FlipConfig,
+    LightingConfig,
     PolishConfig,
     RefineConfig,
     ScoreConfig,
@@ -25,6 +27,7 @@ from jaxpose.refine.config import (
 )
 from jaxpose.refine.edges import ImageEdges, Ridges, image_edges, ridges, target_centroid, target_foreground
 from jaxpose.refine.hypotheses import Hypotheses, Refinement
+from jaxpose.refine.lighting import Relighting, estimate_lighting
 from jaxpose.refine.passes import Fitter, Observation, staged_pass
 from jaxpose.refine.ranging import extent_constant, range_zoom, target_extent
 from jaxpose.refine.refiner import Refiner, intensities, refine, starts_from_labels
@@ -48,6 +51,7 @@ __all__ = [
     "EdgeConfig",
     "Fitter",
     "FlipConfig",
+    "LightingConfig",
     "FlipRetry",
     "GlobalSearch",
     "Hypotheses",
@@ -57,6 +61,7 @@ __all__ = [
     "Polish",
     "RefineConfig",
     "Refinement",
+    "Relighting",
     "Refiner",
     "Repass",
     "Ridges",
@@ -66,6 +71,7 @@ __all__ = [
     "ViewChange",
     "centred",
     "classifier_view",
+    "estimate_lighting",
     "extent_constant",
     "image_edges",
     "intensities",

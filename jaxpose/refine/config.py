@@ -16,6 +16,7 @@ __all__ = [
     "ConvergedConfig",
     "EdgeConfig",
     "FlipConfig",
+    "LightingConfig",
     "PolishConfig",
     "RefineConfig",
     "ScoreConfig",
@@ -78,6 +79,54 @@ class ScoreConfig:
         _positive(self, "ncc_blur", "appearance_scale")
         if not isinstance(self.shading, bool):
             raise ValueError(f"ScoreConfig.shading must be True or False, got {self.shading!r}")
+
+
+@dataclass(frozen=True)
+class LightingConfig:
+    """Images whose lighting the refiner is not told: each hypothesis is rendered under the camera-frame sun,
+    intensity and ambient that best explain the image at that hypothesis (:mod:`~jaxpose.refine.lighting`), so a
+    look-alike twin is not preferred for matching an assumed sun, and the geometry decides between explanations.
+
+    On 16 of experiments/domain_shift.py's images under its ``sun`` condition (another sun, not told), from 10 deg
+    seeds: mean E_R 0.60 deg and 94 % within 2 deg with the estimate, 120 deg and 12 % without (at about 6 s an
+    image instead of 2)."""
+
+    #: Estimate the lighting (True), or render with the refiner's own (False: images of known lighting, such as
+    #: the project's datasets, whose manifests record it; every committed result).
+    estimate: bool = False
+    directions: int = 48  #: candidate sun directions over the sphere, before the finer rings
+    steps: tuple[float, ...] = (8.0, 3.0)  #: the rings (deg) tried about the best direction, in turn
+    blur: float = 2.0  #: the Gaussian (px) shading and image are compared after
+    ambient_ratio: float = 0.3  #: the ambient at most this share of the sun's intensity
+    sun_cap: float = 20.0  #: the sun's intensity at most this many times the mean light the target receives
+    #: With a sun direction given (``Refiner.refine(..., sun=...)``, camera frame), the candidates are those within
+    #: this angle (deg) of it.
+    tolerance_deg: float = 10.0
+    #: A fallback's answer (flip retry, global search) replaces the one before only if its geometry (silhouette
+    #: IoU x (1 - chamfer)) is higher by at least this much: with the lighting fitted at each hypothesis, a box's
+    #: look-alike twin (turned by 180 deg, its faces where the truth's are) matches the shading as well as the
+    #: truth does, so the shading cannot choose between them and only a better fit of the geometry may.
+    geometry_margin: float = 0.02
+    #: An answer is not converged when another hypothesis the refinement found, more than ``rival_deg`` from it,
+    #: scores within ``rival_margin`` of it: the image does not choose between them (its reason says so).
+    rival_margin: float = 0.03
+    rival_deg: float = 10.0
+    #: The refiner's own lighting is tried first: a converged answer that scores at least this much under it is
+    #: kept (the image is lit as the refiner assumes), and only other images get lightings of their own.
+    trust: float = 0.9
+
+    def __post_init__(self):
+        if not isinstance(self.estimate, bool):
+            raise ValueError(f"LightingConfig.estimate must be True or False, got {self.estimate!r}")
+        _positive(self, "directions", integer=True)
+        _positive(self, "blur", "ambient_ratio", "sun_cap", "tolerance_deg")
+        _positive(self, "geometry_margin", "rival_margin", zero=True)
+        _positive(self, "rival_deg")
+        _below(self, "trust")
+        if any(not (isinstance(s, int | float) and 0 < s < 90) for s in self.steps):
+            raise ValueError(f"LightingConfig.steps must be angles in (0, 90) deg, got {self.steps!r}")
+        if self.tolerance_deg > 180:
+            raise ValueError(f"LightingConfig.tolerance_deg must be at most 180, got {self.tolerance_deg!r}")
 
 
 @dataclass(frozen=True)
@@ -159,6 +208,7 @@ class RefineConfig:
     max_range_reaches: float = 1e4
     edges: EdgeConfig = field(default_factory=EdgeConfig)
     score: ScoreConfig = field(default_factory=ScoreConfig)
+    lighting: LightingConfig = field(default_factory=LightingConfig)
     flips: FlipConfig = field(default_factory=FlipConfig)
     search: SearchConfig = field(default_factory=SearchConfig)
     polish: PolishConfig = field(default_factory=PolishConfig)
@@ -177,7 +227,9 @@ class RefineConfig:
         _positive(self, "keep", integer=True)
         _positive(self, "switch_margin", zero=True)
         _positive(self, "max_range_reaches")
-        for name, kind in (("edges", EdgeConfig), ("score", ScoreConfig), ("flips", FlipConfig)):
+        for name, kind in (("edges", EdgeConfig), ("score", ScoreConfig), ("lighting", LightingConfig)):
+            _nested(self, name, kind)
+        for name, kind in (("flips", FlipConfig),):
             _nested(self, name, kind)
         for name, kind in (("search", SearchConfig), ("polish", PolishConfig), ("converged", ConvergedConfig)):
             _nested(self, name, kind)

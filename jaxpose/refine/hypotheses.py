@@ -40,6 +40,11 @@ class Hypotheses:
         return int(np.argmax(self.score))
 
     @property
+    def geometry(self) -> np.ndarray:
+        """The score's geometric part (K,): silhouette IoU x (1 - capped chamfer), whatever the lighting."""
+        return self.iou * (1.0 - np.clip(self.chamfer, 0.0, 1.0))
+
+    @property
     def top(self) -> float:
         """The highest score."""
         return float(np.max(self.score))
@@ -86,7 +91,9 @@ class Refinement:
     them when the answer came from a fallback); ``best`` is the index of the answer among them, -1 when there is
     none or when it came from a fallback. ``fit`` holds the answer's own ``iou``, ``ncc``, ``chamfer`` and
     ``inliers`` (what its score is made of), ``tried`` the fallbacks that ran (``"flips"``, ``"search"``, in
-    order) and ``source`` where the answer came from (``"starts"`` or one of them)."""
+    order), ``source`` where the answer came from (``"starts"`` or one of them), and ``lighting`` the camera-frame
+    :class:`~jaxpose.render.Lighting` fitted to the image at the answer where the refiner estimated the lighting
+    (:class:`~jaxpose.refine.config.LightingConfig`; None otherwise)."""
 
     q: np.ndarray
     t: np.ndarray
@@ -98,6 +105,7 @@ class Refinement:
     fit: dict = field(default_factory=dict)
     tried: tuple = ()
     source: str = ""
+    lighting: object = None  # the lighting fitted at the answer, where the refiner estimated it (a Lighting)
 
     @classmethod
     def failed(cls, reason: str, k: int = 0) -> Refinement:
@@ -111,9 +119,9 @@ class Refinement:
         best = hyps.best
         hyp = {name: np.full(starts, np.nan) for name in ("score", "iou", "ncc", "chamfer", "inliers", "cost")}
         hyp["q"], hyp["t"] = np.full((starts, 4), np.nan), np.full((starts, 3), np.nan)
-        if hyps.start[0] >= 0:  # the answer is one of the given starts' results (not a fallback's)
-            for name in hyp:
-                hyp[name][hyps.start] = getattr(hyps, name)
+        given = hyps.start >= 0  # the given starts' results (a fallback's, or a start of the refiner's own, are -1)
+        for name in hyp:
+            hyp[name][hyps.start[given]] = getattr(hyps, name)[given]
         return cls(
             q=hyps.q[best],
             t=hyps.t[best],

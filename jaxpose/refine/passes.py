@@ -9,6 +9,7 @@ are what the next stage matches (so only edges that show are matched), and its s
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import jax.numpy as jnp
@@ -47,10 +48,33 @@ class Fitter:
 
     def __init__(self, model, camera: Camera, renderer, config: RefineConfig):
         self.model, self.camera, self.renderer, self.config = model, camera, renderer, config
+        self.lighting = None  # one image's lighting (None: the renderer's own)
+        self.relighting = None  # or a Relighting: each hypothesis lit as the image is best explained at it
         lo, hi = np.asarray(model.bounds, np.float64)
         self.centre = (lo + hi) / 2
         self.reach = float(np.linalg.norm(hi - lo) / 2)  # the model's half-diagonal about its centre (m)
         self.search_tables: dict = {}  # the global search's silhouettes, drawn when first needed
+
+    def lit(self, lighting=None, relighting=None) -> Fitter:
+        """This fitter rendering under ``lighting`` (a :class:`~jaxpose.render.Lighting`: one image's), or with
+        each hypothesis under the lighting fitted to the image at it (``relighting``, a
+        :class:`~jaxpose.refine.lighting.Relighting`); neither: the renderer's own. The search's tables are shared."""
+        other = copy.copy(self)
+        other.lighting, other.relighting = lighting, relighting
+        return other
+
+    def held(self, q: np.ndarray, t: np.ndarray) -> Fitter:
+        """Where each hypothesis is relit: this fitter with the lighting fitted at pose ``q`` (4,), ``t`` (3,) held
+        for every render (for finite differences, whose steps must not change the lighting); else this fitter."""
+        if self.relighting is None:
+            return self
+        return self.lit(self.relighting.at(self.renderer, q, t))
+
+    def render(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Poses ``q`` (K, 4), ``t`` (K, 3) rendered under this fitter's lighting (K, H, W) uint8."""
+        if self.relighting is not None:
+            return self.relighting.render(self.renderer, q, t)
+        return self.renderer.render(q, t, lighting=self.lighting)
 
     def views(self, q: np.ndarray, t: np.ndarray, like: ImageEdges | None = None, edges: bool = True):
         """Render each pose and find its edges as the image ``like``'s were: the edges (one
@@ -64,7 +88,7 @@ class Fitter:
             if like is None
             else (like.smoothing, like.level, like.sigma, like.mask_smoothing, like.outline, like.noise_gain)
         )
-        images, noise = self.renderer.render(q, t), np.zeros(len(q))
+        images, noise = self.render(q, t), np.zeros(len(q))
         if sigma > 0:
             images, noise = read_renders(images, sigma, smoothing, gain)
         smooth, masks, found = np.empty(images.shape), np.empty(images.shape, bool), []
@@ -101,7 +125,7 @@ class Fitter:
         image was (K, H, W), with the noise a perfect fit would leave (K,): :meth:`views` without foregrounds."""
         from scipy.ndimage import gaussian_filter
 
-        images, noise = read_renders(self.renderer.render(q, t), feats.sigma, feats.smoothing, feats.noise_gain)
+        images, noise = read_renders(self.render(q, t), feats.sigma, feats.smoothing, feats.noise_gain)
         return gaussian_filter(images, (0, feats.smoothing, feats.smoothing)), noise
 
     def scored(self, q: np.ndarray, t: np.ndarray, feats: ImageEdges, chamfer: np.ndarray):

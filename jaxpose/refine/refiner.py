@@ -17,6 +17,8 @@ the compiled solver, one :class:`~jaxpose.refine.config.RefineConfig`) and runs,
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -26,6 +28,7 @@ from jaxpose.pose.rotations import quat_to_matrix, rotation_between
 from jaxpose.refine.config import RefineConfig
 from jaxpose.refine.edges import ImageEdges, image_edges
 from jaxpose.refine.hypotheses import Hypotheses, Refinement
+from jaxpose.refine.lighting import Relighting
 from jaxpose.refine.passes import Fitter, Observation, staged_pass
 from jaxpose.refine.score import in_view
 from jaxpose.refine.search import GlobalSearch
@@ -154,11 +157,16 @@ class Refiner:
         """:meth:`Fitter.edge_points <jaxpose.refine.passes.Fitter.edge_points>` of this refiner."""
         return self.fitter.edge_points(q, t, like)
 
-    def refine(self, image, q0, t0, *, recentre: bool = True, features: ImageEdges | None = None) -> Refinement:
+    def refine(
+        self, image, q0, t0, *, recentre: bool = True, features: ImageEdges | None = None, sun=None
+    ) -> Refinement:
         """Refine ``K`` starts ``q0`` (K, 4) wxyz, ``t0`` (K, 3) m against one grayscale ``image`` (H, W).
 
         With ``recentre`` each start is first moved onto the target's image centroid (keeping its range).
-        ``features``: the image's :func:`~jaxpose.refine.edges.image_edges` when already found."""
+        ``features``: the image's :func:`~jaxpose.refine.edges.image_edges` when already found. ``sun``: the
+        direction toward the sun in the camera frame (3,), when it is known (a chaser knows its own attitude):
+        each hypothesis' lighting is then fitted with the sun within ``config.lighting.tolerance_deg`` of it, as
+        with ``config.lighting.estimate`` (:class:`~jaxpose.refine.config.LightingConfig`) but for the direction."""
         cam = self.camera
         img = intensities(image)
         if img.shape != (cam.height, cam.width):
@@ -179,6 +187,10 @@ class Refiner:
                 f"camera or more than {reaches:g} model half-diagonals away",
                 len(q0),
             )
+        if sun is not None:
+            sun = np.asarray(sun, np.float64)
+            if sun.shape != (3,) or not np.all(np.isfinite(sun)) or not np.linalg.norm(sun) > 0:
+                raise ValueError(f"sun must be a finite non-zero camera-frame direction (3,), got {sun!r}")
         feats = image_edges(img, config=self.config.edges) if features is None else features
         if not feats.found:
             return Refinement.failed("no target found in the image (no foreground or too few edges)", len(q0))
@@ -186,24 +198,83 @@ class Refiner:
         if recentre:
             qs, ts = self.fitter.recentred(qs, ts, feats.centroid)
         obs = Observation.of(feats, self.config)
-        hyps, tried, source = self.run(staged_pass(self.fitter, qs, ts, obs, start=np.flatnonzero(ok)), obs)
-        return Refinement.of(hyps, len(q0), _converged(self.config, hyps), tried, source)
+        index = np.flatnonzero(ok)
+        rule = self.config.lighting
+        if not rule.estimate and sun is None:
+            return self._refined(self.fitter, qs, ts, index, obs, len(q0))
+        # the refiner's own lighting first: an image it explains (the starts' pass scoring `trust` or more, and a
+        # converged answer after the pieces) needs no lighting of its own
+        own = None
+        if sun is None:
+            hyps = staged_pass(self.fitter, qs, ts, obs, start=index)
+            own = Refinement.of(hyps, len(q0), _converged(self.config, hyps), (), "starts")
+            if hyps.top >= rule.trust:
+                out = self._refined(self.fitter, qs, ts, index, obs, len(q0), first=hyps)
+                if out.converged and out.score >= rule.trust:
+                    return out
+        pixels = img / 255.0 if img.dtype == np.uint8 else img
+        fitter = self.fitter.lit(relighting=Relighting(pixels, feats.mask, rule, sun))
+        if own is not None and np.all(np.isfinite(own.q)):  # its answer is one more start
+            qs, ts, index = np.vstack([qs, own.q]), np.vstack([ts, own.t]), np.append(index, -1)
+        out = self._refined(fitter, qs, ts, index, obs, len(q0))
+        if own is None or out.converged or not np.all(np.isfinite(own.q)):
+            return out
+        return own if _geometry(own) > _geometry(out) else out
 
-    def run(self, hyps: Hypotheses, obs: Observation) -> tuple[Hypotheses, list[str], str]:
-        """The pieces after the starts' pass: the final hypotheses, the fallbacks that ran and the answer's
-        source (``"starts"`` or the fallback whose hypotheses won)."""
+    def _refined(
+        self, fitter: Fitter, qs, ts, index, obs: Observation, starts: int, first: Hypotheses | None = None
+    ) -> Refinement:
+        """The refinement of starts ``qs``, ``ts`` (the given starts ``index``; -1: one of the refiner's own)
+        with ``fitter``: the starts' pass (``first`` when already run), the pieces, the convergence test; where
+        each hypothesis is relit, the answer's lighting and the test for a rival that explains the image as
+        well."""
+        hyps = staged_pass(fitter, qs, ts, obs, start=index) if first is None else first
+        seen = [hyps]
+        hyps, tried, source = self.run(hyps, obs, fitter, seen=seen)
+        out = Refinement.of(hyps, starts, _converged(self.config, hyps), tried, source)
+        if fitter.relighting is None or not np.all(np.isfinite(out.q)):
+            return out
+        out = dataclasses.replace(out, lighting=fitter.relighting.at(self.renderer, out.q, out.t))
+        rival = _rival(self.config, hyps, seen)
+        if out.converged and rival is not None:
+            out = dataclasses.replace(
+                out,
+                converged=False,
+                reason=f"ambiguous: an attitude {rival:.0f} deg away explains the image as well under a lighting of "
+                "its own (tell the refiner the sun, or the lighting)",
+            )
+        return out
+
+    def run(
+        self, hyps: Hypotheses, obs: Observation, fitter: Fitter | None = None, seen: list | None = None
+    ) -> tuple[Hypotheses, list[str], str]:
+        """The pieces after the starts' pass, with ``fitter`` (this refiner's by default): the final hypotheses,
+        the fallbacks that ran and the answer's source (``"starts"`` or the fallback whose hypotheses won). Each
+        piece's hypotheses are appended to ``seen`` when given, kept or not."""
+        fitter = self.fitter if fitter is None else fitter
         tried, source = [], "starts"
         for piece in self.pieces:
             if not piece.wanted(hyps, obs):
                 continue
-            more = piece(self.fitter, hyps, obs)
+            more = piece(fitter, hyps, obs)
+            if seen is not None:
+                seen.append(more)
             if piece.role == "finish":
                 hyps = more
                 continue
             tried.append(piece.name)
-            if more.top > hyps.top + self.config.switch_margin:
+            if more.top > hyps.top + self.config.switch_margin and self._holds(fitter, hyps, more):
                 hyps, source = more, piece.name
         return hyps, tried, source
+
+    def _holds(self, fitter: Fitter, hyps: Hypotheses, more: Hypotheses) -> bool:
+        """Whether a fallback's ``more`` may replace ``hyps``: always, unless each hypothesis is relit as the image
+        is best explained at it; then only if its geometry is ``config.lighting.geometry_margin`` higher (a
+        hypothesis that fits the geometry better is never replaced by one that only matches the shading)."""
+        if fitter.relighting is None:
+            return True
+        margin = self.config.lighting.geometry_margin
+        return bool(more.geometry[more.best] >= hyps.geometry[hyps.best] + margin)
 
     def blind_start(self, feats: ImageEdges) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`Fitter.blind_start <jaxpose.refine.passes.Fitter.blind_start>`: one start with no classifier."""
@@ -228,6 +299,26 @@ class Refiner:
             bar.update(1)
         bar.close()
         return out
+
+
+def _rival(config: RefineConfig, hyps: Hypotheses, seen: list) -> float | None:
+    """The angle (deg) to the nearest hypothesis among ``seen`` that scores within
+    ``config.lighting.rival_margin`` of the answer's and lies more than ``config.lighting.rival_deg`` from it
+    (None when there is none)."""
+    rule, best = config.lighting, hyps.best
+    q, top = hyps.q[best], hyps.score[best]
+    angles = []
+    for h in seen:
+        close = np.flatnonzero(h.score >= top - rule.rival_margin)
+        if len(close):
+            dots = np.clip(np.abs(h.q[close] @ q) / np.linalg.norm(h.q[close], axis=1), 0.0, 1.0)
+            angles.extend(np.degrees(2 * np.arccos(dots)))
+    far = [a for a in angles if a > rule.rival_deg]
+    return min(far) if far else None
+
+
+def _geometry(out: Refinement) -> float:
+    return out.fit.get("iou", 0.0) * (1.0 - min(max(out.fit.get("chamfer", 1.0), 0.0), 1.0))
 
 
 def _converged(config: RefineConfig, hyps: Hypotheses) -> bool:

@@ -96,6 +96,7 @@ class Polish:
         q, t = hyps.q[best].copy(), hyps.t[best].copy()
         image = feats.smooth.reshape(-1)
         delta = np.array([np.deg2rad(self.config.turn_deg)] * 3 + [self.config.shift * t[2]] * 3)
+        scorer, fitter = fitter, fitter.held(q, t)  # one lighting for every finite difference
         smooth, _ = fitter.reads(q[None], t[None], feats)
         r0 = smooth[0].reshape(-1) - image
         cost, damping = float(r0 @ r0), 1e-3
@@ -118,7 +119,7 @@ class Polish:
                 break
             if np.max(np.abs(step)) < 0.05:  # a twentieth of the finite-difference step: settled
                 break
-        iou, ncc, score = fitter.scored(q[None], t[None], feats, hyps.chamfer[best : best + 1])
+        iou, ncc, score = scorer.scored(q[None], t[None], feats, hyps.chamfer[best : best + 1])
         if not score[0] >= hyps.score[best]:
             return hyps
         return hyps.at(best, q=q, t=t, score=score[0], iou=iou[0], ncc=ncc[0])
