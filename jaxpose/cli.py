@@ -259,9 +259,12 @@ def _refine(args: argparse.Namespace) -> int:
         )
     if s["records_replaced"] or s["records_unchecked"]:
         print(
-            f"  records: {s['records_replaced']} refined again, their starts not this run's (the old ones in "
-            f"{out / REPLACED}); {s['records_unchecked']} resumed unchecked, their starts not recorded"
+            f"  records: {s['records_replaced']} refined again (their starts or settings not this call's, or no "
+            f"usable result; the old ones in {out / REPLACED}); {s['records_unchecked']} resumed unchecked, their "
+            "starts not recorded"
         )
+    if not s.get("settings_checked", True):
+        print(f"  records: resumed without their settings checked (the folder predates {out / 'settings.json'})")
     print(f"  per image: {out / RECORDS}; summary: {out / SUMMARY}")
     return 0
 

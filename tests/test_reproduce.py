@@ -763,3 +763,38 @@ def test_refinement_in_worker_processes_gives_one_processs_records(tiny, tmp_pat
         records[processes] = {r["id"]: {k: v for k, v in r.items() if k != "seconds"} for r in lines}
     assert len(records[1]) == 8
     assert records[2] == records[1]
+
+
+def test_records_are_resumed_only_under_the_settings_they_were_made_with_and_only_when_usable(tiny, tmp_path):
+    """Another RefineConfig sets every record aside (kept in records.replaced.jsonl) and refines again; a record
+    whose quaternion is not unit is set aside and refined again; a folder whose records predate settings.json is
+    resumed and its summary says the settings were not checked."""
+    from jaxpose.datasets import store
+    from jaxpose.pipeline import RECORDS, REPLACED, refine_split
+    from jaxpose.refine import RefineConfig
+
+    ds = store.Dataset(json.loads((tiny / "refine" / "net8-flight-1k" / "summary.json").read_text())["dataset"])
+    out, quick = tmp_path / "out", RefineConfig().without_fallbacks()
+
+    def run(config):
+        return refine_split(tiny / "runs" / "net8", ds, out, limit=3, k=2, config=config, processes=1, progress=False)
+
+    def records():
+        return [json.loads(line) for line in (out / RECORDS).read_text().splitlines()]
+
+    first = run(quick)
+    assert first["settings_checked"] and first["records_replaced"] == 0 and (out / "settings.json").exists()
+    made = records()
+    assert run(quick)["records_replaced"] == 0 and records() == made  # same settings: all resumed
+    other = run(quick.replace(keep=2))
+    assert other["records_replaced"] == 3 and len((out / REPLACED).read_text().splitlines()) == 3
+    assert json.loads((out / "settings.json").read_text())["refine_config"]["keep"] == 2
+    recs = records()
+    recs[0]["q"] = [0.5, 0.5, 0.5, 0.6]  # not unit
+    (out / RECORDS).write_text("".join(json.dumps(r) + "\n" for r in recs))
+    again = run(quick.replace(keep=2))
+    assert again["records_replaced"] == 1 and len((out / REPLACED).read_text().splitlines()) == 4
+    assert abs(np.linalg.norm(next(r for r in records() if r["id"] == recs[0]["id"])["q"]) - 1) < 1e-6
+    (out / "settings.json").unlink()
+    older = run(quick)  # records from before settings.json: resumed as they are, counted
+    assert older["records_replaced"] == 0 and not older["settings_checked"] and not (out / "settings.json").exists()

@@ -30,9 +30,19 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+
 from jaxpose._files import atomic_write_bytes
 
-__all__ = ["FIELDS", "RECORD_FORMAT", "RecordFormatError", "migrate_records", "read_records", "upgrade"]
+__all__ = [
+    "FIELDS",
+    "RECORD_FORMAT",
+    "RecordFormatError",
+    "fault",
+    "migrate_records",
+    "read_records",
+    "upgrade",
+]
 
 RECORD_FORMAT = 2
 RESULT_FIELDS = ("q", "t", "score", "converged", "reason", "best", "iou", "ncc", "chamfer", "inliers", "tried")
@@ -69,6 +79,30 @@ def read_records(path: Path) -> dict[int, dict]:
             raise RecordFormatError(f"{path}, line {number}: a format-{RECORD_FORMAT} record without {missing}")
         done[image] = rec
     return done
+
+
+def fault(rec: dict) -> str | None:
+    """What makes a format-2 record unusable as a result, or None: a pose that is neither 4 + 3 finite numbers with
+    a unit quaternion (within 1e-6) nor all NaN (no answer), a score outside 0..1, a flag that is not a boolean."""
+    q, t = rec.get("q"), rec.get("t")
+    try:
+        qa, ta = np.asarray(q, np.float64), np.asarray(t, np.float64)
+    except (TypeError, ValueError):
+        return f"its pose is not numbers (q {q!r:.60}, t {t!r:.60})"
+    if qa.shape != (4,) or ta.shape != (3,):
+        return f"its pose has shapes {qa.shape} and {ta.shape}, not (4,) and (3,)"
+    none = np.all(np.isnan(qa)) and np.all(np.isnan(ta))
+    if not none:
+        if not (np.all(np.isfinite(qa)) and np.all(np.isfinite(ta))):
+            return "its pose is partly NaN or infinite"
+        if abs(float(np.linalg.norm(qa)) - 1.0) > 1e-6:
+            return f"its quaternion has norm {float(np.linalg.norm(qa)):.6g}, not 1"
+    score = rec.get("score")
+    if not (isinstance(score, int | float) and not isinstance(score, bool) and 0.0 <= score <= 1.0):
+        return f"its score {score!r} is not in 0..1"
+    if not isinstance(rec.get("converged"), bool):
+        return f"its converged flag {rec.get('converged')!r} is not true or false"
+    return None
 
 
 def upgrade(rec: dict) -> dict:

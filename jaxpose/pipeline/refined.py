@@ -7,7 +7,10 @@ centroid), which :class:`jaxpose.refine.Refiner` refines; its best fit is the an
 to ``records.jsonl`` in the output folder as soon as it is done, so an interrupted run resumes where it stopped;
 the images are spread over worker processes, each with its own renderer and one frozen :class:`WorkerSettings`.
 Each record keeps its starts: a resume refines again an image whose record came from other starts than the run
-gives it (a run trained again, another ``k``), the old record appended to ``records.replaced.jsonl``.
+gives it (a run trained again, another ``k``), the old record appended to ``records.replaced.jsonl``. The folder's
+``settings.json`` keeps the refiner's settings (the whole :class:`~jaxpose.refine.RefineConfig`): a resume under
+other settings sets every record aside the same way, as it does a record with no usable result (a quaternion that is
+not unit, a score outside 0..1: :func:`jaxpose.pipeline.records.fault`).
 ``summary.json`` holds the errors' statistics and the ESA scores.
 """
 
@@ -22,13 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpose._files import atomic_write_bytes, json_bytes
+from jaxpose._files import as_json, atomic_write_bytes, json_bytes, read_json
 from jaxpose._progress import progress_bar
 from jaxpose._spawn import BrokenProcessPool, WorkerProcessError, spawned_pool, stop, worker_died
 from jaxpose.datasets import store
 from jaxpose.datasets.origin import dataset_lighting, dataset_model
 from jaxpose.learn import metrics
-from jaxpose.pipeline.records import FIELDS, RECORD_FORMAT, read_records
+from jaxpose.pipeline.records import FIELDS, RECORD_FORMAT, fault, read_records
 from jaxpose.pose import estimate
 from jaxpose.refine import CENTRE_BEYOND, VIEWS, RefineConfig
 
@@ -51,6 +54,8 @@ RECORDS = "records.jsonl"
 #: Records set aside because they were refined from other starts than the run now gives (appended, never cut).
 REPLACED = "records.replaced.jsonl"
 SUMMARY = "summary.json"
+#: The refiner's settings every record of the folder was made under (written with the folder's first record).
+SETTINGS = "settings.json"
 #: A start within this angle of the true attitude is inside the solver's basin (``bench_refine --seed-deg``).
 START_WITHIN_DEG = 20.0
 
@@ -346,6 +351,30 @@ def refine_split(
     current = "as-is" if centre is None else view
     path = out / RECORDS
     done = read_records(path)
+    # a record is resumed only if it holds a usable result and was made under these settings
+    broken = {i: why for i, rec in done.items() if (why := fault(rec)) is not None}
+    settings_now = {"format": 1, "refine_config": as_json(config)}
+    settings_path = out / SETTINGS
+    settings_then = read_json(settings_path, error=ValueError) if settings_path.exists() else None
+    other = settings_then is not None and settings_then != settings_now
+    aside = sorted(done) if other else sorted(broken)
+    if aside:
+        _set_aside(out / REPLACED, [done.pop(i) for i in aside])
+        if progress:
+            why = (
+                f"were refined under other settings than these ({settings_path} differs)"
+                if other
+                else f"hold no usable result (record {aside[0]}: {broken[aside[0]]})"
+            )
+            print(
+                f"refine: {len(aside)} records in {path} {why}; refining them again, the old ones kept in "
+                f"{out / REPLACED}",
+                file=sys.stderr,
+            )
+    # a folder whose records predate settings.json cannot be checked: they are resumed, and the summary says so
+    unchecked_settings = settings_then is None and bool(done)
+    if not unchecked_settings:
+        atomic_write_bytes(settings_path, json_bytes(settings_now))
 
     def seen_by(kind: str, kids: np.ndarray) -> np.ndarray:  # the classifier's output on view `kind` of images kids
         return r.predict(ds, ids=kids, view=seen(kind))[0]
@@ -457,7 +486,9 @@ def refine_split(
             "zoomed_images": sum(1 for r in wanted if r["view_zoom"] != 1.0),
             # records set aside by this call because their starts were not this run's (kept in REPLACED), and
             # records resumed unchecked because their starts were not recorded (migrated from format 1)
-            "records_replaced": len(stale),
+            "records_replaced": len(stale) + len(aside),
+            # records resumed without their settings checked: the folder's records predate settings.json
+            "settings_checked": not unchecked_settings,
             "records_unchecked": sum(1 for r in wanted if r["start_attitudes"] is None),
         }
     )
