@@ -18,7 +18,9 @@ measures). The conditions, all in one process (each renderer keeps its own EGL d
   falling off towards it, smooth cloud bands), laid in where the depth pass sees space;
 - ``pyrender``: an independent renderer (pyrender's physically based shading of the packaged ``tango.obj``, a
   directional sun along the default sun's direction and an ambient term): no pixel from jaxpose's shaders;
-- ``sun-told`` (not run by default): ``sun``'s images, the refiner given their true lighting.
+- ``sun-told`` (not run by default): ``sun``'s images, the refiner given their true lighting;
+- ``sun-direction`` (not run by default): ``sun``'s images, the refiner given only the sun's camera-frame direction
+  (``Refiner.refine(..., sun=...)``, within ``LightingConfig.tolerance_deg``).
 
 With ``--geometry-score`` the refiner's score leaves the shading out (``ScoreConfig(shading=False)``: silhouette IoU
 x (1 - capped chamfer)), on every condition. With ``--estimate-lighting`` the refiner is still told nothing, and
@@ -40,8 +42,10 @@ from scipy.spatial.transform import Rotation
 
 CONDITIONS = ("default", "sun", "camera", "earth", "pyrender")
 #: Conditions that are measured but are not a shift the refiner is blind to: ``sun-told`` is ``sun``'s images with
-#: the refiner given their true lighting (how much of the sun's damage is the lighting the refiner assumes).
-TOLD = ("sun-told",)
+#: the refiner given their true lighting (how much of the sun's damage is the lighting the refiner assumes);
+#: ``sun-direction`` the same images with only the sun's camera-frame direction given (``refine(..., sun=...)``:
+#: a chaser knows its own attitude), intensity and ambient left to the fit.
+TOLD = ("sun-told", "sun-direction")
 OTHER_SUN = {"sun": (0.55, -0.45, -0.70), "frame": "camera", "intensity": 1.1, "ambient": 0.05}
 
 
@@ -170,12 +174,14 @@ def main(argv=None) -> int:
     )
     with Refiner(scene.tango(), config=config) as refiner:
         for condition in args.conditions:
-            images = images_for(condition.removesuffix("-told"), q, t, refiner.renderer, PAPER_CAMERA)
+            images = images_for(condition.split("-")[0], q, t, refiner.renderer, PAPER_CAMERA)
             shown[condition] = images[:4]
             start = time.perf_counter()
             if condition == "sun-told":
                 with Refiner(scene.tango(), lighting=Lighting(**OTHER_SUN), config=config) as told:
                     out = [told.refine(images[i], q0[i], t0[i]) for i in range(len(q))]
+            elif condition == "sun-direction":
+                out = [refiner.refine(images[i], q0[i], t0[i], sun=OTHER_SUN["sun"]) for i in range(len(q))]
             else:
                 out = [refiner.refine(images[i], q0[i], t0[i]) for i in range(len(q))]
             seconds = (time.perf_counter() - start) / len(q)

@@ -87,9 +87,10 @@ class LightingConfig:
     intensity and ambient that best explain the image at that hypothesis (:mod:`~jaxpose.refine.lighting`), so a
     look-alike twin is not preferred for matching an assumed sun, and the geometry decides between explanations.
 
-    On 16 of experiments/domain_shift.py's images under its ``sun`` condition (another sun, not told), from 10 deg
-    seeds: mean E_R 0.60 deg and 94 % within 2 deg with the estimate, 120 deg and 12 % without (at about 6 s an
-    image instead of 2)."""
+    On experiments/domain_shift.py's 40 images under its ``sun`` condition (another sun, not told), from 10 deg
+    seeds: mean E_R 0.68 deg and 98 % within 2 deg with the estimate, 120 deg and 12 % without (about 9 s an image
+    instead of 2); on the renderer's own images 6.6 deg (one 180-deg twin, not converged) and 90 % instead of 0.45
+    deg and 98 %, so it is off by default (docs/domain-shift.md)."""
 
     #: Estimate the lighting (True), or render with the refiner's own (False: images of known lighting, such as
     #: the project's datasets, whose manifests record it; every committed result).
@@ -98,6 +99,9 @@ class LightingConfig:
     steps: tuple[float, ...] = (8.0, 3.0)  #: the rings (deg) tried about the best direction, in turn
     blur: float = 2.0  #: the Gaussian (px) shading and image are compared after
     ambient_ratio: float = 0.3  #: the ambient at most this share of the sun's intensity
+    #: Directions (the best, then the next best of the first candidates) drawn again by the renderer with their
+    #: shadows, which then choose among them (each costs a render with its own shadow map).
+    finalists: int = 4
     sun_cap: float = 20.0  #: the sun's intensity at most this many times the mean light the target receives
     #: With a sun direction given (``Refiner.refine(..., sun=...)``, camera frame), the candidates are those within
     #: this angle (deg) of it.
@@ -119,6 +123,7 @@ class LightingConfig:
         if not isinstance(self.estimate, bool):
             raise ValueError(f"LightingConfig.estimate must be True or False, got {self.estimate!r}")
         _positive(self, "directions", integer=True)
+        _positive(self, "finalists", integer=True, zero=True)
         _positive(self, "blur", "ambient_ratio", "sun_cap", "tolerance_deg")
         _positive(self, "geometry_margin", "rival_margin", zero=True)
         _positive(self, "rival_deg")

@@ -223,6 +223,7 @@ class Relighting:
                 tolerance_deg=c.tolerance_deg if self.sun is not None else 180.0,
                 ratio=c.ambient_ratio,
                 cap=c.sun_cap,
+                finalists=c.finalists,
                 surfaces=None if surfaces is None else tuple(x[todo] for x in surfaces),
             )
             for k, est in zip(todo, found, strict=True):
