@@ -130,7 +130,7 @@ def test_a_known_sun_keeps_the_fit_within_its_tolerance(box):
     with Renderer(box) as r:
         image = r.render(q[None], t[None], lighting=truth)[0] / 255.0
         mask = np.isfinite(r.depth(q[None], t[None])[0])
-        (found,) = estimate_lighting(r, q, t, image, mask, around=given, tolerance_deg=10.0)
+        (found,) = estimate_lighting(r, q, t, image, mask, LightingConfig(tolerance_deg=10.0), around=given)
     angle = np.degrees(np.arccos(np.clip(np.dot(found.lighting.sun, given / np.linalg.norm(given)), -1, 1)))
     assert angle <= 10.0 + 1e-6
 

@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from jaxpose.refine.score import geometry
+
 __all__ = ["Hypotheses", "Refinement"]
 
 
@@ -42,7 +44,7 @@ class Hypotheses:
     @property
     def geometry(self) -> np.ndarray:
         """The score's geometric part (K,): silhouette IoU x (1 - capped chamfer), whatever the lighting."""
-        return self.iou * (1.0 - np.clip(self.chamfer, 0.0, 1.0))
+        return geometry(self.iou, self.chamfer)
 
     @property
     def top(self) -> float:

@@ -1,22 +1,27 @@
 """The image's lighting, estimated as a nuisance parameter of the fit: a refiner that is not told the sun.
 
-At a pose hypothesis the renderer draws the model once lit evenly (ambient 1, no sun: what each pixel's albedo
-gives) and once per candidate sun direction (intensity 1, no ambient). The image, smoothed, is then explained over
-the silhouettes as ``ambient x even + intensity x sunlit`` for each direction: two non-negative least-squares
-weights per direction, in closed form. The direction that leaves the least residual wins; directions about it are
-tried at falling steps. The result is a camera-frame :class:`~jaxpose.render.Lighting` (the sun is where it is
-whatever the target's attitude: each hypothesis is then lit from the same camera-frame direction).
+At a pose hypothesis the renderer's surface pass (:meth:`~jaxpose.render.Renderer.surface`) gives each pixel's
+camera-frame normal, albedo and highlight, so the light a sun of intensity 1 from any direction sends back
+(:func:`sunlit`: the shader's Lambert and Blinn-Phong terms, no shadows) is numpy arithmetic. The image, smoothed,
+is explained over the pixels both silhouettes cover as ``ambient x albedo + intensity x sunlit`` for each candidate
+direction: two constrained least-squares weights per direction, in closed form. The direction that leaves the
+least residual wins and rings about it are tried at falling steps; the renderer then draws the best few directions
+with their shadows, and the shadows choose among them. The result is a camera-frame :class:`~jaxpose.render.Lighting`
+(the sun is where it is whatever the target's attitude).
 
-The camera's response (gain, offset) is absorbed by the two weights; shadows are left out of the candidates (each
-would redraw the shadow map) and drawn again in the lighting returned. A sun direction known in the camera frame
-(a chaser knows its own attitude and the sun's) restricts the candidates to a cone of ``tolerance_deg`` about it.
+The camera's gain is absorbed by the two weights. A sun direction known in the camera frame (a chaser knows its own
+attitude and the sun's) restricts the candidates to a cone of ``LightingConfig.tolerance_deg`` about it. Every
+setting is :class:`~jaxpose.refine.config.LightingConfig`'s.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
+
+from jaxpose.refine.config import LightingConfig
 
 __all__ = [
     "LightingEstimate",
@@ -108,27 +113,21 @@ def estimate_lighting(
     t,
     image: np.ndarray,
     mask: np.ndarray,
+    config: LightingConfig = LightingConfig(),
     *,
-    directions: int = 96,
-    steps: tuple[float, ...] = (8.0, 3.0, 1.0),
-    blur: float = 2.0,
     around=None,
-    tolerance_deg: float = 180.0,
-    ratio: float = 0.3,
-    cap: float = 4.0,
-    surfaces: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
-    finalists: int = 6,
 ) -> list[LightingEstimate]:
     """The camera-frame lighting that best explains ``image`` (H, W, 0..1) at each pose ``q`` (K, 4), ``t`` (K, 3),
     over the pixels where both the pose's silhouette and the image's foreground ``mask`` (H, W) show the target
     (see the module's docstring); one :class:`LightingEstimate` per pose.
 
-    ``directions`` candidate suns first (those within ``tolerance_deg`` of ``around`` when a camera-frame sun
-    direction is given), then a ring about the best at each of ``steps`` (deg). Shading and image are smoothed by a
-    Gaussian of ``blur`` px first (a hypothesis off by a few degrees still puts each face's light near its face).
-    The ambient is held to at most ``ratio`` times the sun, and the sun to at most ``cap`` times the mean light the
-    target receives (the image over the albedo): a sun that only grazes the visible faces, scaled up to explain
-    them, is not a lighting. ``surfaces``: the poses' ``renderer.surface(q, t)`` when already drawn."""
+    ``config.directions`` candidate suns first (those within ``config.tolerance_deg`` of ``around`` when a
+    camera-frame sun direction is given), then a ring about the best at each of ``config.steps`` (deg), then the
+    best ``config.finalists`` drawn with their shadows. Shading and image are smoothed by a Gaussian of
+    ``config.blur`` px first (a hypothesis off by a few degrees still puts each face's light near its face). The
+    ambient is held to at most ``config.ambient_ratio`` times the sun, and the sun to at most ``config.sun_cap``
+    times the mean light the target receives (the image over the albedo): a sun that only grazes the visible faces,
+    scaled up to explain them, is not a lighting."""
     from scipy.ndimage import gaussian_filter
 
     from jaxpose.refine.masks import box
@@ -136,11 +135,13 @@ def estimate_lighting(
 
     q = np.atleast_2d(np.asarray(q, np.float64))
     t = np.atleast_2d(np.asarray(t, np.float64))
-    normals, albedo, gloss = renderer.surface(q, t, gloss=True) if surfaces is None else surfaces
+    normals, albedo, gloss = renderer.surface(q, t, gloss=True)
     image = np.asarray(image, np.float64)
     toward = views(renderer.camera)
-    cone = None if around is None else (_unit(around), np.cos(np.radians(tolerance_deg)))
-    first = candidate_suns(directions, around, tolerance_deg)
+    blur, ratio = config.blur, config.ambient_ratio
+    tolerance = config.tolerance_deg if around is not None else 180.0
+    cone = None if around is None else (_unit(around), np.cos(np.radians(tolerance)))
+    first = candidate_suns(config.directions, around, tolerance)
     out = []
     for k in range(len(q)):
         seen = albedo[k] > 0
@@ -156,33 +157,30 @@ def estimate_lighting(
         alb = albedo[k][rows, cols].astype(np.float64)
         part = (normals[k][rows, cols], alb, gloss[k][rows, cols], toward[rows, cols])
         even = gaussian_filter(alb, blur)[inside]
-        most = cap * float(img.sum()) / max(float(even.sum()), 1e-12)
+        most = config.sun_cap * float(img.sum()) / max(float(even.sum()), 1e-12)
 
         def fit(lit, inside=inside, img=img, even=even, most=most):
             return _fits(even, gaussian_filter(lit, (0, blur, blur))[:, inside], img, ratio, most)
 
-        def trial(dirs, part=part):
-            a, b, r = fit(sunlit(*part, dirs))
+        def best_of(dirs, a, b, r):
             j = int(np.argmin(r))
             return dirs[j], a[j], b[j], r[j]
 
-        _, _, spread = fit(sunlit(*part, first))
-        best, tried = trial(first), len(first)
-        for step in steps:
+        a, b, spread = fit(sunlit(*part, first))
+        best, tried = best_of(first, a, b, spread), len(first)
+        for step in config.steps:
             ring = turned_about(best[0], step)
             if cone is not None:
                 ring = ring[ring @ cone[0] >= cone[1] - 1e-12]
             tried += len(ring)
-            best = min(best, trial(ring), key=lambda x: x[3])
-        if finalists > 0:
+            best = min(best, best_of(ring, *fit(sunlit(*part, ring))), key=lambda x: x[3])
+        if config.finalists > 0:
             # the shadows decide among the best directions: each drawn by the renderer with its shadows
-            dirs = np.concatenate([best[0][None], first[np.argsort(spread, kind="stable")[: finalists - 1]]])
+            dirs = np.concatenate([best[0][None], first[np.argsort(spread, kind="stable")[: config.finalists - 1]]])
             unlit = Lighting(frame="camera", intensity=1.0, ambient=0.0, fill=0.0)
             drawn = renderer.render(np.repeat(q[k : k + 1], len(dirs), 0), np.repeat(t[k : k + 1], len(dirs), 0),
                                     lighting=unlit, sun=dirs)  # fmt: skip
-            a, b, r = fit(drawn[:, rows, cols].astype(np.float64) / 255.0)
-            j = int(np.argmin(r))
-            best = (dirs[j], a[j], b[j], r[j])
+            best = best_of(dirs, *fit(drawn[:, rows, cols].astype(np.float64) / 255.0))
         sun, ambient, intensity, rss = best
         energy = float(img @ img)
         lighting = Lighting(
@@ -204,9 +202,8 @@ class Relighting:
         self.sun = None if sun is None else _unit(sun)
         self._found: dict[bytes, object] = {}
 
-    def estimates(self, renderer, q: np.ndarray, t: np.ndarray, surfaces=None) -> list:
+    def estimates(self, renderer, q: np.ndarray, t: np.ndarray) -> list:
         """The lighting of each pose ``q`` (K, 4), ``t`` (K, 3) (None where nothing of the target shows)."""
-        c = self.config
         keys = [np.concatenate([q[k], t[k]]).astype(np.float64).tobytes() for k in range(len(q))]
         todo = [k for k, key in enumerate(keys) if key not in self._found]
         if todo:
@@ -216,15 +213,8 @@ class Relighting:
                 t[todo],
                 self.image,
                 self.mask,
-                directions=c.directions,
-                steps=c.steps,
-                blur=c.blur,
+                self.config,
                 around=self.sun,
-                tolerance_deg=c.tolerance_deg if self.sun is not None else 180.0,
-                ratio=c.ambient_ratio,
-                cap=c.sun_cap,
-                finalists=c.finalists,
-                surfaces=None if surfaces is None else tuple(x[todo] for x in surfaces),
             )
             for k, est in zip(todo, found, strict=True):
                 self._found[keys[k]] = est.lighting
@@ -245,12 +235,15 @@ class Relighting:
         return self.estimates(renderer, np.asarray(q, np.float64)[None], np.asarray(t, np.float64)[None])[0]
 
 
+@functools.lru_cache(maxsize=8)
 def views(camera) -> np.ndarray:
     """Unit vectors (H, W, 3) from each pixel's scene point toward the camera (camera frame): the view directions
-    a highlight needs (the reversed ray through the pixel)."""
+    a highlight needs (the reversed ray through the pixel). One read-only array per camera, made once."""
     vv, uu = np.mgrid[0 : camera.height, 0 : camera.width].astype(np.float64)
     ray = camera.ray(np.stack([uu, vv], axis=-1))
-    return -ray / np.linalg.norm(ray, axis=-1, keepdims=True)
+    out = -ray / np.linalg.norm(ray, axis=-1, keepdims=True)
+    out.flags.writeable = False
+    return out
 
 
 def sunlit(normals, albedo, gloss, toward, suns) -> np.ndarray:

@@ -30,7 +30,7 @@ from jaxpose.refine.edges import ImageEdges, image_edges
 from jaxpose.refine.hypotheses import Hypotheses, Refinement
 from jaxpose.refine.lighting import Relighting
 from jaxpose.refine.passes import Fitter, Observation, staged_pass
-from jaxpose.refine.score import in_view
+from jaxpose.refine.score import geometry, in_view
 from jaxpose.refine.search import GlobalSearch
 from jaxpose.refine.strategies import FlipRetry, Polish, Repass
 
@@ -318,7 +318,8 @@ def _rival(config: RefineConfig, hyps: Hypotheses, seen: list) -> float | None:
 
 
 def _geometry(out: Refinement) -> float:
-    return out.fit.get("iou", 0.0) * (1.0 - min(max(out.fit.get("chamfer", 1.0), 0.0), 1.0))
+    """The answer's :func:`~jaxpose.refine.score.geometry` (0 for one without a fit)."""
+    return float(geometry(out.fit.get("iou", 0.0), out.fit.get("chamfer", 1.0)))
 
 
 def _converged(config: RefineConfig, hyps: Hypotheses) -> bool:

@@ -16,7 +16,7 @@ from jaxpose.refine.edges import ImageEdges
 from jaxpose.refine.masks import box, iou
 from jaxpose.refine.sensor import observed
 
-__all__ = ["appearance", "distinct", "in_view", "ncc", "score", "unexplained"]
+__all__ = ["appearance", "distinct", "geometry", "in_view", "ncc", "score", "unexplained"]
 
 
 def ncc(a: np.ndarray, b: np.ndarray, where: np.ndarray) -> np.ndarray:
@@ -87,8 +87,14 @@ def score(
     shading = ncc(gaussian_filter(smooth, (0, blur, blur)), gaussian_filter(image, blur), masks | mask)
     if pixels is not None:
         return overlap, shading, pixels
-    geometry = overlap * (1.0 - np.clip(chamfer, 0, 1))
-    return overlap, shading, geometry * np.maximum(shading, 0.0) if config.shading else geometry
+    fit = geometry(overlap, chamfer)
+    return overlap, shading, fit * np.maximum(shading, 0.0) if config.shading else fit
+
+
+def geometry(overlap, chamfer):
+    """The score's geometric part, whatever the lighting: silhouette IoU ``overlap`` x (1 - ``chamfer`` capped to
+    0..1), element by element."""
+    return overlap * (1.0 - np.clip(chamfer, 0, 1))
 
 
 def in_view(q: np.ndarray, t: np.ndarray) -> np.ndarray:
