@@ -299,18 +299,7 @@ class Renderer:
         self._shadow_texel = 2.0 * self._radius / shadow_size
         self._shadow_sun = None
         w, h = self._size
-        if self.samples:
-            self.ms_fbo = ctx.framebuffer(
-                color_attachments=[ctx.renderbuffer((w, h), 1, samples=self.samples, dtype="f1")],
-                depth_attachment=ctx.depth_renderbuffer((w, h), samples=self.samples),
-            )
-            self.fbo = ctx.framebuffer(color_attachments=[ctx.renderbuffer((w, h), 1, dtype="f1")])
-        else:
-            self.ms_fbo = None
-            self.fbo = ctx.framebuffer(
-                color_attachments=[ctx.renderbuffer((w, h), 1, dtype="f1")],
-                depth_attachment=ctx.depth_renderbuffer((w, h)),
-            )
+        self.ms_fbo, self.fbo = self._targets(1, "f1")
         self._scratch = np.empty((h, w), np.uint8) if s > 1 else None
         self._atlas: dict = {}  # the tiled passes' framebuffers (depth, and lit), made when first used
         self._surface = None  # the surface pass's program, vertex arrays and framebuffers, made when first used
@@ -598,14 +587,14 @@ class Renderer:
         shine = np.empty((len(q), cam.height, cam.width, 2), np.float32) if gloss else None
         raw = np.empty((h, w, 4), np.float32)
         for i in range(len(q)):
+            program["mvp"].write(u.mvp[i].tobytes())
+            program["eye"].write(u.eye[i].tobytes())
+            program["rot"].write(rot[i].T.astype(np.float32).tobytes())  # column-major
             for second in (False, True) if gloss else (False,):
                 target = ms_fbo or fbo
                 target.use()
                 target.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
                 self.ctx.enable(moderngl.DEPTH_TEST)
-                program["mvp"].write(u.mvp[i].tobytes())
-                program["eye"].write(u.eye[i].tobytes())
-                program["rot"].write(rot[i].T.astype(np.float32).tobytes())  # column-major
                 program["gloss"].value = second
                 for vao, (_, _, tex, mat) in zip(vaos, self._draws, strict=True):
                     tex.use(location=0)
@@ -632,20 +621,22 @@ class Renderer:
             ctx.vertex_array(program, [(vbo, "3f 3f 2f", "in_position", "in_normal", "in_uv")], index_buffer=ibo)
             for vbo, ibo in self._buffers
         ]
-        w, h = self._size
-        ms_fbo = None
-        if self.samples:
-            ms_fbo = ctx.framebuffer(
-                color_attachments=[ctx.renderbuffer((w, h), 4, samples=self.samples, dtype="f4")],
-                depth_attachment=ctx.depth_renderbuffer((w, h), samples=self.samples),
+        return (program, vaos, *self._targets(4, "f4"))
+
+    def _targets(self, components: int, dtype: str):
+        """``(ms_fbo, fbo)`` at this renderer's size: a multisampled framebuffer with depth and the one it resolves
+        into, or (None, one framebuffer with depth) without MSAA; ``components`` channels of ``dtype`` each."""
+        ctx, size = self.ctx, self._size
+        if not self.samples:
+            return None, ctx.framebuffer(
+                color_attachments=[ctx.renderbuffer(size, components, dtype=dtype)],
+                depth_attachment=ctx.depth_renderbuffer(size),
             )
-            fbo = ctx.framebuffer(color_attachments=[ctx.renderbuffer((w, h), 4, dtype="f4")])
-        else:
-            fbo = ctx.framebuffer(
-                color_attachments=[ctx.renderbuffer((w, h), 4, dtype="f4")],
-                depth_attachment=ctx.depth_renderbuffer((w, h)),
-            )
-        return program, vaos, ms_fbo, fbo
+        ms_fbo = ctx.framebuffer(
+            color_attachments=[ctx.renderbuffer(size, components, samples=self.samples, dtype=dtype)],
+            depth_attachment=ctx.depth_renderbuffer(size, samples=self.samples),
+        )
+        return ms_fbo, ctx.framebuffer(color_attachments=[ctx.renderbuffer(size, components, dtype=dtype)])
 
     def _depth_range(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The projection's ``a``, ``b`` (N,) of poses at ``t`` (N, 3) (see :func:`_metres`)."""
