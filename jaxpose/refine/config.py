@@ -89,8 +89,8 @@ class LightingConfig:
 
     On experiments/domain_shift.py's 40 images under its ``sun`` condition (another sun, not told), from 10 deg
     seeds: mean E_R 0.68 deg and 98 % within 2 deg with the estimate, 120 deg and 12 % without (about 9 s an image
-    instead of 2); on the renderer's own images 6.6 deg (one 180-deg twin, not converged) and 90 % instead of 0.45
-    deg and 98 %, so it is off by default (docs/domain-shift.md)."""
+    instead of 2); on the renderer's own images 6.6 deg (among the first 16, a 180-deg twin, not converged) and 90 %
+    instead of 0.45 deg and 98 %, so it is off by default (docs/domain-shift.md)."""
 
     #: Estimate the lighting (True), or render with the refiner's own (False: images of known lighting, such as
     #: the project's datasets, whose manifests record it; every committed result).
