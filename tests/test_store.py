@@ -1,5 +1,6 @@
 """The dataset folder: resumable writing after kill -9, checksums, merging writers, the batch reader."""
 
+import hashlib
 import json
 import os
 import re
@@ -192,6 +193,65 @@ def test_writers_on_separate_machines_merge_after_gathering(tmp_path):
         shutil.copy(f, a / f.parent.name / f.name)
     assert main(["merge", str(a)]) == 0
     assert store.verify(a) == []
+
+
+def _gathered(tmp_path, seed_b="0"):
+    """Writer 0 of two on one machine, writer 1 (of ``--seed seed_b``) on another, then b's files copied into a."""
+    import shutil
+
+    common = ["synth", "clean", "--scale", "0.02", "--shard-size", "8", "--processes", "1", "--num-shards", "2"]
+    a, b = tmp_path / "machine-a", tmp_path / "machine-b"
+    assert main([*common, "--shard", "0", "--out", str(a)]) == 0
+    assert main([*common, "--shard", "1", "--seed", seed_b, "--out", str(b)]) == 0
+    for f in [*(b / "images").glob("*.npy"), *(b / "parts").glob("*.json")]:
+        shutil.copy(f, a / f.parent.name / f.name)
+    return a
+
+
+def test_merge_refuses_the_parts_of_two_datasets(tmp_path, capsys):
+    """Writers run with different seeds make parts of two datasets: merging them would pair one pose table with
+    the other's images. The part of the other dataset is named with the field that differs; no manifest."""
+    a = _gathered(tmp_path, seed_b="1")
+    assert main(["merge", str(a)]) == 2
+    err = capsys.readouterr().err
+    assert "part-1-of-2.json: a part of another dataset: its 'params'" in err
+    assert not (a / "manifest.json").exists()
+
+
+def test_merge_refuses_another_pose_table_and_foreign_shard_records(tmp_path, capsys):
+    a = _gathered(tmp_path)
+    part = a / "parts" / "part-1-of-2.json"
+    record = json.loads(part.read_text())
+    assert record["poses_sha256"] == hashlib.sha256((a / "poses.npy").read_bytes()).hexdigest()
+    foreign = dict(record, poses_sha256="0" * 64)
+    part.write_text(json.dumps(foreign))
+    assert main(["merge", str(a)]) == 2
+    assert "part-1-of-2.json: written against another pose table" in capsys.readouterr().err
+    foreign = dict(record, done={**record["done"], "2": record["done"]["1"]})  # shard 2 is writer 0's
+    part.write_text(json.dumps(foreign))
+    assert main(["merge", str(a)]) == 2
+    assert "records shard '2', which is not one of writer 1's of 2" in capsys.readouterr().err
+    part.write_text(json.dumps(record))
+    assert main(["merge", str(a)]) == 0
+    assert store.verify(a) == []
+
+
+@pytest.mark.parametrize("damage", ["flip", "truncate"])
+def test_merge_checks_every_gathered_shard_against_its_writer(tmp_path, capsys, damage):
+    """A shard altered or cut short on its way between machines is refused before the manifest vouches for it."""
+    a = _gathered(tmp_path)
+    shard = a / "images" / "shard-00001.npy"
+    data = bytearray(shard.read_bytes())
+    if damage == "flip":
+        data[-5] ^= 0x10
+    else:
+        del data[-100:]
+    shard.write_bytes(bytes(data))
+    assert main(["merge", str(a)]) == 2
+    err = capsys.readouterr().err
+    want = "its bytes differ from the checksum its writer recorded" if damage == "flip" else "truncated or padded"
+    assert "shard-00001.npy: " in err and want in err and "run its writer again (--shard 1)" in err
+    assert not (a / "manifest.json").exists()
 
 
 @pytest.mark.parametrize(

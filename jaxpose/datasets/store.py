@@ -261,6 +261,7 @@ def write(
     poses_sha = hashlib.sha256(buf).hexdigest()
     part_path = out / "parts" / f"part-{shard}-of-{num_shards}.json"
     part = read_json(part_path, error=StoreError) if part_path.exists() else {**header, "shard": shard, "done": {}}
+    part["poses_sha256"] = poses_sha  # so that a merge can tell parts of another pose table
     done: dict = part["done"]
     plan = [p for p in _plan(count, shard_size) if p[0] % num_shards == shard]
     h, w = image_shape
@@ -295,14 +296,50 @@ def _npy_buffer(array: np.ndarray) -> bytes:
     return f.getvalue()
 
 
+#: the fields of a part file that are not the dataset's header
+_PART_OWN = ("shard", "done", "poses_sha256")
+
+
+def _read_parts(out: Path, header: dict, poses_sha: str) -> dict:
+    """Every part file's ``done`` record, merged, after checking that each part belongs to this dataset: the same
+    header (parameters, counts, shard layout, levels, software), the same pose table, its own name and shards."""
+    num = header["num_shards"]
+    done: dict = {}
+    for p in sorted((out / "parts").glob("part-*.json")):
+        part = read_json(p, error=StoreError)
+        if not isinstance(part, dict) or not isinstance(part.get("done"), dict):
+            raise StoreError(f"{p}: not a part file (a JSON object with a 'done' record)")
+        theirs = {k: v for k, v in part.items() if k not in _PART_OWN}
+        differ = sorted(k for k in {*theirs, *header} if theirs.get(k) != header.get(k))
+        if differ:
+            k = differ[0]
+            raise StoreError(
+                f"{p}: a part of another dataset: its {k!r} is {theirs.get(k)!r:.80}, this dataset's is "
+                f"{header.get(k)!r:.80}; gather only the parts of one synth command"
+            )
+        shard = part.get("shard")
+        if not (_is_int(shard) and 0 <= shard < num and p.name == f"part-{shard}-of-{num}.json"):
+            raise StoreError(f"{p}: says it is writer {shard!r} of {num}, which its file name does not match")
+        if part.get("poses_sha256", poses_sha) != poses_sha:
+            raise StoreError(
+                f"{p}: written against another pose table than {out / 'poses.npy'} (sha256 "
+                f"{str(part['poses_sha256'])[:12]}..., this one {poses_sha[:12]}...); gather only the parts of one "
+                "synth command"
+            )
+        for key, sha in part["done"].items():
+            if not (key.isdigit() and int(key) % num == shard and isinstance(sha, str)):
+                raise StoreError(f"{p}: records shard {key!r}, which is not one of writer {shard}'s of {num}")
+        done.update(part["done"])
+    return done
+
+
 def _try_merge(out: Path, header: dict, poses_sha: str) -> bool:
-    """Write manifest.json once every shard of every part is done (idempotent: same bytes from any writer)."""
+    """Write manifest.json once every shard of every part is done (idempotent: same bytes from any writer).
+
+    Every part is checked to belong to this dataset and every shard file against its part's checksum first: a
+    gathered folder that mixes two datasets, or a shard altered on its way, gets no manifest."""
     plan = _plan(header["count"], header["shard_size"])
-    done = {}
-    for k in range(header["num_shards"]):
-        p = out / "parts" / f"part-{k}-of-{header['num_shards']}.json"
-        if p.exists():
-            done.update(read_json(p, error=StoreError)["done"])
+    done = _read_parts(out, header, poses_sha)
     if any(str(i) not in done for i, _, _ in plan):
         return False
     missing = [_shard_name(i) for i, _, _ in plan if not (out / _shard_name(i)).exists()]
@@ -310,6 +347,14 @@ def _try_merge(out: Path, header: dict, poses_sha: str) -> bool:
         raise StoreError(
             f"{out}: the parts say done, but {len(missing)} shard file(s) are missing: {', '.join(missing[:3])}"
         )
+    shape = header["image_shape"]
+    for i, s, c in plan:
+        f = out / _shard_name(i)
+        fault = _shard_fault(f, {"count": c}, shape) if f.is_file() else f"{f}: not a regular file"
+        if fault is None and sha256_file(f) != done[str(i)]:
+            fault = f"{f}: its bytes differ from the checksum its writer recorded (altered or copied incompletely)"
+        if fault is not None:
+            raise StoreError(f"{fault}; no manifest written: run its writer again (--shard {i % header['num_shards']})")
     manifest = {
         **header,
         "poses": {"file": "poses.npy", "sha256": poses_sha},
@@ -321,13 +366,27 @@ def _try_merge(out: Path, header: dict, poses_sha: str) -> bool:
 
 
 def merge(out: str | Path) -> Path:
-    """Merge the part files of a folder into which every writer's shards were gathered (e.g. by rsync)."""
+    """Merge the part files of a folder into which every writer's shards were gathered (e.g. by rsync).
+
+    Refuses parts of different datasets (another seed, recipe, scale, shard layout or pose table) and any shard
+    whose bytes differ from its writer's checksum, naming the file; nothing is written then."""
     out = Path(out)
     parts = sorted((out / "parts").glob("part-*.json"))
     if not parts:
         raise StoreError(f"{out}: no parts/part-*.json to merge")
-    header = {k: v for k, v in read_json(parts[0], error=StoreError).items() if k not in ("shard", "done")}
-    if not _try_merge(out, header, sha256_file(out / "poses.npy")):
+    first = read_json(parts[0], error=StoreError)
+    if not isinstance(first, dict):
+        raise StoreError(f"{parts[0]}: not a part file (a JSON object)")
+    header = {k: v for k, v in first.items() if k not in _PART_OWN}
+    for key in ("count", "shard_size", "num_shards"):
+        if not (_is_int(header.get(key)) and header[key] >= (0 if key == "count" else 1)):
+            raise StoreError(f"{parts[0]}: {key!r} must be a positive integer, got {header.get(key)!r:.80}")
+    if not (isinstance(header.get("image_shape"), list) and len(header["image_shape"]) == 2):
+        raise StoreError(f"{parts[0]}: 'image_shape' must be [H, W], got {header.get('image_shape')!r:.80}")
+    poses = out / "poses.npy"
+    if not poses.is_file():
+        raise StoreError(f"{poses}: missing (gather it with the parts and the shards)")
+    if not _try_merge(out, header, sha256_file(poses)):
         raise StoreError(f"{out}: some shards are not finished yet; run the missing --shard writers first")
     return out
 
