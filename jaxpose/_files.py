@@ -135,6 +135,8 @@ def read_json(path: str | Path, *, error: type[Exception] = ValueError):
         raise error(
             f"{path}: JSON nested too deeply to read (no file jaxpose reads nests more than a few levels)"
         ) from None
+    except ValueError as e:  # an integer of more digits than Python converts (4300)
+        raise error(f"{path}: not valid JSON ({e})") from None
 
 
 def available_memory() -> int:

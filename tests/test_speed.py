@@ -137,3 +137,89 @@ def test_import_refuses_pipes_bombs_and_deep_json_naming_the_file(tmp_path):
     (out / "test.json").write_text("[" * 100_000 + "]" * 100_000)
     with pytest.raises(store.StoreError, match=r"test.json: JSON nested too deeply"):
         speed.import_speed(out, tmp_path / "imported")
+
+
+def test_import_checks_camera_json_and_numbers_beyond_a_float(tmp_path):
+    """camera.json is the intrinsics every later step uses: a negative focal length, a zero size, a string field,
+    a size that is not the images', a matrix that disagrees with its own fields or a distortion of the wrong
+    length are refused naming the field; a 400-digit integer in a quaternion is a named error, not an
+    OverflowError traceback; lens distortion is kept but refused where a pinhole camera would use it."""
+    src = tmp_path / "clean"
+    assert main(["synth", "clean", "--scale", "0.02", "--shard-size", "10", "--processes", "1", "--out", str(src)]) == 0
+    out = tmp_path / "speed"
+    assert main(["export-speed", str(src), str(out)]) == 0
+    good = json.loads((out / "camera.json").read_text())
+    w, h = good["Nu"], good["Nv"]
+    for field, value, message in (
+        ("fx", -3000.0, "'fx' must be a positive number of pixels, got -3000.0"),
+        ("Nu", 0, "'Nu' must be a positive number of pixels, got 0"),
+        ("fy", "3003", "'fy' must be a positive number of pixels, got '3003'"),
+        ("ccx", None, "'ccx' must be a finite number of pixels"),
+        ("Nv", h + 1, rf"says the images are {w} x {h + 1} pixels \(Nu x Nv\), they are {w} x {h}"),
+        ("cameraMatrix", [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "'cameraMatrix' .* disagrees with fx, fy, ccx, ccy"),
+        ("cameraMatrix", [[1, 0], [0, 1]], "'cameraMatrix' must be 3 x 3 finite numbers"),
+        ("distCoeffs", [0.1, 0.2, 0.3], "'distCoeffs' must be 4, 5, 8, 12 or 14 finite numbers"),
+        ("fx", 10**400, "'fx' must be a positive number of pixels"),
+    ):
+        (out / "camera.json").write_text(json.dumps(dict(good, **{field: value})))
+        with pytest.raises(store.StoreError, match=rf"camera.json: {message}"):
+            speed.import_speed(out, tmp_path / "imported")
+    (out / "camera.json").write_text(json.dumps(dict(good, distCoeffs=[-0.2, 0.05, 0, 0, 0])))
+    distorted = store.Dataset(speed.import_speed(out, tmp_path / "distorted", levels=("6",)))
+    with pytest.raises(store.StoreError, match=r"lens distortion \(distCoeffs \[-0.2, 0.05, 0, 0, 0\]\)"):
+        distorted.camera()
+    (out / "camera.json").write_text(json.dumps(good))
+    records = json.loads((out / "test.json").read_text())
+    text = json.dumps(records).replace(json.dumps(records[1]["q_vbs2tango"]), "[1" + "0" * 400 + ", 0, 0, 0]", 1)
+    (out / "test.json").write_text(text)
+    with pytest.raises(store.StoreError, match=r"test.json: record 1 .*must be lists of numbers that fit a float"):
+        speed.import_speed(out, tmp_path / "imported")
+    (out / "test.json").write_text("[" + "1" * 5000 + "]")
+    with pytest.raises(store.StoreError, match=r"test.json: not valid JSON \(Exceeds the limit"):
+        speed.import_speed(out, tmp_path / "imported")
+    (out / "test.json").write_text(json.dumps(records))
+    back = store.Dataset(speed.import_speed(out, tmp_path / "imported", levels=("6",)))
+    assert back.camera().fx == good["fx"] and (back.camera().width, back.camera().height) == (w, h)
+
+
+def test_speed_focal_lengths_in_metres_are_read_through_the_pixel_pitch(tmp_path):
+    """SPEED's camera.json gives fx, fy in metres beside the pixel pitch ppx, ppy (SPEED+: 0.0176 m, 5.86 um,
+    and a calibrated cameraMatrix 0.5 % from their ratio). The imported camera is the file's matrix in pixels: it
+    projects body points where OpenCV's projectPoints puts them with that matrix; without a matrix it is
+    fx / ppx. A focal length in metres with no pitch, or a matrix in other units, is refused naming the field."""
+    import cv2
+
+    src = tmp_path / "clean"
+    assert main(["synth", "clean", "--scale", "0.02", "--shard-size", "10", "--processes", "1", "--out", str(src)]) == 0
+    out = tmp_path / "speed"
+    assert main(["export-speed", str(src), str(out)]) == 0
+    mine = json.loads((out / "camera.json").read_text())
+    w, h = mine["Nu"], mine["Nv"]
+    fx_px = mine["fx"] * 1.004  # a calibrated focal length near the nominal one, as SPEED+'s is
+    k = [[fx_px, 0, w / 2], [0, fx_px * 0.999, h / 2], [0, 0, 1]]
+    metres = {"Nu": w, "Nv": h, "ppx": 5.86e-6, "ppy": 5.86e-6, "fx": mine["fx"] * 5.86e-6, "fy": mine["fy"] * 5.86e-6}
+    metres |= {"ccx": w / 2, "ccy": h / 2, "cameraMatrix": k, "distCoeffs": [0.0] * 5}
+    (out / "camera.json").write_text(json.dumps(metres))
+    cam = store.Dataset(speed.import_speed(out, tmp_path / "metres", levels=("6",))).camera()
+    np.testing.assert_allclose(cam.K, k)
+    points = np.random.default_rng(0).uniform(-1, 1, (20, 3))
+    q, t = np.array([0.9, 0.1, -0.3, 0.2]) / np.linalg.norm([0.9, 0.1, -0.3, 0.2]), np.array([0.2, -0.1, 8.0])
+    rvec = Rotation.from_quat(np.roll(q, -1)).as_rotvec()
+    want, _ = cv2.projectPoints(points, rvec, t, np.array(k), np.zeros(5))
+    np.testing.assert_allclose(np.asarray(project(cam, points, q, t)), want[:, 0], rtol=1e-9)
+    no_matrix = {key: v for key, v in metres.items() if key != "cameraMatrix"}
+    (out / "camera.json").write_text(json.dumps(no_matrix))
+    cam = store.Dataset(speed.import_speed(out, tmp_path / "pitch", levels=("6",))).camera()
+    assert cam.fx == pytest.approx(mine["fx"]) and cam.fy == pytest.approx(mine["fy"])
+    for bad, message in (
+        ({key: v for key, v in metres.items() if key not in ("ppx", "ppy")}, r"a focal length in metres needs ppx"),
+        (
+            dict(metres, cameraMatrix=[[fx_px * 1e-3, 0, w / 2], [0, fx_px, h / 2], [0, 0, 1]]),
+            r"disagrees with fx / ppx",
+        ),
+        (dict(metres, ppx=0), r"'ppx' must be a positive number of metres per pixel, got 0"),
+        (dict(metres, cameraMatrix=[[fx_px, 1, w / 2], [0, fx_px, h / 2], [0, 0, 1]]), r"no skew"),
+    ):
+        (out / "camera.json").write_text(json.dumps(bad))
+        with pytest.raises(store.StoreError, match=rf"camera.json: .*{message}"):
+            speed.import_speed(out, tmp_path / "imported")

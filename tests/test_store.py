@@ -262,6 +262,11 @@ def test_merge_checks_every_gathered_shard_against_its_writer(tmp_path, capsys, 
         ("shards", {"a": 1}, "'shards' must be a list"),
         ("levels", {"6": {"num_labels": "six"}}, "'levels' must be"),
         ("format", "jaxpose-dataset/0", "format 'jaxpose-dataset/0'"),
+        ("image_dtype", "float32", "'image_dtype' must be 'uint8'"),
+        ("num_shards", 0, "'num_shards' must be a count > 0"),
+        ("levels", {"6": {"num_labels": 7}}, "level '6' says num_labels = 7, the preset grid '6' has 6"),
+        ("levels", {"x": {"num_labels": 10**400}}, "level 'x' has 1000000000"),
+        ("params", [], "'params' must be an object"),
     ],
 )
 def test_manifests_with_wrong_types_are_named(small, tmp_path, field, value, message):
@@ -274,6 +279,28 @@ def test_manifests_with_wrong_types_are_named(small, tmp_path, field, value, mes
     assert any(re.search(message, p) for p in store.verify(bad))
     (bad / "manifest.json").write_text('{"format": ')
     with pytest.raises(store.StoreError, match=r"manifest.json: not valid JSON \(line 1 column 12"):
+        store.Dataset(bad)
+
+
+@pytest.mark.parametrize(
+    "field,value,message",
+    [
+        ("camera", {"width": 227, "height": 227, "fx": "402", "fy": 402.0, "cx": 113.0, "cy": 113.0}, "not a camera"),
+        ("camera", {"width": 200, "height": 227, "fx": 402.0, "fy": 402.0, "cx": 113.0, "cy": 113.0}, "200 x 227"),
+        ("camera", {"width": 227}, "not a camera"),
+        ("lighting", {"sun": "x"}, "not a lighting"),
+        ("lighting", {"sun": [0, 0, 0]}, "not a lighting .*sun must be a finite non-zero 3-vector"),
+    ],
+)
+def test_manifests_whose_camera_or_lighting_cannot_be_used_are_refused_on_opening(
+    small, tmp_path, field, value, message
+):
+    """The camera and lighting the refiner and the exporters read later are checked when the dataset opens."""
+    bad = _copy(small, tmp_path / "bad")
+    manifest = json.loads((bad / "manifest.json").read_text())
+    manifest["params"][field] = value
+    _rewrite(bad, manifest)
+    with pytest.raises(store.StoreError, match=rf"manifest.json: 'params.{field}' .*{message}"):
         store.Dataset(bad)
 
 

@@ -120,9 +120,61 @@ def check_manifest(m, where: Path) -> dict:
                 f"{where}: shard {i} must be {_shard_name(i)} holding images {start}..{start + n - 1}, the entry "
                 f"says {sh['file']} from {sh['start']} ({sh['count']} images): entries swapped, duplicated or edited"
             )
+    if m.get("image_dtype", "uint8") != "uint8":
+        raise StoreError(f"{where}: 'image_dtype' must be 'uint8' got {m['image_dtype']!r:.80}")
+    if "num_shards" in m and not (_is_int(m["num_shards"]) and m["num_shards"] >= 1):
+        raise StoreError(f"{where}: 'num_shards' must be a count > 0, got {m['num_shards']!r:.80}")
+    _check_levels(m["levels"], where)
+    _check_params(m.get("params"), m["image_shape"], where)
     if "digest" in m and m["digest"] != manifest_digest(m):
         raise StoreError(f"{where}: its digest does not match its content (the manifest was edited or damaged)")
     return m
+
+
+def _check_levels(levels: dict, where: Path) -> None:
+    """Each level's label count fits a label id (int32), and a level named as a preset grid is that grid."""
+    from jaxpose.pose.posegrid import PRESETS
+
+    for level, info in levels.items():
+        if info["num_labels"] >= 1 << 31:
+            raise StoreError(f"{where}: level {level!r} has {info['num_labels']!r:.20} labels: over an int32")
+        grid = PRESETS.get(level)
+        if grid is None:
+            continue
+        want = {"num_labels": grid.num_labels, "n": grid.n, "m": grid.m, "radii": list(grid.radii)}
+        for key, value in want.items():
+            if key in info and info[key] != value:
+                raise StoreError(
+                    f"{where}: level {level!r} says {key} = {info[key]!r:.80}, the preset grid {level!r} has {value!r}"
+                )
+
+
+def _check_params(params, image_shape, where: Path) -> None:
+    """The parameters the images were made with, where later steps read them: a rendered set's camera (of the
+    images' size) and lighting must be valid, or the manifest is refused now rather than when they are used."""
+    if not isinstance(params, dict):
+        raise StoreError(f"{where}: 'params' must be an object, got {params!r:.80}")
+    if "camera" in params:
+        from jaxpose.pose.camera import Camera
+
+        try:
+            camera = Camera(**params["camera"])
+        except (TypeError, ValueError, OverflowError) as e:
+            raise StoreError(f"{where}: 'params.camera' is not a camera ({e})") from None
+        if [camera.height, camera.width] != list(image_shape):
+            raise StoreError(
+                f"{where}: 'params.camera' is {camera.width} x {camera.height} pixels, the images are "
+                f"{image_shape[1]} x {image_shape[0]}"
+            )
+    if "lighting" in params:
+        from jaxpose.render.gl import Lighting
+
+        fields = params["lighting"]
+        try:
+            fields = {k: tuple(v) if k in ("sun", "fill_direction") else v for k, v in dict(fields).items()}
+            Lighting(**fields)
+        except (TypeError, ValueError, OverflowError) as e:
+            raise StoreError(f"{where}: 'params.lighting' is not a lighting ({e})") from None
 
 
 def manifest_digest(m: dict) -> str:
@@ -518,22 +570,24 @@ class Dataset:
 
     def camera(self):
         """The intrinsics the images were taken with (:class:`jaxpose.pose.camera.Camera`): a rendered set's
-        ``params.camera``, an imported SPEED set's camera.json (``params.camera_json``)."""
+        ``params.camera``; an imported SPEED set's is its camera.json's pixel intrinsics (``params.camera``, kept
+        beside the file's own fields in ``params.camera_json``), refused when that file has lens distortion."""
         from jaxpose.pose.camera import Camera
 
         params = self.manifest["params"]
+        cam = params.get("camera_json")
+        if isinstance(cam, dict) and any(float(c) != 0 for c in cam.get("distCoeffs") or ()):
+            raise StoreError(
+                f"{self.path / 'manifest.json'}: its camera.json has lens distortion (distCoeffs "
+                f"{cam['distCoeffs']}), which the pinhole camera here does not model: undistort the images "
+                "first (cv2.undistort with that camera) and import them with distCoeffs of zeros"
+            )
         if isinstance(params.get("camera"), dict):
             return Camera(**params["camera"])
-        cam = params.get("camera_json")
         if isinstance(cam, dict) and all(k in cam for k in ("fx", "fy", "ccx", "ccy", "Nu", "Nv")):
-            return Camera(
-                fx=float(cam["fx"]),
-                fy=float(cam["fy"]),
-                cx=float(cam["ccx"]),
-                cy=float(cam["ccy"]),
-                width=int(cam["Nu"]),
-                height=int(cam["Nv"]),
-            )
+            from jaxpose.datasets.speed import pinhole  # an import made before params.camera was written
+
+            return Camera(**pinhole(cam))
         raise StoreError(
             f"{self.path / 'manifest.json'}: no camera (params.camera, or a SPEED camera.json in params.camera_json)"
         )
