@@ -92,12 +92,15 @@ BAD_FILES = {
     "empty.obj": ("v 0 0 0\nv 1 0 0\nv 0 1 0\n", "no faces"),
     "nan.obj": ("v 0 0 nan\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "NaN or infinite"),
     "range.obj": ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 7\n", "out of range"),
-    "point.obj": ("v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n", "extent"),
+    "point.obj": ("v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n", "no faces of non-zero area"),
+    "line.obj": ("v 0 0 0\nv 1 1 1\nv 2 2 2\nf 1 2 3\n", "no faces of non-zero area"),
+    "tiny.obj": ("v 0 0 0\nv 1e-6 0 0\nv 0 1e-6 0\nf 1 2 3\n", "extent"),
     "nomtl.obj": ("mtllib gone.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "material library 'gone.mtl' is missing"),
 }
 
 
 @pytest.mark.parametrize("name", list(BAD_FILES))
+@pytest.mark.filterwarnings("ignore:.*zero area:UserWarning")
 def test_bad_files_are_refused_with_the_file_and_fault(tmp_path, name):
     text, fault = BAD_FILES[name]
     path = tmp_path / name if text is None else _write(tmp_path / name, text)
@@ -150,3 +153,29 @@ def test_texture_options_with_several_values_are_read_and_bombs_refused(tmp_path
     Image.new("1", (15000, 15000)).save(folder / "mli.png")
     with pytest.raises(SceneError, match=r"texture 'mli.png' .*claims (15000 x 15000|more) pixels"):
         scene.load(folder / "tango.obj")
+
+
+def test_zero_area_faces_are_left_out_with_a_warning_and_render_nothing(tmp_path):
+    """Slivers a CAD export leaves (a repeated corner, three collinear corners) have no normal: they are left out
+    with a warning that counts them, and the model renders the same bytes as the mesh without them."""
+    box = trimesh.creation.box((1.0, 0.6, 0.4))
+    clean = tmp_path / "clean.obj"
+    box.export(clean)
+    text = clean.read_text()
+    n = len(box.vertices)
+    slivers = "v 0.1 0.1 0.3\nv 0.2 0.2 0.3\nv 0.3 0.3 0.3\n"  # collinear corners
+    slivers += f"f {n + 1} {n + 2} {n + 3}\nf {n + 1} {n + 1} {n + 2}\n"  # and a repeated corner
+    dirty = _write(tmp_path / "dirty.obj", text + slivers)
+    with pytest.warns(UserWarning, match=r"dirty.obj .*left out 2 of 14 faces that have zero area"):
+        model = scene.load(dirty)
+    plain = scene.load(clean)
+    assert model.num_triangles == plain.num_triangles == 12
+    assert np.all(np.isfinite(model.parts[0].normals))
+    from jaxpose.pose.camera import Camera
+
+    camera = Camera(fx=300.0, fy=300.0, cx=64.0, cy=64.0, width=128, height=128)
+    q, t = np.array([[0.9, 0.3, 0.2, 0.1]]) / np.linalg.norm([0.9, 0.3, 0.2, 0.1]), np.array([[0.0, 0.0, 4.0]])
+    with Renderer(plain, camera) as a, Renderer(model, camera) as b:
+        want = a.render(q, t)
+        assert want.max() > 0
+        np.testing.assert_array_equal(b.render(q, t), want)

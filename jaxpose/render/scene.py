@@ -70,7 +70,7 @@ class Material:
             if not (math.isfinite(value) and 0.0 <= value <= 1.0):
                 raise SceneError(f"material {self.name!r}: {key} must be in [0, 1], got {value!r}")
         if not (math.isfinite(self.shininess) and self.shininess >= 0):
-            raise SceneError(f"material {self.name!r}: shininess must be >= 0, got {self.shininess!r}")
+            raise SceneError(f"material {self.name!r}: shininess must be finite and >= 0, got {self.shininess!r}")
         if self.texture is not None:
             tex = np.asarray(self.texture)
             if tex.ndim != 2 or tex.size == 0 or not np.all(np.isfinite(tex)):
@@ -126,6 +126,8 @@ def _check_geometry(where: str, vertices: np.ndarray, faces: np.ndarray) -> None
         raise SceneError(f"{where}: the model has no faces")
     if faces.ndim != 2 or faces.shape[1] != 3:
         raise SceneError(f"{where}: faces must be triangles (F, 3), got shape {faces.shape}")
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise SceneError(f"{where}: vertices must be points in 3D (V, 3), got shape {vertices.shape}")
     bad = ~np.isfinite(vertices).all(axis=1)
     if bad.any():
         raise SceneError(
@@ -212,14 +214,47 @@ def _corner_normals(mesh, smooth_angle_deg: float) -> np.ndarray:
     return np.where(keep[..., None], vn, fn[:, None, :])
 
 
-def _part_from_trimesh(mesh, name: str, where: str, smooth_angle_deg: float) -> Part:
+def _zero_area(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Which faces have no area (repeated or collinear corners, to 1e-10 of the part's extent squared): they have
+    no normal to shade with and cover no pixel."""
+    corners = vertices[faces]
+    doubled = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    extent = float(np.ptp(vertices[faces.reshape(-1)], axis=0).max())
+    return doubled <= 1e-10 * max(extent, 1e-300) ** 2
+
+
+def _part_from_trimesh(mesh, name: str, where: str, smooth_angle_deg: float) -> Part | None:
+    """The part of one trimesh mesh; its zero-area faces are left out (with a warning naming how many), and a mesh
+    of nothing else gives None."""
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64)
     _check_geometry(f"{where} (part {name!r})", vertices, faces)
-    material, vertex_albedo = _material_from_trimesh(mesh.visual, name)
+    flat = _zero_area(vertices, faces)
+    if flat.any():
+        import warnings
+
+        warnings.warn(
+            f"{where} (part {name!r}): left out {int(flat.sum())} of {len(faces)} faces that have zero area",
+            stacklevel=4,
+        )
+        if flat.all():
+            return None
+        mesh = mesh.submesh([np.flatnonzero(~flat)], append=True, only_watertight=False)
+        vertices = np.asarray(mesh.vertices, dtype=np.float64)
+        faces = np.asarray(mesh.faces, dtype=np.int64)
+    try:
+        material, vertex_albedo = _material_from_trimesh(mesh.visual, name)
+    except (SceneError, TypeError, ValueError, OverflowError) as e:
+        raise SceneError(f"{where} (part {name!r}): {e}") from None
     uv = getattr(mesh.visual, "uv", None)
     if uv is not None and len(uv) == len(vertices) and material.texture is not None:
         uv = np.asarray(uv, dtype=np.float64)[faces]
+        bad = ~np.isfinite(uv).all(axis=(1, 2))
+        if bad.any():
+            raise SceneError(
+                f"{where} (part {name!r}): {int(bad.sum())} faces have NaN or infinite texture coordinates (first: "
+                f"face {int(np.argmax(bad))})"
+            )
     else:
         uv = np.zeros((len(faces), 3, 2))
     if vertex_albedo is not None:
@@ -274,7 +309,9 @@ def from_trimesh(
         raise SceneError(f"{where}: expected a trimesh Trimesh or Scene, got {type(obj).__name__}")
     if not meshes:
         raise SceneError(f"{where}: the model has no faces (no triangle mesh in the file)")
-    parts = [_part_from_trimesh(m, n, where, smooth_angle_deg) for n, m in meshes]
+    parts = [p for n, m in meshes if (p := _part_from_trimesh(m, n, where, smooth_angle_deg)) is not None]
+    if not parts:
+        raise SceneError(f"{where}: the model has no faces of non-zero area")
     all_vertices = np.concatenate([p.positions.reshape(-1, 3) for p in parts])
     if isinstance(origin, str):
         if origin == "file":
