@@ -65,10 +65,22 @@ def _montage(args: argparse.Namespace) -> int:
     q = np.asarray(so3.look_at(points, rolls))
     q = np.tile(q, (len(args.ranges), 1))
     t = np.repeat(np.array([[0.0, 0.0, r] for r in args.ranges]), len(points), axis=0)
+    from jaxpose.render.appearance import get_appearance
+
+    randomiser = get_appearance(args.appearance)
+    looks = None if randomiser is None else randomiser.draw(np.arange(len(q)), seed=args.seed)
     with Renderer(model, camera, samples=args.msaa) as renderer:
-        images = renderer.render(q, t)
+        images = renderer.render(q, t, appearance=looks)
     captions = [pose_caption(a, b) for a, b in zip(q, t, strict=True)]
+    if looks is not None:
+        phase = np.degrees(np.arccos(np.clip(-looks.sun[:, 2], -1.0, 1.0)))
+        captions = [
+            f"{c}\nsun {p:.0f} deg x{i:.1f}, {bg}"
+            for c, p, i, bg in zip(captions, phase, looks.intensity, looks.background)
+        ]
     title = f"{model.name}: {len(points)} camera locations x ranges {', '.join(f'{r:g}' for r in args.ranges)} m"
+    if looks is not None:
+        title += f", appearance {args.appearance} (seed {args.seed})"
     out = montage(images, captions, args.out, cols=args.cols or len(points), title=title)
     print(out)
     return 0
@@ -83,7 +95,9 @@ def _synth(args: argparse.Namespace) -> int:
     recipe = datasets.get_recipe(args.recipe, n=args.n, m=args.m, radii=args.radii)
     if (args.images is not None or args.trajectories is not None) and not recipe.trajectory:
         raise ValueError(f"--images and --trajectories size a trajectory recipe; {recipe.name} is a pose grid (--n)")
-    recipe = datasets.get_recipe(recipe, trajectory=args.images, trajectories=args.trajectories)
+    recipe = datasets.get_recipe(
+        recipe, trajectory=args.images, trajectories=args.trajectories, appearance=args.appearance
+    )
     camera = Camera.from_fov(args.size, args.size, args.fov)
     datasets.check_scale(args.scale)
     if args.num_shards < 1 or not (0 <= args.shard < args.num_shards):
@@ -446,6 +460,14 @@ def _montage_parser(sub) -> None:
     montage.add_argument("--scale", type=_POSITIVE, default=1.0, help="file units to metres (default 1)")
     montage.add_argument("--out", type=_output_file, default="montage.png", help="PNG to write (default %(default)s)")
     montage.add_argument("--ranges", type=float, nargs="+", default=[3.0, 6.0, 9.0], help="ranges in metres")
+    from jaxpose.render.appearance import APPEARANCES
+
+    montage.add_argument(
+        "--appearance",
+        choices=list(APPEARANCES),
+        default="fixed",
+        help="each image's appearance, as jaxpose synth --appearance draws it (default %(default)s)",
+    )
     montage.add_argument(
         "--locations", type=_int_at_least(2), default=6, help="camera locations per range (Thomson points)"
     )
@@ -479,6 +501,15 @@ def _synth_parser(sub) -> None:
     )
     synth.add_argument(
         "--trajectories", type=_int_at_least(1), help="override a trajectory recipe's number of rendezvous"
+    )
+    from jaxpose.render.appearance import APPEARANCES
+
+    synth.add_argument(
+        "--appearance",
+        choices=list(APPEARANCES),
+        help="per-image appearance: fixed (the recipe's, one lighting over black space), randomised (sun, ambient, "
+        "Earth fill, materials and a black, starry or Earth background drawn per image and recorded in the pose "
+        "table), lighting (the lighting drawn, materials and black space kept)",
     )
     _camera_options(synth)
     synth.add_argument("--msaa", type=_MSAA, default=4, help="MSAA samples (default %(default)s; 0: none)")

@@ -64,6 +64,7 @@ CASES = [
     ("synth", ["clean", "--images", "5", "--out", "{missing}"], "clean is a pose grid (--n)"),
     ("synth", ["flight-train", "--images", "0", "--out", "{missing}"], "expected an integer >= 1, got 0"),
     ("synth", ["flight-train", "--images", "5", "--trajectories", "9", "--out", "{missing}"], "from 1 to the image"),
+    ("synth", ["clean", "--appearance", "sunny", "--out", "{missing}"], "invalid choice: 'sunny'"),
     ("train", ["{dir}", "--out", "{missing}", "--hidden", "0"], "expected an integer >= 1, got 0"),
     ("train", ["{dir}", "--out", "{missing}", "--batch-size", "0"], "expected an integer >= 1"),
     ("train", ["{dir}", "--out", "{missing}", "--lr", "-1"], "expected a finite number in (0, inf]"),

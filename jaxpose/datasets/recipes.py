@@ -41,6 +41,7 @@ from jaxpose.pose.camera import PAPER_CAMERA, Camera
 from jaxpose.pose.posegrid import PoseGrid, assign_labels
 from jaxpose.render import Lighting
 from jaxpose.render import scene as scene_mod
+from jaxpose.render.appearance import get_appearance
 
 __all__ = [
     "ALIASES",
@@ -71,6 +72,7 @@ class Recipe:
     trajectory: int = 0  # > 0: this many flight-like poses instead of a grid
     trajectories: int = 1  # > 1: spread them over this many simulated rendezvous (trajectory.flight_set_poses)
     training: bool = False  # rendezvous for training: other orbits than flight-1k's, the target on the boresight
+    appearance: str = "fixed"  # "fixed": one lighting over black space; else a name of render.appearance.APPEARANCES
 
     def __post_init__(self):
         if not (math.isfinite(self.noise_variance) and self.noise_variance >= 0):
@@ -88,6 +90,10 @@ class Recipe:
                 f"recipe {self.name}: trajectories must be an integer from 1 to the image count, "
                 f"got {self.trajectories!r}"
             )
+        try:
+            get_appearance(self.appearance)
+        except ValueError as e:
+            raise ValueError(f"recipe {self.name}: {e}") from None
         if self.training and self.trajectories < 2:
             raise ValueError(
                 f"recipe {self.name}: training draws simulated rendezvous, so it needs trajectories >= 2, "
@@ -95,13 +101,16 @@ class Recipe:
             )
 
     def fields(self) -> dict:
-        """The recipe as JSON for a manifest; ``trajectories`` only when it is not 1 and ``training`` only when
-        it is set (manifests written before the fields existed stay valid)."""
+        """The recipe as JSON for a manifest; ``trajectories`` only when it is not 1, ``training`` only when it is
+        set and ``appearance`` only when it is not ``fixed`` (manifests written before the fields existed stay
+        valid)."""
         out = as_json(self)
         if self.trajectories == 1:
             out.pop("trajectories")
         if not self.training:
             out.pop("training")
+        if self.appearance == "fixed":
+            out.pop("appearance")
         return out
 
     def image_count(self, scale: float = 1.0) -> int:
@@ -217,11 +226,13 @@ def model_digest(model: scene_mod.Model) -> str:
 
 
 def default_out(recipe: Recipe, scale: float, seed: int, model: scene_mod.Model) -> Path:
-    """``$JAXPOSE_CACHE/datasets/<recipe>-s<scale>-seed<seed>[-<model>]``: outside the repository."""
+    """``$JAXPOSE_CACHE/datasets/<recipe>[-<appearance>]-s<scale>-seed<seed>[-<model>]``: outside the
+    repository (the appearance named when it is not ``fixed``)."""
     from jaxpose._files import cache_dir
 
     tag = "" if model.name == "tango" else f"-{model.name}-{model_digest(model)[:8]}"
-    return cache_dir("datasets") / f"{recipe.name}-s{scale:g}-seed{seed}{tag}"
+    look = "" if recipe.appearance == "fixed" else f"-{recipe.appearance}"
+    return cache_dir("datasets") / f"{recipe.name}{look}-s{scale:g}-seed{seed}{tag}"
 
 
 def synthesize(
@@ -259,7 +270,12 @@ def synthesize(
     elif not isinstance(model, scene_mod.Model):
         model = scene_mod.load(model)
     poses = recipe_poses(recipe, scale, seed)
-    table = store.pose_table(poses["q"], poses["t"], poses["split"], poses["labels"])
+    randomiser = get_appearance(recipe.appearance)
+    # each image's appearance, from the seed and its index alone (recorded in the pose table: every image's
+    # conditions are known, and a resumed or sharded writer renders the same)
+    looks = None if randomiser is None else randomiser.draw(np.arange(len(poses["q"])), seed=seed)
+    columns = None if looks is None else looks.columns(poses["q"])
+    table = store.pose_table(poses["q"], poses["t"], poses["split"], poses["labels"], columns)
     params = {
         "recipe": recipe.name,
         "recipe_fields": recipe.fields(),
@@ -270,6 +286,8 @@ def synthesize(
         "lighting": as_json(lighting),
         "msaa_samples": samples,
     }
+    if randomiser is not None:  # the distribution the pose table's appearance columns were drawn from
+        params["appearance"] = {"name": recipe.appearance, **as_json(randomiser)}
     levels = {}
     for level in recipe.levels:
         g = PoseGrid.preset(level)
@@ -291,7 +309,7 @@ def synthesize(
                 pool = RenderPool(model, camera, processes=workers, lighting=lighting, samples=samples)
             else:
                 pool = Renderer(model, camera, lighting=lighting, samples=samples)
-        images = pool.render(table["q"][ids], table["t"][ids])
+        images = pool.render(table["q"][ids], table["t"][ids], appearance=None if looks is None else looks[ids])
         if recipe.noise_variance > 0:
             images = sensor.gaussian_noise(images, recipe.noise_variance, seed=seed, indices=ids)
         return images

@@ -5,7 +5,10 @@ Layout of a dataset folder::
     manifest.json               what it is: recipe, parameters, versions, seed, counts, shards and their sha256,
                                 and ``digest``: the sha256 of the rest of the manifest (an edit shows)
     poses.npy                   structured array, one row per image: id, q (w, x, y, z), t (m), range (m),
-                                split ("train" / "val" / "test"), label_<level> for every label level
+                                split ("train" / "val" / "test"), label_<level> for every label level; a set
+                                rendered with a randomised appearance also each image's sun_camera, sun_body,
+                                intensity, ambient, fill, fill_camera, albedo, specular, background and
+                                background_seed (jaxpose.render.appearance.COLUMNS; Dataset.appearance)
     images/shard-00000.npy      uint8 (count, H, W), memory-mappable (np.load(..., mmap_mode="r"))
     parts/part-I-of-K.json      progress of each writer (``--shard I --num-shards K``)
 
@@ -45,13 +48,19 @@ class StoreError(ValueError):
     """A dataset folder that is missing, incomplete, corrupted or of other parameters; names the file."""
 
 
-def pose_table(q, t, split, labels: dict[str, np.ndarray]) -> np.ndarray:
-    """The structured pose table (N,) from its columns (``labels``: level name to (N,) label ids)."""
+def pose_table(q, t, split, labels: dict[str, np.ndarray], columns: dict[str, np.ndarray] | None = None) -> np.ndarray:
+    """The structured pose table (N,) from its columns (``labels``: level name to (N,) label ids; ``columns``:
+    more per-image columns, such as the appearance each image was rendered under,
+    :meth:`jaxpose.render.appearance.Appearance.columns`)."""
     q, t = np.asarray(q, np.float64), np.asarray(t, np.float64)
     n = len(q)
     fields = [("id", "<i8"), ("q", "<f8", (4,)), ("t", "<f8", (3,)), ("range", "<f8"), ("split", "<U5")]
     fields += [(f"label_{k}", "<i4") for k in labels]
+    columns = {k: np.asarray(v) for k, v in (columns or {}).items()}
+    fields += [(k, v.dtype.str, v.shape[1:]) if v.ndim > 1 else (k, v.dtype.str) for k, v in columns.items()]
     table = np.zeros(n, dtype=fields)
+    for k, v in columns.items():
+        table[k] = v
     table["id"] = np.arange(n)
     table["q"], table["t"] = q, t
     table["range"] = np.linalg.norm(t, axis=1)
@@ -175,6 +184,20 @@ def _check_params(params, image_shape, where: Path) -> None:
             Lighting(**fields)
         except (TypeError, ValueError, OverflowError) as e:
             raise StoreError(f"{where}: 'params.lighting' is not a lighting ({e})") from None
+    if "appearance" in params:
+        from jaxpose.render.appearance import AppearanceRandomiser
+
+        fields = params["appearance"]
+        try:
+            fields = {k: v for k, v in dict(fields).items() if k != "name"}
+            tuples = {
+                k: tuple(tuple(x) if isinstance(x, list) else x for x in v)
+                for k, v in fields.items()
+                if isinstance(v, list)
+            }
+            AppearanceRandomiser(**(fields | tuples))
+        except (TypeError, ValueError, OverflowError) as e:
+            raise StoreError(f"{where}: 'params.appearance' is not an appearance randomiser ({e})") from None
 
 
 def manifest_digest(m: dict) -> str:
@@ -202,6 +225,8 @@ def check_poses(table: np.ndarray, levels: dict, where: Path) -> None:
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             raise StoreError(f"{where}: record {int(table['id'][i])} has {what}: q {q[i]}, t {t[i]}")
+    if "sun_camera" in table.dtype.names:
+        _check_appearance(table, where)
     for level, info in levels.items():
         col = f"label_{level}"
         if col in table.dtype.names:
@@ -213,6 +238,45 @@ def check_poses(table: np.ndarray, levels: dict, where: Path) -> None:
                     f"{where}: record {int(table['id'][i])} has label {int(y[i])} at level {level}, outside "
                     f"0..{info['num_labels'] - 1}"
                 )
+
+
+def _check_appearance(table: np.ndarray, where: Path) -> None:
+    """Refuse a pose table whose recorded appearance (:data:`jaxpose.render.appearance.COLUMNS`) is missing a
+    column, or has a direction that is not unit, a body-frame sun that is not the camera-frame one seen from the
+    record's attitude, a negative or non-finite strength, an unknown background or a negative seed, naming the
+    first bad record."""
+    from jaxpose.pose.rotations import quat_to_matrix
+    from jaxpose.render.appearance import BACKGROUNDS, COLUMNS
+
+    names = table.dtype.names
+    missing = [c[0] for c in COLUMNS if c[0] not in names]
+    if missing:
+        raise StoreError(f"{where}: records an appearance without its columns {missing}")
+    wrong = [c[0] for c in COLUMNS if np.dtype((c[1], c[2]) if len(c) > 2 else c[1]) != table.dtype[c[0]]]
+    if wrong:
+        raise StoreError(
+            f"{where}: appearance columns {wrong} are not of the types {dict((c[0], c[1:]) for c in COLUMNS)}"
+        )
+    with np.errstate(all="ignore"):
+        sun_body = np.einsum("nji,nj->ni", quat_to_matrix(table["q"]), table["sun_camera"])
+        checks = [
+            (~(np.abs(np.linalg.norm(table[c], axis=-1) - 1) <= 1e-6), f"a {c} direction that is not unit and finite")
+            for c in ("sun_camera", "sun_body", "fill_camera")
+        ]
+        checks.append(
+            (
+                np.any(~(np.abs(sun_body - table["sun_body"]) <= 1e-6), axis=-1),
+                "a sun_body that is not R_BC^T sun_camera",
+            )
+        )
+        for c in ("intensity", "ambient", "fill", "albedo", "specular"):
+            checks.append((~(np.isfinite(table[c]) & (table[c] >= 0)), f"an {c} that is not finite and >= 0"))
+    checks.append((~np.isin(table["background"], BACKGROUNDS), f"a background not among {BACKGROUNDS}"))
+    checks.append((table["background_seed"] < 0, "a negative background_seed"))
+    for bad, what in checks:
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise StoreError(f"{where}: record {i} has {what}")
 
 
 def _npy_header(path: Path) -> tuple[tuple, bool, np.dtype, int]:
@@ -596,6 +660,18 @@ class Dataset:
     def levels(self) -> list[str]:
         return [n[len("label_") :] for n in self.poses.dtype.names if n.startswith("label_")]
 
+    def appearance(self, ids=None):
+        """The :class:`~jaxpose.render.appearance.Appearance` images ``ids`` (all by default) were rendered under,
+        as the pose table records it (sun, fill, material factors, background of each image); None for a set
+        rendered under one lighting (``params.lighting``) over black space."""
+        if "sun_camera" not in self.poses.dtype.names:
+            return None
+        from jaxpose.render.appearance import Appearance
+
+        rows = self.poses if ids is None else self.poses[self._checked_ids(ids)]
+        shadows = bool(self.manifest["params"].get("appearance", {}).get("shadows", True))
+        return Appearance.from_table(rows, shadows=shadows)
+
     def split_ids(self, split: str) -> np.ndarray:
         if split not in SPLITS and split != "all":
             raise StoreError(f"unknown split {split!r}; choose from {SPLITS + ('all',)}")
@@ -628,8 +704,8 @@ class Dataset:
             self._maps[i] = np.load(self._file(self.manifest["shards"][i]["file"], "shard file"), mmap_mode="r")
         return self._maps[i]
 
-    def images(self, ids) -> np.ndarray:
-        """uint8 images (len(ids), H, W) of the given ids, in that order (read from the memory maps)."""
+    def _checked_ids(self, ids) -> np.ndarray:
+        """``ids`` as int64 (N,) image ids, or a StoreError naming the first that is not an id of this set."""
         raw = np.asarray(ids)
         if raw.size and raw.dtype.kind not in "iu":
             raise StoreError(f"{self.path}: image ids must be integers, got {raw.dtype}")
@@ -637,6 +713,11 @@ class Dataset:
         bad = (ids < 0) | (ids >= len(self))
         if bad.any():
             raise StoreError(f"{self.path}: no image {int(ids[bad][0])}; its ids are 0..{len(self) - 1}")
+        return ids
+
+    def images(self, ids) -> np.ndarray:
+        """uint8 images (len(ids), H, W) of the given ids, in that order (read from the memory maps)."""
+        ids = self._checked_ids(ids)
         out = np.empty((len(ids), *self.image_shape), np.uint8)
         shard = ids // self.shard_size
         for i in np.unique(shard):

@@ -122,12 +122,18 @@ class FrameUniforms:
 
 
 def frame_uniforms(
-    camera: Camera, q: np.ndarray, t: np.ndarray, radius: float, lighting: Lighting, sun: np.ndarray | None = None
+    camera: Camera,
+    q: np.ndarray,
+    t: np.ndarray,
+    radius: float,
+    lighting: Lighting,
+    sun: np.ndarray | None = None,
+    fill: np.ndarray | None = None,
 ) -> FrameUniforms:
     """Uniforms of poses ``q`` (N, 4) wxyz, ``t`` (N, 3) m for a model of bounding ``radius`` (m).
 
-    Near and far planes hug the model (``|t| -+ 1.05 radius``) for the best depth precision; ``sun`` overrides
-    the lighting's direction, one (3,) or per image (N, 3), in the lighting's frame."""
+    Near and far planes hug the model (``|t| -+ 1.05 radius``) for the best depth precision; ``sun`` and ``fill``
+    override the lighting's sun and fill directions, one (3,) or per image (N, 3), in the lighting's frame."""
     q = np.asarray(q, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64)
     q = q / np.linalg.norm(q, axis=1, keepdims=True)
@@ -136,7 +142,7 @@ def frame_uniforms(
     rot = view[:, :3, :3]
     eye = -np.einsum("nji,nj->ni", rot, t)  # camera centre in the body frame: -R^T t
     sun_in = np.broadcast_to(_unit(lighting.sun if sun is None else sun), (n, 3))
-    fill_in = np.broadcast_to(_unit(lighting.fill_direction), (n, 3))
+    fill_in = np.broadcast_to(_unit(lighting.fill_direction if fill is None else fill), (n, 3))
     if lighting.frame == "camera":
         sun_body = np.einsum("nji,nj->ni", rot, sun_in)
         fill_body = np.einsum("nji,nj->ni", rot, fill_in)

@@ -47,8 +47,8 @@ def _init_worker(setup: str):
 
 
 def _render_chunk(args):
-    q, t, sun = args
-    return _worker.render(q, t, sun=sun)
+    q, t, sun, appearance = args
+    return _worker.render(q, t, sun=sun, appearance=appearance)
 
 
 class RenderPool:
@@ -78,7 +78,10 @@ class RenderPool:
         chunk: int = 128,
         progress: bool = False,
         out: np.ndarray | None = None,
+        appearance=None,
     ) -> np.ndarray:
+        """:meth:`Renderer.render <jaxpose.render.Renderer.render>` split over the workers (``sun`` and
+        ``appearance`` as there), the same bytes."""
         q = np.atleast_2d(np.asarray(q, dtype=np.float64))
         t = np.atleast_2d(np.asarray(t, dtype=np.float64))
         n = len(q)
@@ -87,7 +90,17 @@ class RenderPool:
         sun_arr = None if sun is None else np.broadcast_to(np.asarray(sun, dtype=np.float64), (n, 3))
         out = np.empty((n, self.camera.height, self.camera.width), np.uint8) if out is None else out
         starts = range(0, n, chunk)
-        jobs = [(q[s : s + chunk], t[s : s + chunk], None if sun is None else sun_arr[s : s + chunk]) for s in starts]
+        if appearance is not None and len(appearance) != n:
+            raise ValueError(f"appearance must hold {n} images (one per pose), got {len(appearance)}")
+        jobs = [
+            (
+                q[s : s + chunk],
+                t[s : s + chunk],
+                None if sun is None else sun_arr[s : s + chunk],
+                None if appearance is None else appearance[s : s + chunk],
+            )
+            for s in starts
+        ]
         bar = progress_bar(progress, total=n, unit="img", desc=f"render x{self.processes}")
         try:
             for s, images in zip(starts, self._pool.map(_render_chunk, jobs), strict=True):

@@ -162,6 +162,27 @@ void main() {
 }
 """
 
+# A background behind the target: one triangle over the whole frame at the far plane, each pixel the background
+# texel of its camera pixel (a supersampled frame reads each camera pixel's texel for its whole block). Drawn
+# before the target without depth writes, so the target's samples replace it and the MSAA resolve blends the two
+# at the outline by coverage, as a camera's pixel does.
+_BACKGROUND_VERTEX = """
+#version 330
+void main() {
+    vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
+    gl_Position = vec4(p * 2.0 - 1.0, 1.0, 1.0);
+}
+"""
+_BACKGROUND_FRAGMENT = """
+#version 330
+uniform sampler2D background;
+uniform int scale;
+out float frag;
+void main() {
+    frag = texelFetch(background, ivec2(gl_FragCoord.xy) / scale, 0).r;
+}
+"""
+
 _DEPTH_VERTEX = """
 #version 330
 uniform mat4 mvp;
@@ -303,6 +324,7 @@ class Renderer:
         self._scratch = np.empty((h, w), np.uint8) if s > 1 else None
         self._atlas: dict = {}  # the tiled passes' framebuffers (depth, and lit), made when first used
         self._surface = None  # the surface pass's program, vertex arrays and framebuffers, made when first used
+        self._backdrop = None  # the background's program, vertex array and texture, made when first used
         p = self.program
         p["albedo_map"].value = 0
         p["shadow_map"].value = 1
@@ -367,15 +389,33 @@ class Renderer:
         lighting: Lighting | None = None,
         out: np.ndarray | None = None,
         progress: bool = False,
+        appearance=None,
     ) -> np.ndarray:
         """Images ``(N, H, W)`` uint8 of poses ``q`` (N, 4) wxyz and ``t`` (N, 3) metres (``x_C = R x_B + t``).
 
         ``lighting`` replaces the renderer's own :class:`~jaxpose.render.gl.Lighting` for this call (the next
         call without it renders with the renderer's again); ``sun`` overrides the direction of the lighting in
-        use, one (3,) or per image (N, 3), in that lighting's frame. ``out`` is an optional preallocated
-        ``(N, H, W)`` uint8 array to fill.
+        use, one (3,) or per image (N, 3), in that lighting's frame. ``appearance``
+        (:class:`~jaxpose.render.appearance.Appearance`, one row per image) renders each image under its own
+        lighting, material factors and background instead (neither ``lighting`` nor ``sun`` then). ``out`` is an
+        optional preallocated ``(N, H, W)`` uint8 array to fill.
         """
         q, t = self._poses(q, t, "render")
+        if appearance is not None:
+            from jaxpose.render.appearance import Appearance
+
+            if not isinstance(appearance, Appearance) or len(appearance) != len(q):
+                raise ValueError(
+                    f"appearance must be a jaxpose.render.appearance.Appearance of {len(q)} images (one per pose), "
+                    f"got {appearance!r:.80}"
+                )
+            if lighting is not None or sun is not None:
+                raise ValueError("give an appearance, or a lighting and sun: the appearance holds each image's own")
+            lit = Lighting(frame="camera", shadows=appearance.shadows)
+            try:
+                return self._render(q, t, lit, appearance.sun, out, progress, appearance)
+            finally:
+                self._use_lighting(self.lighting)
         if lighting is None or lighting == self.lighting:
             return self._render(q, t, self.lighting, sun, out, progress)
         if not isinstance(lighting, Lighting):
@@ -394,7 +434,27 @@ class Renderer:
         p["fill"].value = lighting.fill
         p["use_shadow"].value = bool(lighting.shadows)
 
-    def _render(self, q, t, lighting: Lighting, sun, out, progress) -> np.ndarray:
+    def _background(self, kind: str, seed: int) -> None:
+        """Draw one background (:func:`~jaxpose.render.appearance.background_image`) over the bound frame."""
+        import moderngl
+
+        from jaxpose.render.appearance import background_image
+
+        if self._backdrop is None:
+            prog = self.ctx.program(vertex_shader=_BACKGROUND_VERTEX, fragment_shader=_BACKGROUND_FRAGMENT)
+            cam = self.camera
+            tex = self.ctx.texture((cam.width, cam.height), 1, dtype="f4")
+            tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            prog["background"].value = 2
+            prog["scale"].value = self.supersample
+            self._backdrop = (prog, self.ctx.vertex_array(prog, []), tex)
+        prog, vao, tex = self._backdrop
+        tex.write(np.ascontiguousarray(background_image(kind, seed, self.camera), np.float32).tobytes())
+        tex.use(location=2)
+        self.ctx.disable(moderngl.DEPTH_TEST)  # no depth test: no depth writes, the target is drawn over it
+        vao.render(moderngl.TRIANGLES, vertices=3)
+
+    def _render(self, q, t, lighting: Lighting, sun, out, progress, appearance=None) -> np.ndarray:
         import moderngl
 
         n = len(q)
@@ -403,7 +463,8 @@ class Renderer:
             out = np.empty((n, cam.height, cam.width), np.uint8)
         elif out.shape != (n, cam.height, cam.width) or out.dtype != np.uint8 or not out.flags.c_contiguous:
             raise ValueError(f"out must be a C-contiguous uint8 array of shape {(n, cam.height, cam.width)}")
-        u = frame_uniforms(self._render_camera, q, t, self._radius, lighting, sun)
+        fill = None if appearance is None else appearance.fill_direction
+        u = frame_uniforms(self._render_camera, q, t, self._radius, lighting, sun, fill)
         mvp, eye32, sun_body = u.mvp, u.eye, u.sun_body
         sun32, fill32 = u.sun_body.astype(np.float32), u.fill_body.astype(np.float32)
         flat = out.reshape(-1)
@@ -416,6 +477,14 @@ class Renderer:
             target = self.ms_fbo or self.fbo
             target.use()
             target.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            albedo = specular = 1.0
+            if appearance is not None:
+                p["sun_intensity"].value = appearance.intensity[i]
+                p["ambient"].value = appearance.ambient[i]
+                p["fill"].value = appearance.fill[i]
+                albedo, specular = float(appearance.albedo[i]), float(appearance.specular[i])
+                if appearance.background[i] != "black":
+                    self._background(str(appearance.background[i]), int(appearance.background_seed[i]))
             ctx.enable(moderngl.DEPTH_TEST)
             p["mvp"].write(mvp[i].tobytes())
             p["eye"].write(eye32[i].tobytes())
@@ -424,8 +493,8 @@ class Renderer:
             self.shadow.use(location=1)
             for vao, _, tex, mat in self._draws:
                 tex.use(location=0)
-                p["albedo"].value = mat.albedo
-                p["specular"].value = mat.specular
+                p["albedo"].value = mat.albedo * albedo
+                p["specular"].value = mat.specular * specular
                 p["shininess"].value = mat.shininess
                 p["emissive"].value = mat.emissive
                 vao.render(moderngl.TRIANGLES)
