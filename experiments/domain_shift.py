@@ -79,43 +79,6 @@ def over_earth(renderer, q: np.ndarray, t: np.ndarray, images: np.ndarray) -> np
     return out
 
 
-def pyrender_images(q: np.ndarray, t: np.ndarray, camera) -> np.ndarray:
-    """The packaged ``tango.obj`` rendered by pyrender (physically based shading), grayscale uint8 (N, H, W)."""
-    import pyrender
-    import trimesh
-
-    from jaxpose.render.gl import DEFAULT_SUN
-
-    obj = Path(__file__).resolve().parents[1] / "jaxpose" / "render" / "tango" / "tango.obj"
-    scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[0.08, 0.08, 0.08])
-    loaded = trimesh.load(obj, force="scene")
-    for geometry in loaded.geometry.values():
-        scene.add(pyrender.Mesh.from_trimesh(geometry))
-    sun = np.asarray(DEFAULT_SUN, np.float64)
-    z = sun / np.linalg.norm(sun)  # the light shines along its node's -z: away from the sun
-    x = np.cross([0.0, 0.0, 1.0] if abs(z[2]) < 0.9 else [1.0, 0.0, 0.0], z)
-    x /= np.linalg.norm(x)
-    light_pose = np.eye(4)
-    light_pose[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
-    scene.add(pyrender.DirectionalLight(color=np.ones(3), intensity=4.0), pose=light_pose)
-    cam = pyrender.IntrinsicsCamera(camera.fx, camera.fy, camera.cx, camera.cy, znear=0.05, zfar=200.0)
-    node = scene.add(cam, pose=np.eye(4))
-    renderer = pyrender.OffscreenRenderer(camera.width, camera.height)
-    out = []
-    try:
-        for qi, ti in zip(q, t, strict=True):
-            R = Rotation.from_quat(qi[[1, 2, 3, 0]]).as_matrix()  # body to camera (x right, y down, z ahead)
-            pose = np.eye(4)
-            pose[:3, :3] = R.T @ np.diag([1.0, -1.0, -1.0])  # OpenGL's camera looks along -z, y up
-            pose[:3, 3] = -R.T @ ti
-            scene.set_pose(node, pose)
-            color, _ = renderer.render(scene)
-            out.append(np.rint(color[..., :3] @ np.array([0.299, 0.587, 0.114])).clip(0, 255).astype(np.uint8))
-    finally:
-        renderer.delete()
-    return np.stack(out)
-
-
 def images_for(condition: str, q: np.ndarray, t: np.ndarray, default, camera) -> np.ndarray:
     from jaxpose.render import Lighting, Renderer, scene
 
@@ -131,7 +94,9 @@ def images_for(condition: str, q: np.ndarray, t: np.ndarray, default, camera) ->
     if condition == "earth":
         return over_earth(default, q, t, default.render(q, t))
     if condition == "pyrender":
-        return pyrender_images(q, t, camera)
+        from jaxpose.render.peer import pyrender_images
+
+        return pyrender_images(scene.tango(), q, t, camera)
     raise ValueError(f"unknown condition {condition!r}; choose from {', '.join(CONDITIONS)}")
 
 

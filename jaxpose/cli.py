@@ -507,9 +507,10 @@ def _synth_parser(sub) -> None:
     synth.add_argument(
         "--appearance",
         choices=list(APPEARANCES),
-        help="per-image appearance: fixed (the recipe's, one lighting over black space), randomised (sun, ambient, "
-        "Earth fill, materials and a black, starry or Earth background drawn per image and recorded in the pose "
-        "table), lighting (the lighting drawn, materials and black space kept)",
+        help="per-image appearance (default: the recipe's): fixed (one lighting over black space), randomised (sun, "
+        "ambient, Earth fill, materials and a black, starry or Earth background drawn per image and recorded in the "
+        "pose table), lighting (the lighting drawn, materials and black space kept); other-sun, earth, materials: "
+        "the domain-shift suite's (flight-1k-*)",
     )
     _camera_options(synth)
     synth.add_argument("--msaa", type=_MSAA, default=4, help="MSAA samples (default %(default)s; 0: none)")

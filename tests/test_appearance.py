@@ -227,3 +227,79 @@ def test_montage_shows_a_randomised_appearance(tmp_path, capsys):
     with Image.open(tmp_path / "fixed.png") as a, Image.open(tmp_path / "random.png") as b:
         assert b.height > a.height  # a caption line more: the sun and the background of each image
     capsys.readouterr()
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    """flight-1k's first 8 poses (2 rendezvous), default images, and the folder maker for its shifted recipes."""
+    root = tmp_path_factory.mktemp("shift")
+
+    def make(recipe):
+        out = root / recipe
+        argv = ["synth", recipe, "--images", "8", "--trajectories", "2", "--processes", "1", "--out", str(out)]
+        assert main(argv) == 0
+        return store.Dataset(out)
+
+    return make("flight-1k"), make
+
+
+def test_every_shift_recipe_has_flight_1ks_poses():
+    """The suite's recipes change the images, never the poses: the same seed gives flight-1k's table."""
+    from jaxpose.datasets.recipes import RECIPES, SHIFT_CONDITIONS, recipe_poses
+
+    base = recipe_poses(RECIPES["flight-1k"], seed=4)
+    for condition in SHIFT_CONDITIONS:
+        shifted = recipe_poses(RECIPES[f"flight-1k-{condition}"], seed=4)
+        for k in ("q", "t", "split"):
+            np.testing.assert_array_equal(shifted[k], base[k])
+
+
+def test_the_camera_condition_is_flight_1k_through_the_mild_camera(flight):
+    from jaxpose.render.effects import PRESETS
+
+    base, make = flight
+    camera = make("flight-1k-camera")
+    ids = np.arange(8)
+    want = PRESETS["mild"].apply(base.images(ids), seed=0, indices=ids)
+    np.testing.assert_array_equal(camera.images(ids), want)
+    assert camera.manifest["params"]["recipe_fields"]["effects"] == "mild"
+
+
+def test_the_earth_condition_changes_only_the_background(flight):
+    """flight-1k-earth: the default lighting (its body-frame sun, recorded per image in the camera frame too),
+    the same target pixels as flight-1k (to a level: the sun goes to the camera frame and back), an Earth where
+    the depth pass sees space."""
+    base, make = flight
+    earth = make("flight-1k-earth")
+    ids = np.arange(8)
+    looks = earth.appearance()
+    assert set(looks.background.tolist()) == {"earth"}
+    sun = np.asarray(Lighting().sun) / np.linalg.norm(Lighting().sun)
+    np.testing.assert_allclose(earth.poses["sun_body"], np.tile(sun, (8, 1)), atol=1e-12)
+    with Renderer(scene.tango()) as r:
+        depth = r.depth(base.poses["q"], base.poses["t"])
+    a, b = base.images(ids).astype(int), earth.images(ids).astype(int)
+    inner = np.stack([ndimage.binary_erosion(np.isfinite(d), iterations=2) for d in depth])
+    assert np.abs(a - b)[inner].max() <= 1
+    assert (b[~np.isfinite(depth)] > 0).mean() > 0.2
+
+
+def test_the_pyrender_condition_is_another_renderers_picture_of_the_same_geometry(flight):
+    """flight-1k-pyrender: pyrender's images put the target where jaxpose's depth pass does (silhouette IoU over
+    0.8, centroids within half a pixel, and none offset on average) with other shading (the grey levels differ by more than a few levels on average)."""
+    base, make = flight
+    other = make("flight-1k-pyrender")
+    ids = np.arange(8)
+    with Renderer(scene.tango()) as r:
+        depth = r.depth(base.poses["q"], base.poses["t"])
+    a, b = base.images(ids).astype(int), other.images(ids).astype(int)
+    shift = []
+    for i in ids:  # small targets (about 1000 pixels): the two rasterisers differ on the outline's pixels
+        mine, theirs = np.isfinite(depth[i]), b[i] > 0
+        assert (mine & theirs).sum() / (mine | theirs).sum() > 0.8
+        shift.append(np.subtract(ndimage.center_of_mass(theirs), ndimage.center_of_mass(mine)))
+    # no offset between the two pixel conventions (pyrender's principal point is from the corner: 0.5 px)
+    assert np.abs(np.mean(shift, axis=0)).max() < 0.15 and np.abs(shift).max() < 0.5
+    target = np.isfinite(depth)
+    assert np.abs(a - b)[target].mean() > 5
+    assert other.manifest["params"]["recipe_fields"]["renderer"] == "pyrender"

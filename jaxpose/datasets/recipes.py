@@ -12,7 +12,14 @@ uncentered-1/2/3 clean attitudes, t = [0.2,0,3]/[0,0.2,3]/...   6         1601
 imitation-25   flight-like trajectory (stand-in, see trajectory) 3000     25
 flight-1k      50 simulated rendezvous, 6-14 m, off-centre      3000     1000
 flight-train   2500 other rendezvous, 6-14 m, target centred    3000     50000
+flight-1k-*    flight-1k's poses under one shift each (below)   3000     1000
 =============  ===============================================  ========  ========
+
+The domain-shift suite (:data:`SHIFT_CONDITIONS`): ``flight-1k-sun`` (a camera-frame sun the default never
+uses), ``-earth`` (a procedural Earth behind the target), ``-materials`` (albedo and gloss drawn per image),
+``-camera`` (the ``mild`` camera effects: blur, gamma, noise, JPEG), ``-pyrender`` (another renderer's
+physically based images of the same model) and ``-randomised`` (every appearance randomised, and the mild
+camera). Each records its conditions (per image where drawn) and is resumable and checksummed like every set.
 
 ``flight-1k`` is jaxpose's own test set, not the paper's: no pose on a label grid (continuous ranges, free roll,
 pointing errors up to a fifth of the image), so its E_T measures a translation estimate and not only the range
@@ -47,6 +54,8 @@ __all__ = [
     "ALIASES",
     "MAX_SPHERE_POINTS",
     "RECIPES",
+    "RENDERERS",
+    "SHIFT_CONDITIONS",
     "Recipe",
     "check_scale",
     "default_out",
@@ -73,6 +82,8 @@ class Recipe:
     trajectories: int = 1  # > 1: spread them over this many simulated rendezvous (trajectory.flight_set_poses)
     training: bool = False  # rendezvous for training: other orbits than flight-1k's, the target on the boresight
     appearance: str = "fixed"  # "fixed": one lighting over black space; else a name of render.appearance.APPEARANCES
+    effects: str = "none"  # a camera's effects after rendering: a name of render.effects.PRESETS
+    renderer: str = "jaxpose"  # who renders the images: "jaxpose", or "pyrender" (another renderer, render.peer)
 
     def __post_init__(self):
         if not (math.isfinite(self.noise_variance) and self.noise_variance >= 0):
@@ -94,6 +105,18 @@ class Recipe:
             get_appearance(self.appearance)
         except ValueError as e:
             raise ValueError(f"recipe {self.name}: {e}") from None
+        from jaxpose.render.effects import PRESETS
+
+        if self.effects not in PRESETS:
+            raise ValueError(f"recipe {self.name}: effects must be one of {', '.join(PRESETS)}, got {self.effects!r}")
+        if self.renderer not in RENDERERS:
+            raise ValueError(
+                f"recipe {self.name}: renderer must be one of {', '.join(RENDERERS)}, got {self.renderer!r}"
+            )
+        if self.renderer != "jaxpose" and (self.appearance != "fixed" or self.noise_variance):
+            raise ValueError(
+                f"recipe {self.name}: the {self.renderer} renderer takes the fixed appearance and no noise"
+            )
         if self.training and self.trajectories < 2:
             raise ValueError(
                 f"recipe {self.name}: training draws simulated rendezvous, so it needs trajectories >= 2, "
@@ -102,19 +125,24 @@ class Recipe:
 
     def fields(self) -> dict:
         """The recipe as JSON for a manifest; ``trajectories`` only when it is not 1, ``training`` only when it is
-        set and ``appearance`` only when it is not ``fixed`` (manifests written before the fields existed stay
-        valid)."""
+        set, and ``appearance``, ``effects`` and ``renderer`` only when they are not the defaults (manifests written
+        before the fields existed stay valid)."""
         out = as_json(self)
         if self.trajectories == 1:
             out.pop("trajectories")
         if not self.training:
             out.pop("training")
-        if self.appearance == "fixed":
-            out.pop("appearance")
+        for key, default in (("appearance", "fixed"), ("effects", "none"), ("renderer", "jaxpose")):
+            if out[key] == default:
+                out.pop(key)
         return out
 
     def image_count(self, scale: float = 1.0) -> int:
         return self.trajectory or len(self.radii) * scaled_n(self.n, scale) * self.m
+
+
+#: Who may render a recipe's images: jaxpose's own renderer, or pyrender (:mod:`jaxpose.render.peer`).
+RENDERERS = ("jaxpose", "pyrender")
 
 
 #: Camera locations per sphere that a recipe may ask for (clean-648 uses 10242; the descent is O(n^2) a step).
@@ -156,6 +184,19 @@ RECIPES: dict[str, Recipe] = {
         "flight-train", radii=(), n=0, levels=("3000", "15000"), trajectory=50000, trajectories=2500, training=True
     ),
 }
+_FLIGHT = RECIPES["flight-1k"]
+#: The domain-shift suite: flight-1k's poses (the same seed gives the same poses) under conditions that no
+#: fixed-appearance training set uses, one change each (see docs/domain-shift.md), and all of them at once.
+SHIFT_CONDITIONS = {
+    "sun": {"appearance": "other-sun"},
+    "earth": {"appearance": "earth"},
+    "materials": {"appearance": "materials"},
+    "camera": {"effects": "mild"},
+    "pyrender": {"renderer": "pyrender"},
+    "randomised": {"appearance": "randomised", "effects": "mild"},
+}
+for _condition, _changes in SHIFT_CONDITIONS.items():
+    RECIPES[f"flight-1k-{_condition}"] = dataclasses.replace(_FLIGHT, name=f"flight-1k-{_condition}", **_changes)
 #: The paper's table calls the off-centre sets "Centered-1..3" and its text "Uncentered-1..3": same sets.
 ALIASES = {f"centered-{k}": f"uncentered-{k}" for k in (1, 2, 3)}
 
@@ -273,7 +314,7 @@ def synthesize(
     randomiser = get_appearance(recipe.appearance)
     # each image's appearance, from the seed and its index alone (recorded in the pose table: every image's
     # conditions are known, and a resumed or sharded writer renders the same)
-    looks = None if randomiser is None else randomiser.draw(np.arange(len(poses["q"])), seed=seed)
+    looks = None if randomiser is None else randomiser.draw(np.arange(len(poses["q"])), seed=seed, q=poses["q"])
     columns = None if looks is None else looks.columns(poses["q"])
     table = store.pose_table(poses["q"], poses["t"], poses["split"], poses["labels"], columns)
     params = {
@@ -298,7 +339,7 @@ def synthesize(
 
     def render(ids: np.ndarray) -> np.ndarray:
         nonlocal pool
-        if pool is None:
+        if pool is None and recipe.renderer == "jaxpose":
             import os
 
             from jaxpose.render import Renderer
@@ -309,9 +350,18 @@ def synthesize(
                 pool = RenderPool(model, camera, processes=workers, lighting=lighting, samples=samples)
             else:
                 pool = Renderer(model, camera, lighting=lighting, samples=samples)
-        images = pool.render(table["q"][ids], table["t"][ids], appearance=None if looks is None else looks[ids])
+        if recipe.renderer == "pyrender":
+            from jaxpose.render.peer import pyrender_images
+
+            images = pyrender_images(model, table["q"][ids], table["t"][ids], camera, lighting)
+        else:
+            images = pool.render(table["q"][ids], table["t"][ids], appearance=None if looks is None else looks[ids])
         if recipe.noise_variance > 0:
             images = sensor.gaussian_noise(images, recipe.noise_variance, seed=seed, indices=ids)
+        if recipe.effects != "none":
+            from jaxpose.render.effects import PRESETS
+
+            images = PRESETS[recipe.effects].apply(images, seed=seed, indices=ids)
         return images
 
     try:

@@ -201,8 +201,18 @@ class AppearanceRandomiser:
     max_phase_deg: float = 100.0
     backgrounds: tuple[tuple[str, float], ...] = (("black", 0.4), ("stars", 0.3), ("earth", 0.3))
     shadows: bool = True
+    sun: tuple[float, float, float] | None = None  # one sun for every image instead of a drawn one
+    sun_frame: str = "camera"  # the frame of ``sun``: "camera", or "body" (it then moves in the camera's view)
 
     def __post_init__(self):
+        if self.sun_frame not in ("camera", "body"):
+            raise ValueError(f"AppearanceRandomiser sun_frame must be 'camera' or 'body', got {self.sun_frame!r}")
+        if self.sun is not None:
+            v = np.asarray(self.sun, np.float64)
+            if v.shape != (3,) or not np.all(np.isfinite(v)) or not np.linalg.norm(v) > 0:
+                raise ValueError(f"AppearanceRandomiser sun must be a finite non-zero 3-vector, got {self.sun!r}")
+        elif self.sun_frame != "camera":
+            raise ValueError("AppearanceRandomiser draws suns in the camera frame; sun_frame='body' needs a sun")
         for name in ("intensity", "ambient", "fill", "albedo", "specular"):
             lo_hi = getattr(self, name)
             if not (
@@ -227,11 +237,21 @@ class AppearanceRandomiser:
                 f"and a positive sum, got {self.backgrounds!r}"
             )
 
-    def draw(self, indices, seed: int = 0) -> Appearance:
-        """The appearance of images ``indices`` (N,) of a set drawn with ``seed``: each from its own stream."""
+    def draw(self, indices, seed: int = 0, q=None) -> Appearance:
+        """The appearance of images ``indices`` (N,) of a set drawn with ``seed``: each from its own stream.
+        ``q`` (N, 4): the images' attitudes, needed for a ``sun`` fixed in the body frame (seen from each)."""
         indices = np.atleast_1d(np.asarray(indices))
         if indices.ndim != 1 or indices.dtype.kind not in "iu" or np.any(indices < 0):
             raise ValueError(f"indices must be image indices >= 0 (N,), got {indices!r:.80}")
+        fixed = None
+        if self.sun is not None:
+            fixed = np.tile(np.asarray(self.sun, np.float64) / np.linalg.norm(self.sun), (len(indices), 1))
+            if self.sun_frame == "body":
+                from jaxpose.pose.rotations import quat_to_matrix
+
+                if q is None or np.shape(q) != (len(indices), 4):
+                    raise ValueError(f"a sun in the body frame needs the images' attitudes q ({len(indices)}, 4)")
+                fixed = np.einsum("nij,nj->ni", quat_to_matrix(np.asarray(q, np.float64)), fixed)
         kinds = [k for k, _ in self.backgrounds]
         p = np.array([w for _, w in self.backgrounds], np.float64)
         p /= p.sum()
@@ -249,7 +269,7 @@ class AppearanceRandomiser:
             return Appearance(e, *(np.zeros(0),) * 3, e, np.zeros(0), np.zeros(0), np.zeros(0, "<U5"), np.zeros(0, int))
         sun, fill_direction, intensity, ambient, fill, albedo, specular, kind, bg_seed = zip(*rows, strict=True)
         return Appearance(
-            sun=np.array(sun),
+            sun=np.array(sun) if fixed is None else fixed,
             intensity=np.array(intensity),
             ambient=np.array(ambient),
             fill=np.array(fill),
@@ -262,11 +282,38 @@ class AppearanceRandomiser:
         )
 
 
+def _default_lighting(**changes) -> AppearanceRandomiser:
+    """The renderer's default :class:`~jaxpose.render.Lighting` (its body-frame sun, intensity and ambient, no
+    fill), the model's materials and black space, with ``changes``."""
+    from jaxpose.render.gl import Lighting
+
+    d = Lighting()
+    fields = {
+        "sun": tuple(d.sun),
+        "sun_frame": d.frame,
+        "intensity": (d.intensity,) * 2,
+        "ambient": (d.ambient,) * 2,
+        "fill": (0.0, 0.0),
+        "albedo": (1.0, 1.0),
+        "specular": (1.0, 1.0),
+        "backgrounds": (("black", 1.0),),
+    }
+    return AppearanceRandomiser(**(fields | changes))
+
+
 #: Named randomisers (``jaxpose synth --appearance NAME``); ``fixed`` is none: the renderer's one lighting.
+#: ``randomised`` and ``lighting`` are for training; ``other-sun``, ``earth`` and ``materials`` change one thing of
+#: the default images each, for the domain-shift recipes (:mod:`jaxpose.datasets.recipes`).
 APPEARANCES: dict[str, AppearanceRandomiser | None] = {
     "fixed": None,
     "randomised": AppearanceRandomiser(),
     "lighting": AppearanceRandomiser(albedo=(1.0, 1.0), specular=(1.0, 1.0), backgrounds=(("black", 1.0),)),
+    # a sun the default never uses: camera frame, from the upper right and behind the camera, dimmer
+    "other-sun": _default_lighting(
+        sun=(0.55, -0.45, -0.70), sun_frame="camera", intensity=(1.1, 1.1), ambient=(0.05, 0.05)
+    ),
+    "earth": _default_lighting(backgrounds=(("earth", 1.0),)),
+    "materials": _default_lighting(albedo=(0.6, 1.4), specular=(0.2, 2.0)),
 }
 
 
