@@ -96,7 +96,7 @@ def _synth(args: argparse.Namespace) -> int:
     if (args.images is not None or args.trajectories is not None) and not recipe.trajectory:
         raise ValueError(f"--images and --trajectories size a trajectory recipe; {recipe.name} is a pose grid (--n)")
     recipe = datasets.get_recipe(
-        recipe, trajectory=args.images, trajectories=args.trajectories, appearance=args.appearance
+        recipe, trajectory=args.images, trajectories=args.trajectories, appearance=args.appearance, effects=args.effects
     )
     camera = Camera.from_fov(args.size, args.size, args.fov)
     datasets.check_scale(args.scale)
@@ -511,6 +511,14 @@ def _synth_parser(sub) -> None:
         "ambient, Earth fill, materials and a black, starry or Earth background drawn per image and recorded in the "
         "pose table), lighting (the lighting drawn, materials and black space kept); other-sun, earth, materials: "
         "the domain-shift suite's (flight-1k-*)",
+    )
+    from jaxpose.render.effects import PRESETS
+
+    synth.add_argument(
+        "--effects",
+        choices=list(PRESETS),
+        help="a camera's effects after rendering, drawn per image (jaxpose.render.effects.PRESETS; default: the "
+        "recipe's, none for most)",
     )
     _camera_options(synth)
     synth.add_argument("--msaa", type=_MSAA, default=4, help="MSAA samples (default %(default)s; 0: none)")

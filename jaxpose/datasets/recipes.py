@@ -267,12 +267,13 @@ def model_digest(model: scene_mod.Model) -> str:
 
 
 def default_out(recipe: Recipe, scale: float, seed: int, model: scene_mod.Model) -> Path:
-    """``$JAXPOSE_CACHE/datasets/<recipe>[-<appearance>]-s<scale>-seed<seed>[-<model>]``: outside the
-    repository (the appearance named when it is not ``fixed``)."""
+    """``$JAXPOSE_CACHE/datasets/<recipe>[-<appearance>][-<effects>]-s<scale>-seed<seed>[-<model>]``: outside
+    the repository (the appearance and effects named when they are not the named recipe's own)."""
     from jaxpose._files import cache_dir
 
     tag = "" if model.name == "tango" else f"-{model.name}-{model_digest(model)[:8]}"
-    look = "" if recipe.appearance == "fixed" else f"-{recipe.appearance}"
+    base = RECIPES.get(recipe.name, _CLEAN)  # the appearance and effects are named where they are not the recipe's
+    look = "".join(f"-{v}" for v, b in ((recipe.appearance, base.appearance), (recipe.effects, base.effects)) if v != b)
     return cache_dir("datasets") / f"{recipe.name}{look}-s{scale:g}-seed{seed}{tag}"
 
 

@@ -324,15 +324,33 @@ def get_appearance(name: str) -> AppearanceRandomiser | None:
     return APPEARANCES[name]
 
 
-def _fractal(rng: np.random.Generator, shape: tuple[int, int], scales=(2.0, 4.0, 8.0, 16.0, 32.0)) -> np.ndarray:
-    """Noise with structure at several ``scales`` (px): white noise smoothed at each, summed with weights that
-    grow with the scale, normalised to zero mean and unit spread."""
-    from scipy import ndimage
+def _fast_size(n: int) -> int:
+    """The smallest size >= ``n`` with no prime factor above 5."""
+    m = n
+    while True:
+        k = m
+        for p in (2, 3, 5):
+            while k % p == 0:
+                k //= p
+        if k == 1:
+            return m
+        m += 1
 
-    out = np.zeros(shape)
+
+def _fractal(rng: np.random.Generator, shape: tuple[int, int], scales=(2.0, 4.0, 8.0, 16.0, 32.0)) -> np.ndarray:
+    """Noise with structure at several ``scales`` (px): white noise filtered, in one FFT, by the sum of Gaussians
+    of those widths (each weighted by the square root of its width over its own gain, so wider structure is
+    stronger), normalised to zero mean and unit spread."""
+    want = shape
+    shape = tuple(_fast_size(n) for n in shape)  # made on a size the FFT factors well (227 is prime), then cut
+    fy = np.fft.fftfreq(shape[0])[:, None]
+    fx = np.fft.rfftfreq(shape[1])[None, :]
+    f2 = fx**2 + fy**2
+    gain = np.zeros_like(f2)
     for s in scales:
-        layer = ndimage.gaussian_filter(rng.standard_normal(shape), s, mode="wrap")
-        out += math.sqrt(s) * layer / max(float(layer.std()), 1e-12)
+        g = np.exp(-2.0 * (np.pi * s) ** 2 * f2)  # a Gaussian of s px, in frequency
+        gain += math.sqrt(s) * g / max(math.sqrt(float(np.mean(g**2))), 1e-12)
+    out = np.fft.irfft2(np.fft.rfft2(rng.standard_normal(shape)) * gain, s=shape)[: want[0], : want[1]]
     return (out - out.mean()) / max(float(out.std()), 1e-12)
 
 
