@@ -3,6 +3,11 @@ flight-like poses, under named conditions that the refiner is not told of.
 
     PYOPENGL_PLATFORM=egl .venv/bin/python experiments/domain_shift.py [--images 40] \\
         [--conditions default sun camera earth pyrender] [--json FILE.json] [--montage FILE.png]
+    PYOPENGL_PLATFORM=egl .venv/bin/python experiments/domain_shift.py --images 40 \
+        --datasets $JAXPOSE_CACHE/datasets/flight-1k-s1-seed0 $JAXPOSE_CACHE/datasets/flight-1k-earth-s1-seed0 ...
+
+With ``--datasets`` the images are the first ``--images`` of each folder (the domain-shift recipes of
+:mod:`jaxpose.datasets.recipes`: flight-1k's poses under one shift each), with their recorded poses.
 
 The poses: ``flight_set_poses(--images, seed=3, trajectories=--images // 4)``, flight-like rendezvous at 6-14 m
 with the target off the boresight by up to a few degrees (not a label grid's). The refiner is
@@ -116,6 +121,13 @@ def main(argv=None) -> int:
         action="store_true",
         help="the refiner fits each hypothesis' lighting to the image (LightingConfig(estimate=True))",
     )
+    parser.add_argument(
+        "--datasets",
+        type=Path,
+        nargs="+",
+        help="instead of --conditions: refine the first --images images of these dataset folders (the suite's "
+        "recipes: jaxpose synth flight-1k-earth, ...), each a condition named by its recipe",
+    )
     args = parser.parse_args(argv)
 
     from jaxpose.datasets.trajectory import flight_set_poses
@@ -123,8 +135,21 @@ def main(argv=None) -> int:
     from jaxpose.refine import LightingConfig, RefineConfig, Refiner, ScoreConfig
     from jaxpose.render import Lighting, scene
 
-    poses = flight_set_poses(args.images, seed=3, trajectories=max(1, args.images // 4))
-    q, t = np.asarray(poses["q"], np.float64), np.asarray(poses["t"], np.float64)
+    sets = {}
+    if args.datasets:
+        from jaxpose.datasets import store
+
+        for folder in args.datasets:
+            ds = store.Dataset(folder)
+            ids = np.arange(min(args.images, len(ds)))
+            sets[ds.manifest["params"]["recipe"]] = (ds.images(ids), ds.poses["q"][ids], ds.poses["t"][ids])
+        q, t = next(iter(sets.values()))[1:]
+        if any(not (np.array_equal(v[1], q) and np.array_equal(v[2], t)) for v in sets.values()):
+            raise SystemExit("--datasets must share their poses (the suite's recipes do, with the same seed)")
+        args.conditions = list(sets)
+    else:
+        poses = flight_set_poses(args.images, seed=3, trajectories=max(1, args.images // 4))
+        q, t = np.asarray(poses["q"], np.float64), np.asarray(poses["t"], np.float64)
     rng = np.random.default_rng(0)
     axes = rng.normal(size=(len(q), 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
@@ -139,7 +164,10 @@ def main(argv=None) -> int:
     )
     with Refiner(scene.tango(), config=config) as refiner:
         for condition in args.conditions:
-            images = images_for(condition.split("-")[0], q, t, refiner.renderer, PAPER_CAMERA)
+            if condition in sets:
+                images = sets[condition][0]
+            else:
+                images = images_for(condition.split("-")[0], q, t, refiner.renderer, PAPER_CAMERA)
             shown[condition] = images[:4]
             start = time.perf_counter()
             if condition == "sun-told":
