@@ -286,7 +286,8 @@ def test_the_earth_condition_changes_only_the_background(flight):
 
 def test_the_pyrender_condition_is_another_renderers_picture_of_the_same_geometry(flight):
     """flight-1k-pyrender: pyrender's images put the target where jaxpose's depth pass does (silhouette IoU over
-    0.8, centroids within half a pixel, and none offset on average) with other shading (the grey levels differ by more than a few levels on average)."""
+    0.8, centroids within half a pixel, and none offset on average) with other shading (the grey levels differ by
+    more than a few levels on average)."""
     base, make = flight
     other = make("flight-1k-pyrender")
     ids = np.arange(8)

@@ -139,16 +139,21 @@ def test_import_refuses_pipes_bombs_and_deep_json_naming_the_file(tmp_path):
         speed.import_speed(out, tmp_path / "imported")
 
 
+def _exported(tmp_path):
+    """A small clean set exported in SPEED's layout: its folder and its camera.json."""
+    src = tmp_path / "clean"
+    assert main(["synth", "clean", "--scale", "0.02", "--shard-size", "10", "--processes", "1", "--out", str(src)]) == 0
+    out = tmp_path / "speed"
+    assert main(["export-speed", str(src), str(out)]) == 0
+    return out, json.loads((out / "camera.json").read_text())
+
+
 def test_import_checks_camera_json_and_numbers_beyond_a_float(tmp_path):
     """camera.json is the intrinsics every later step uses: a negative focal length, a zero size, a string field,
     a size that is not the images', a matrix that disagrees with its own fields or a distortion of the wrong
     length are refused naming the field; a 400-digit integer in a quaternion is a named error, not an
     OverflowError traceback; lens distortion is kept but refused where a pinhole camera would use it."""
-    src = tmp_path / "clean"
-    assert main(["synth", "clean", "--scale", "0.02", "--shard-size", "10", "--processes", "1", "--out", str(src)]) == 0
-    out = tmp_path / "speed"
-    assert main(["export-speed", str(src), str(out)]) == 0
-    good = json.loads((out / "camera.json").read_text())
+    out, good = _exported(tmp_path)
     w, h = good["Nu"], good["Nv"]
     for field, value, message in (
         ("fx", -3000.0, "'fx' must be a positive number of pixels, got -3000.0"),
@@ -189,11 +194,7 @@ def test_speed_focal_lengths_in_metres_are_read_through_the_pixel_pitch(tmp_path
     fx / ppx. A focal length in metres with no pitch, or a matrix in other units, is refused naming the field."""
     import cv2
 
-    src = tmp_path / "clean"
-    assert main(["synth", "clean", "--scale", "0.02", "--shard-size", "10", "--processes", "1", "--out", str(src)]) == 0
-    out = tmp_path / "speed"
-    assert main(["export-speed", str(src), str(out)]) == 0
-    mine = json.loads((out / "camera.json").read_text())
+    out, mine = _exported(tmp_path)
     w, h = mine["Nu"], mine["Nv"]
     fx_px = mine["fx"] * 1.004  # a calibrated focal length near the nominal one, as SPEED+'s is
     k = [[fx_px, 0, w / 2], [0, fx_px * 0.999, h / 2], [0, 0, 1]]
