@@ -147,7 +147,7 @@ def test_report_numbers_are_the_json_numbers(tiny):
     assert _num(imitation["net8 argmax"][4]) == pytest.approx(j["argmax"]["E_R_deg"]["std"], abs=0.005)
     hc = imitation["net8 argmax, high confidence"]
     assert _num(hc[-1]) == pytest.approx(100 * j["confidence"]["high_fraction"], abs=HALF_TENTH)
-    assert imitation["paper net8 (real flight images, not rerun)"][1] == "30.75"
+    assert imitation["paper net8 (its Imitation-25, not rerun)"][1] == "30.75"
     assert np.isfinite(res["steps_seconds"]["datasets"])
 
 
@@ -501,9 +501,9 @@ def test_the_flight_rows_and_heads_are_labelled_as_what_they_are(tiny):
     report = (tiny / "report.md").read_text()
     rows = {r[0]: r for r in _table(report, "| method |")}
     for method, v in PAPER["flight_table"].items():
-        r = rows[f"paper {method} (real flight images, not rerun)"]
+        r = rows[f"paper {method} (its Imitation-25, not rerun)"]
         assert [_num(c) for c in r[1:5]] == pytest.approx(v["E_R_deg"]) and _num(r[5]) == v["E_T_m"][0]
-    assert _num(rows["paper net7 (real flight images, not rerun)"][1]) == 82.18
+    assert _num(rows["paper net7 (its Imitation-25, not rerun)"][1]) == 82.18
     assert "folded so that q and -q give the same error" in report
     head6 = {r[0]: r for r in _table(report, "| net | clean |", after="## Heads compared")}
     for n, r in head6.items():

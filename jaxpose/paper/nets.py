@@ -223,8 +223,9 @@ PAPER = {
     "net8_imitation_high": {"E_R_deg": 14.35, "E_T_m": 0.83, "availability": 0.68},
     "svd_high": {"E_R_deg": 2.76, "E_T_m": 0.53, "availability": 0.20},
     "epnp_ransac": {"E_R_deg": 140.71, "E_T_m": 1.45},
-    # The paper's comparison table on the 25 real PRISMA flight images (its net7 / net8 / SVD / EPnP columns):
-    # E_R and E_T as mean, min, max, std; availability [%]. Not rerun here: those images are not public.
+    # The paper's comparison table on its Imitation-25 (its own renders at 25 PRISMA flight poses, not flight
+    # images; its net7 / net8 / SVD / EPnP columns): E_R and E_T as mean, min, max, std; availability [%]. Not
+    # rerun here: the poses are not public.
     "flight_table": {
         "net7": {"E_R_deg": (82.18, 19.16, 174.98, 55.04), "E_T_m": (1.79, 0.28, 5.04, 1.39), "available": 100},
         "net8": {"E_R_deg": (30.75, 5.05, 175.05, 48.62), "E_T_m": (1.12, 0.34, 3.06, 0.77), "available": 100},

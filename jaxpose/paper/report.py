@@ -43,7 +43,8 @@ def _header(res: dict) -> list[str]:
         "machine (no model hub), so every number below comes from this trunk, not from the paper's AlexNet; "
         "the trunk comparison at the end shows the others that ran." + _centred_note(res) + "\n",
         "**Data:** rendered by jaxpose (procedural Tango, moderngl EGL), not the paper's renderer; "
-        "`imitation-25` is a stand-in for the PRISMA flight images (simulated HCW trajectory).\n",
+        "`imitation-25` is a stand-in for the paper's Imitation-25, its renders at PRISMA flight poses (here a "
+        "simulated HCW trajectory).\n",
         "**Definitions.** Accuracy: the share of test images whose most probable label is their true label "
         "(Algorithm 1). E_R: the angle of q_true * conj(q_est) in degrees, folded so that q and -q give the same "
         "error (0 to 180 deg); the paper writes 2 acos(z_s) without the absolute value, which runs to 360 deg "
@@ -332,18 +333,21 @@ def _imitation(res: dict) -> list[str]:
         return []
     for method, v in PAPER["flight_table"].items():
         rows.append(
-            [f"paper {method} (real flight images, not rerun)", *(_f(x) for x in v["E_R_deg"])]
+            [f"paper {method} (its Imitation-25, not rerun)", *(_f(x) for x in v["E_R_deg"])]
             + [_f(x) for x in v["E_T_m"]]
             + [f"{v['available']:g}"]
         )
     header = ["method", "E_R mean", "E_R min", "E_R max", "E_R std"]
     header += ["E_T mean", "E_T min", "E_T max", "E_T std", "available [%]"]
     out = [
-        "## imitation-25 (stand-in for the flight images): the paper's comparison table\n",
+        "## imitation-25 (jaxpose's stand-in for the paper's Imitation-25): the paper's comparison table\n",
         table(header, rows) + "\n",
-        "The paper's rows are its own numbers on the 25 real PRISMA flight images, which are not public; jaxpose's "
-        "rows are on imitation-25, 25 renders along a simulated trajectory: not the same test set, so neither "
-        "side is better than the other on this table. Availability is the share of images given an answer "
+        "The paper's rows are its own numbers on its Imitation-25: its own renders of the Tango at 25 poses taken "
+        "from PRISMA's flight-dynamics products (not public), not flight images. jaxpose's rows are on its "
+        "imitation-25: its renders at 25 poses of a simulated flight-like trajectory. Both are renders at "
+        "flight-like poses by the renderer that made each side's training images, so neither measures real "
+        "imagery; they are still not the same test set (other poses, model and renderer), so neither side is "
+        "better than the other on this table. Availability is the share of images given an answer "
         "(high confidence: the two most probable labels' probability ratio above 2).\n",
     ]
     for kind in ("high", "low"):
@@ -503,8 +507,9 @@ def _refined(res: dict) -> list[str]:
         "**Not like-for-like, for context only:** the SPEC2019 winner's ESA score "
         f"{peers['spec2019_winner_score']} is on SPEED's synthetic test set (another target, 1920 x 1200 "
         f"images); SPNv2's {_f(peers['spnv2_prisma25']['E_R_deg'])} deg / {_f(peers['spnv2_prisma25']['E_T_m'])} m "
-        "and the paper's SVD and EPnP rows are on real flight images, which imitation-25 and flight-1k only "
-        "simulate (renders of the same model with the same renderer, so the refinement's model is exact).\n",
+        "are on the 25 real PRISMA flight images; the paper's SVD and EPnP rows are on its Imitation-25 (its renders "
+        "at PRISMA flight poses), and imitation-25 and flight-1k are jaxpose's renders of the model the refinement "
+        "fits (so its model is exact).\n",
         *(
             ["![net8 + refinement on imitation-25](imitation_refined.png)\n"]
             if "imitation_refined.png" in res["figures"]
