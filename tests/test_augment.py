@@ -142,12 +142,14 @@ def test_roll_augment_refusals(clean, tmp_path):
 
 
 def test_an_imported_speed_set_rolls_with_its_camera_json(clean, tmp_path):
-    """A SPEED-layout set (no params.camera, its intrinsics in camera.json) rolls exactly as the set it came from."""
+    """A SPEED-layout set (its intrinsics in camera.json, read into the import's params.camera) rolls exactly as
+    the set it came from."""
     from jaxpose.datasets import speed
 
     speed.export_speed(clean.path, tmp_path / "speed")
     imported = store.Dataset(speed.import_speed(tmp_path / "speed", tmp_path / "imported", levels=("18",)))
-    assert "camera" not in imported.manifest["params"]
+    for key in ("fx", "fy", "cx", "cy", "width", "height"):
+        assert imported.manifest["params"]["camera"][key] == pytest.approx(clean.manifest["params"]["camera"][key])
     a = store.Dataset(augment.roll_augment(clean.path, tmp_path / "a", copies=2, first=6, progress=False))
     b = store.Dataset(augment.roll_augment(imported.path, tmp_path / "b", copies=2, first=6, progress=False))
     # the import keeps the images and poses; its train split holds the same images in the same order

@@ -27,10 +27,12 @@ PAPER_COUNTS = {
 }
 #: jaxpose's own sets, beyond the paper's ten and imitation-25.
 OWN_COUNTS = {"flight-1k": 1000, "flight-train": 50000}
+#: the domain-shift suite: flight-1k's poses under one change each
+SHIFT_COUNTS = {f"flight-1k-{c}": 1000 for c in ("sun", "earth", "materials", "camera", "pyrender", "randomised")}
 
 
 def test_paper_scale_image_counts():
-    assert {k: r.image_count() for k, r in datasets.RECIPES.items()} == {**PAPER_COUNTS, **OWN_COUNTS}
+    assert {k: r.image_count() for k, r in datasets.RECIPES.items()} == {**PAPER_COUNTS, **OWN_COUNTS, **SHIFT_COUNTS}
     assert datasets.get_recipe("Centered-2") == datasets.RECIPES["uncentered-2"]
 
 
