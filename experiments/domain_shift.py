@@ -27,7 +27,9 @@ measures). The conditions, all in one process (each renderer keeps its own EGL d
 - ``sun-direction`` (not run by default): ``sun``'s images, the refiner given only the sun's camera-frame direction
   (``Refiner.refine(..., sun=...)``, within ``LightingConfig.tolerance_deg``).
 
-With ``--geometry-score`` the refiner's score leaves the shading out (``ScoreConfig(shading=False)``: silhouette IoU
+With ``--background never`` the refiner takes the image as it is (``BackgroundConfig(mode="never")``; by default
+it cuts the target out of a sky that is not black, :mod:`jaxpose.refine.background`). With ``--geometry-score``
+the refiner's score leaves the shading out (``ScoreConfig(shading=False)``: silhouette IoU
 x (1 - capped chamfer)), on every condition. With ``--estimate-lighting`` the refiner is still told nothing, and
 fits each hypothesis' lighting to the image (``LightingConfig(estimate=True)``, :mod:`jaxpose.refine.lighting`).
 
@@ -122,6 +124,13 @@ def main(argv=None) -> int:
         help="the refiner fits each hypothesis' lighting to the image (LightingConfig(estimate=True))",
     )
     parser.add_argument(
+        "--background",
+        choices=("auto", "never"),
+        default="auto",
+        help="auto (default): the refiner cuts the target out of a sky that is not black; never: the image as it "
+        "is (BackgroundConfig(mode=...))",
+    )
+    parser.add_argument(
         "--datasets",
         type=Path,
         nargs="+",
@@ -132,7 +141,7 @@ def main(argv=None) -> int:
 
     from jaxpose.datasets.trajectory import flight_set_poses
     from jaxpose.pose.camera import PAPER_CAMERA
-    from jaxpose.refine import LightingConfig, RefineConfig, Refiner, ScoreConfig
+    from jaxpose.refine import BackgroundConfig, LightingConfig, RefineConfig, Refiner, ScoreConfig
     from jaxpose.render import Lighting, scene
 
     sets = {}
@@ -160,7 +169,9 @@ def main(argv=None) -> int:
     print("| images | mean / median E_R [deg] | within 2 deg | mean E_T / range | converged (their mean E_R) | s/img |")
     print("|---|---|---|---|---|---|")
     config = RefineConfig(
-        score=ScoreConfig(shading=not args.geometry_score), lighting=LightingConfig(estimate=args.estimate_lighting)
+        score=ScoreConfig(shading=not args.geometry_score),
+        lighting=LightingConfig(estimate=args.estimate_lighting),
+        background=BackgroundConfig(mode=args.background),
     )
     with Refiner(scene.tango(), config=config) as refiner:
         for condition in args.conditions:

@@ -8,7 +8,8 @@ hidden. Needs ``pip install 'jaxpose[render]'``. See ``docs/refinement.md`` and,
 The modules, one idea each: :mod:`~jaxpose.refine.config` (every setting), :mod:`~jaxpose.refine.edges` (image
 edges), :mod:`~jaxpose.refine.sensor` (the noise model), :mod:`~jaxpose.refine.masks`, :mod:`~jaxpose.refine.score`
 (render and compare, pure numpy), :mod:`~jaxpose.refine.lighting` (an image's lighting, fitted at each
-hypothesis, for images whose lighting the refiner is not told), :mod:`~jaxpose.refine.solver` (the JAX
+hypothesis, for images whose lighting the refiner is not told), :mod:`~jaxpose.refine.background` (the target
+cut out of a sky that is not black), :mod:`~jaxpose.refine.solver` (the JAX
 Levenberg-Marquardt), :mod:`~jaxpose.refine.passes` (the staged pass), :mod:`~jaxpose.refine.strategies` and
 :mod:`~jaxpose.refine.search` (the pieces after it), :mod:`~jaxpose.refine.refiner` (the :class:`Refiner` that runs
 them), :mod:`~jaxpose.refine.views` and :mod:`~jaxpose.refine.ranging` (what a classifier is shown).
@@ -16,6 +17,7 @@ them), :mod:`~jaxpose.refine.views` and :mod:`~jaxpose.refine.ranging` (what a c
 
 from jaxpose.refine.config import (
     DEFAULT_STAGES,
+    BackgroundConfig,
     ConvergedConfig,
     EdgeConfig,
     FlipConfig,
@@ -47,6 +49,7 @@ from jaxpose.refine.views import (
 __all__ = [
     "CENTRE_BEYOND",
     "DEFAULT_STAGES",
+    "BackgroundConfig",
     "ConvergedConfig",
     "EdgeConfig",
     "Fitter",

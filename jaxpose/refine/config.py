@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 __all__ = [
+    "BackgroundConfig",
     "ConvergedConfig",
     "EdgeConfig",
     "FlipConfig",
@@ -135,6 +136,69 @@ class LightingConfig:
 
 
 @dataclass(frozen=True)
+class BackgroundConfig:
+    """A sky that is not black (the Earth behind the target): the target is cut out of it near the starts before
+    the refinement sees the image (:mod:`~jaxpose.refine.background`)."""
+
+    #: ``"auto"``: cleared when the image holds bright pixels far from every start (on black space nothing is
+    #: changed, bit for bit); ``"always"``; ``"never"`` (the image is taken as it is).
+    mode: str = "auto"
+    #: The target is looked for within the starts' silhouettes grown by this share of their size (plus
+    #: ``margin`` px): a start 10 deg and 5 % off is inside.
+    reach: float = 0.3
+    margin: int = 6
+    ring: int = 8  #: px of background about that region the background's histogram is first taken from
+    #: ``"auto"`` clears when more than this share of the image's foreground lies far from every start (beyond a
+    #: disk of twice the reach about it) and at least ``edge_pixels`` of that on the frame's edge (the Earth's
+    #: disk crosses it; a target far from a poor start does not).
+    stray: float = 0.05
+    edge_pixels: int = 8
+    #: The ways the target is cut out (:data:`~jaxpose.refine.background.METHODS`): the image is refined after
+    #: each, and the best answer wins (a converged one first). A graph cut holds where clouds and oceans lie
+    #: behind the target; the flood where the limb runs past it.
+    methods: tuple[str, ...] = ("cut", "flood")
+    #: With several methods, a converged answer counts as converged only if every method's answer lies within
+    #: this angle (deg) of it: each cut is self-consistent, and a piece of cloud taken for the target can be fitted
+    #: well, so disagreeing answers say the cut is in doubt.
+    agree_deg: float = 3.0
+    #: Whether the fallbacks (the flip retry, the global search) run on a cleared image. Off: the cut is right only
+    #: near the starts, and on flight-1k-earth's first 40 images they replaced good but weak answers from the
+    #: starts by 180-deg twins that fit the imperfect cut better (docs/domain-shift.md).
+    fallbacks: bool = False
+    #: On a cleared image an answer counts as converged only if it also scores this much (a cut that took a piece
+    #: of cloud for the target can still be fitted to 0.8). On flight-1k-earth's first 40 images the converged
+    #: answers within 2 deg scored 0.92-1.00 and the two 10-40 deg off 0.80-0.82; on experiments/domain_shift.py's
+    #: ``earth``, every converged answer was within 5.5 deg, two of them under 0.85. None: no extra bar.
+    converged_score: float | None = 0.85
+    smoothing: float = 1.0  #: the Gaussian (px) the image is cut after
+    #: The flood's walls: edges whose gradient (0..1 image, per px, after ``smoothing``) is at least this (or four
+    #: times the noise's there).
+    edge: float = 0.02
+    #: The cut's smoothness: the cost (nats) of labelling two neighbours apart across no edge (the cost falls
+    #: with their contrast, so the cut follows the target's outline).
+    smoothness: float = 4.0
+    #: The prior chance that a pixel on the starts' outline is the target's (0.05 at the reach, more inside).
+    outline_prior: float = 0.5
+    bins: int = 32  #: the intensity histograms' bins (target and background), over the square root of 0..1
+
+    def __post_init__(self):
+        if self.mode not in ("auto", "always", "never"):
+            raise ValueError(f"BackgroundConfig.mode must be 'auto', 'always' or 'never', got {self.mode!r}")
+        _positive(self, "reach", "stray", "smoothing", "smoothness", "edge", "agree_deg")
+        methods = ("cut", "flood")
+        if (
+            not self.methods
+            or any(m not in methods for m in self.methods)
+            or len(set(self.methods)) < len(self.methods)
+        ):
+            raise ValueError(f"BackgroundConfig.methods must be distinct names of {methods}, got {self.methods!r}")
+        object.__setattr__(self, "methods", tuple(self.methods))
+        if not (isinstance(self.outline_prior, int | float) and 0.05 < self.outline_prior < 0.95):
+            raise ValueError(f"BackgroundConfig.outline_prior must be in (0.05, 0.95), got {self.outline_prior!r}")
+        _positive(self, "margin", "ring", "bins", "edge_pixels", integer=True)
+
+
+@dataclass(frozen=True)
 class FlipConfig:
     """The flip retry: a weak best fit is often the right outline with the wrong face forward; the best fit turned
     by each of the cube's 23 rotations in the body frame is refined too."""
@@ -214,6 +278,7 @@ class RefineConfig:
     edges: EdgeConfig = field(default_factory=EdgeConfig)
     score: ScoreConfig = field(default_factory=ScoreConfig)
     lighting: LightingConfig = field(default_factory=LightingConfig)
+    background: BackgroundConfig = field(default_factory=BackgroundConfig)
     flips: FlipConfig = field(default_factory=FlipConfig)
     search: SearchConfig = field(default_factory=SearchConfig)
     polish: PolishConfig = field(default_factory=PolishConfig)
@@ -234,7 +299,7 @@ class RefineConfig:
         _positive(self, "max_range_reaches")
         for name, kind in (("edges", EdgeConfig), ("score", ScoreConfig), ("lighting", LightingConfig)):
             _nested(self, name, kind)
-        for name, kind in (("flips", FlipConfig),):
+        for name, kind in (("flips", FlipConfig), ("background", BackgroundConfig)):
             _nested(self, name, kind)
         for name, kind in (("search", SearchConfig), ("polish", PolishConfig), ("converged", ConvergedConfig)):
             _nested(self, name, kind)

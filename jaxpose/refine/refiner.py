@@ -117,6 +117,7 @@ class Refiner:
         if not isinstance(config, RefineConfig):
             raise ValueError(f"config must be a RefineConfig, got {config!r}")
         self._owns_renderer = renderer is None  # a renderer given is the caller's to close
+        self._plain = None  # this refiner without its fallbacks, for cleared images (made when first needed)
         if renderer is None:
             from jaxpose.render import Lighting, Renderer
 
@@ -192,34 +193,116 @@ class Refiner:
             if sun.shape != (3,) or not np.all(np.isfinite(sun)) or not np.linalg.norm(sun) > 0:
                 raise ValueError(f"sun must be a finite non-zero camera-frame direction (3,), got {sun!r}")
         feats = image_edges(img, config=self.config.edges) if features is None else features
-        if not feats.found:
-            return Refinement.failed("no target found in the image (no foreground or too few edges)", len(q0))
         qs, ts = q0[ok] / np.linalg.norm(q0[ok], axis=1, keepdims=True), t0[ok]
+        index = np.flatnonzero(ok)
+        cuts = self._cleared(img, qs, ts, feats)
+        if not cuts:
+            return self._solve(img, feats, qs, ts, index, len(q0), recentre, sun)
+        # a sky that is not black: the target cut out of it near the starts, each way; the best answer wins (a
+        # converged one first)
+        solver = self if self.config.background.fallbacks else self._without_fallbacks()
+        outs = [solver._solve(image, f, qs, ts, index, len(q0), recentre, sun) for image, f in cuts]
+        best = max(outs, key=lambda o: (o.converged, o.score))
+        apart, rule = _apart(best, outs), self.config.background
+        if best.converged and rule.converged_score is not None and best.score < rule.converged_score:
+            best = dataclasses.replace(
+                best,
+                converged=False,
+                reason=f"the sky behind the target is not black, and the fit to the target cut out of it scores "
+                f"{best.score:.2f}, under {rule.converged_score:g}",
+            )
+        elif best.converged and apart > rule.agree_deg:
+            # each cut is self-consistent: a piece of cloud taken for the target can be fitted well. Answers that
+            # disagree say the cut, not the fit, is in doubt
+            best = dataclasses.replace(
+                best,
+                converged=False,
+                reason=f"the sky behind the target is not black, and the target cut out of it two ways gives answers "
+                f"{apart:.0f} deg apart",
+            )
+        return best
+
+    def _without_fallbacks(self) -> Refiner:
+        """This refiner without its fallback pieces (the flip retry, the global search), made once."""
+        if self._plain is None:
+            pieces = tuple(p for p in self.pieces if p.role != "fallback")
+            self._plain = Refiner(self.model, self.camera, renderer=self.renderer, config=self.config, pieces=pieces)
+            self._plain.fitter = self.fitter
+        return self._plain
+
+    def _solve(self, img, feats: ImageEdges, qs, ts, index, starts: int, recentre: bool, sun) -> Refinement:
+        """:meth:`refine` of usable starts ``qs``, ``ts`` (the given starts ``index`` of ``starts``) against an image
+        and its edges ``feats``."""
+        if not feats.found:
+            return Refinement.failed("no target found in the image (no foreground or too few edges)", starts)
         if recentre:
             qs, ts = self.fitter.recentred(qs, ts, feats.centroid)
         obs = Observation.of(feats, self.config)
-        index = np.flatnonzero(ok)
         rule = self.config.lighting
         if not rule.estimate and sun is None:
-            return self._refined(self.fitter, qs, ts, index, obs, len(q0))
+            return self._refined(self.fitter, qs, ts, index, obs, starts)
         # the refiner's own lighting first: an image it explains (the starts' pass scoring `trust` or more, and a
         # converged answer after the pieces) needs no lighting of its own
         own = None
         if sun is None:
             hyps = staged_pass(self.fitter, qs, ts, obs, start=index)
-            own = Refinement.of(hyps, len(q0), _converged(self.config, hyps), (), "starts")
+            own = Refinement.of(hyps, starts, _converged(self.config, hyps), (), "starts")
             if hyps.top >= rule.trust:
-                out = self._refined(self.fitter, qs, ts, index, obs, len(q0), first=hyps)
+                out = self._refined(self.fitter, qs, ts, index, obs, starts, first=hyps)
                 if out.converged and out.score >= rule.trust:
                     return out
         pixels = img / 255.0 if img.dtype == np.uint8 else img
         fitter = self.fitter.lit(relighting=Relighting(pixels, feats.mask, rule, sun))
         if own is not None and np.all(np.isfinite(own.q)):  # its answer is one more start
             qs, ts, index = np.vstack([qs, own.q]), np.vstack([ts, own.t]), np.append(index, -1)
-        out = self._refined(fitter, qs, ts, index, obs, len(q0))
+        out = self._refined(fitter, qs, ts, index, obs, starts)
         if own is None or out.converged or not np.all(np.isfinite(own.q)):
             return out
         return own if _geometry(own) > _geometry(out) else out
+
+    def _cleared(self, img: np.ndarray, qs: np.ndarray, ts: np.ndarray, feats: ImageEdges) -> list:
+        """Where the image's sky is not black (:mod:`~jaxpose.refine.background`): for each of
+        ``config.background.methods``, the image with its target cut out over black space and that image's edges;
+        none where it needs no clearing (on black space nothing is rendered: a start's reach on the sensor, a disk
+        about its projected centre, says where its target can be)."""
+        from jaxpose.refine.background import cleared
+
+        rule = self.config.background
+        if rule.mode == "never" or (rule.mode == "auto" and not self._stray(feats.mask, qs, ts)):
+            return []
+        silhouettes = np.isfinite(self.renderer.depth(qs, ts))
+        if not silhouettes.any():
+            return []
+        renders = self.renderer.render(qs, ts) if "cut" in rule.methods else None
+        out = []
+        for method in rule.methods:
+            always = dataclasses.replace(rule, mode="always")
+            cut = cleared(img, silhouettes, feats.mask, feats.level, feats.sigma, always, renders, method=method)
+            image = np.rint(cut.image * 255).astype(np.uint8) if img.dtype == np.uint8 else cut.image
+            out.append((image, image_edges(image, config=self.config.edges)))
+        return out
+
+    def _stray(self, mask: np.ndarray, qs: np.ndarray, ts: np.ndarray) -> bool:
+        """Whether more than ``config.background.stray`` of the image's foreground ``mask`` lies beyond every start's
+        disk (the model's half-diagonal projected about its centre, grown by the background's reach and margin: on
+        black space a start 10 deg and 5 % off holds the whole foreground) and at least ``edge_pixels`` of that on the
+        frame's edge. A cheap test, no render."""
+        rule, cam = self.config.background, self.camera
+        centre = self.fitter.centre_of(qs, ts)
+        front = centre[:, 2] > self.fitter.reach
+        if not mask.any() or not front.any():
+            return False
+        centre = centre[front]
+        uv = np.stack([cam.fx * centre[:, 0] / centre[:, 2] + cam.cx, cam.fy * centre[:, 1] / centre[:, 2] + cam.cy], 1)
+        radius = max(cam.fx, cam.fy) * self.fitter.reach / centre[:, 2]
+        grow = (1.0 + rule.reach) * radius + rule.margin
+        vv, uu = np.nonzero(mask)
+        d2 = (uu[:, None] - uv[None, :, 0]) ** 2 + (vv[:, None] - uv[None, :, 1]) ** 2
+        beyond = np.all(d2 > grow[None] ** 2, axis=1)
+        # ... and runs off the frame: a target far from every start (a wrong range, an off-centre target) is no
+        # bright sky, the Earth's disk always crosses the frame's edge
+        edge = (vv == 0) | (uu == 0) | (vv == cam.height - 1) | (uu == cam.width - 1)
+        return bool(beyond.sum() > rule.stray * len(vv) and np.sum(beyond & edge) >= rule.edge_pixels)
 
     def _refined(
         self, fitter: Fitter, qs, ts, index, obs: Observation, starts: int, first: Hypotheses | None = None
@@ -315,6 +398,21 @@ def _rival(config: RefineConfig, hyps: Hypotheses, seen: list) -> float | None:
             angles.extend(np.degrees(2 * np.arccos(dots)))
     far = [a for a in angles if a > rule.rival_deg]
     return min(far) if far else None
+
+
+def _apart(best: Refinement, outs: list) -> float:
+    """The largest angle (deg) between ``best``'s attitude and the others' answers in ``outs`` (180 for one
+    without an answer; 0 for ``best`` alone)."""
+    angles = [0.0]
+    for o in outs:
+        if o is best:
+            continue
+        if not (np.all(np.isfinite(o.q)) and np.all(np.isfinite(best.q))):
+            angles.append(180.0)
+            continue
+        dot = abs(float(np.dot(o.q, best.q))) / (np.linalg.norm(o.q) * np.linalg.norm(best.q))
+        angles.append(float(np.degrees(2 * np.arccos(min(1.0, dot)))))
+    return max(angles)
 
 
 def _geometry(out: Refinement) -> float:
