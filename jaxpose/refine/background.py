@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from jaxpose.refine.config import BackgroundConfig
+from jaxpose.refine.edges import _unit
 from jaxpose.refine.masks import box
 
 __all__ = ["METHODS", "Cleared", "cleared", "needs_clearing", "region"]
@@ -50,11 +51,6 @@ class Cleared:
     image: np.ndarray
     mask: np.ndarray
     region: np.ndarray
-
-
-def _unit(image: np.ndarray) -> np.ndarray:
-    img = np.asarray(image)
-    return img.astype(np.float64) / 255.0 if img.dtype == np.uint8 else img.astype(np.float64)
 
 
 def region(silhouettes: np.ndarray, config: BackgroundConfig = BackgroundConfig()) -> tuple[np.ndarray, np.ndarray]:
@@ -254,21 +250,13 @@ def _flood(f: np.ndarray, near: np.ndarray, level: float, noise: float, config: 
     return ndimage.binary_opening(target, np.ones((2, 2), bool))
 
 
-def _normalised(values: np.ndarray, weight: np.ndarray, sigma: float) -> np.ndarray:
-    """Normalised convolution: the Gaussian-weighted mean of ``values`` where ``weight`` is 1 (NaN where no
-    weighted pixel reaches)."""
-    from scipy.ndimage import gaussian_filter
-
-    num = gaussian_filter(values * weight, sigma, mode="constant")
-    den = gaussian_filter(weight, sigma, mode="constant")
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(den > 1e-6, num / np.where(den > 1e-6, den, 1.0), np.nan)
-
-
 def _local_mean(image: np.ndarray, where: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    """The Gaussian weight of the pixels ``where`` about each pixel and their weighted mean there (NaN where none
-    reach)."""
+    """The Gaussian weight of the pixels ``where`` about each pixel and their weighted mean there (normalised
+    convolution; NaN where none reach)."""
     from scipy.ndimage import gaussian_filter
 
     weight = where.astype(np.float64)
-    return gaussian_filter(weight, sigma, mode="constant"), _normalised(image, weight, sigma)
+    num = gaussian_filter(image * weight, sigma, mode="constant")
+    den = gaussian_filter(weight, sigma, mode="constant")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return den, np.where(den > 1e-6, num / np.where(den > 1e-6, den, 1.0), np.nan)

@@ -274,9 +274,8 @@ class Refiner:
         if not silhouettes.any():
             return []
         renders = self.renderer.render(qs, ts) if "cut" in rule.methods else None
-        out = []
+        out, always = [], dataclasses.replace(rule, mode="always")
         for method in rule.methods:
-            always = dataclasses.replace(rule, mode="always")
             cut = cleared(img, silhouettes, feats.mask, feats.level, feats.sigma, always, renders, method=method)
             image = np.rint(cut.image * 255).astype(np.uint8) if img.dtype == np.uint8 else cut.image
             out.append((image, image_edges(image, config=self.config.edges)))
