@@ -24,6 +24,7 @@ from jaxpose.refine.config import (
     LightingConfig,
     PolishConfig,
     RefineConfig,
+    ResponseConfig,
     ScoreConfig,
     SearchConfig,
 )
@@ -33,6 +34,7 @@ from jaxpose.refine.lighting import Relighting, estimate_lighting
 from jaxpose.refine.passes import Fitter, Observation, staged_pass
 from jaxpose.refine.ranging import extent_constant, range_zoom, target_extent
 from jaxpose.refine.refiner import Refiner, intensities, refine, starts_from_labels
+from jaxpose.refine.response import Response, fit_response
 from jaxpose.refine.search import GlobalSearch
 from jaxpose.refine.strategies import FlipRetry, Polish, Repass
 from jaxpose.refine.views import (
@@ -67,6 +69,8 @@ __all__ = [
     "Relighting",
     "Refiner",
     "Repass",
+    "Response",
+    "ResponseConfig",
     "Ridges",
     "ScoreConfig",
     "SearchConfig",
@@ -76,6 +80,7 @@ __all__ = [
     "classifier_view",
     "estimate_lighting",
     "extent_constant",
+    "fit_response",
     "image_edges",
     "intensities",
     "range_zoom",

@@ -20,6 +20,7 @@ __all__ = [
     "LightingConfig",
     "PolishConfig",
     "RefineConfig",
+    "ResponseConfig",
     "ScoreConfig",
     "SearchConfig",
 ]
@@ -133,6 +134,49 @@ class LightingConfig:
             raise ValueError(f"LightingConfig.steps must be angles in (0, 90) deg, got {self.steps!r}")
         if self.tolerance_deg > 180:
             raise ValueError(f"LightingConfig.tolerance_deg must be at most 180, got {self.tolerance_deg!r}")
+
+
+@dataclass(frozen=True)
+class ResponseConfig:
+    """A camera's response the refiner is not told: the image reads ``scale x render ** gamma`` (an exposure and a
+    gamma curve, :mod:`~jaxpose.refine.response`). It is fitted to a noisy image (a camera's; a noise-free image is
+    read as drawn) at the starts' best fit, and where it is not the identity every render is read through it and
+    the image is refined again from the same starts.
+
+    On experiments/domain_shift.py's 12-image ``camera`` condition (blur 0.8 px, gamma 0.8, noise 0.02, JPEG 75),
+    from 10 deg seeds: see docs/domain-shift.md ("The camera's response fitted")."""
+
+    estimate: bool = True  #: fit the response (False: the image is read as the renderer draws it)
+    gamma: tuple[float, float] = (0.4, 2.5)  #: the gammas tried (a geometric grid of ``steps`` between these)
+    steps: int = 41
+    #: A fit within this of the identity (its gamma and scale within a factor 1 + ``tolerance``) is the identity: the
+    #: image is refined as it is, with the same answers as without the fit.
+    tolerance: float = 0.1
+    #: ... and so is a fit that leaves more than this share of the identity's residual (it explains little).
+    explains: float = 0.7
+    #: The starts' best fit must cover the image's target this well (silhouette IoU) to fit a response at it.
+    iou: float = 0.7
+    #: Only under a noise up to this sigma (a camera's read noise is a few hundredths): under the paper's noisy sets'
+    #: (sigma 0.1 to 0.32, white noise on the renderer's own images, whose curve is the identity) a curve fitted
+    #: at a fit follows the noise (tests/test_refine.py's gaussian-1 images: 4 of 8 within 3 deg instead of 6).
+    max_sigma: float = 0.05
+    #: The curve is fitted again at the answer and the image refined once more; an answer converges only if the two
+    #: answers agree within this (deg).
+    agree_deg: float = 2.0
+
+    def __post_init__(self):
+        if not isinstance(self.estimate, bool):
+            raise ValueError(f"ResponseConfig.estimate must be True or False, got {self.estimate!r}")
+        lo, hi = self.gamma
+        if not (0 < lo < 1 < hi < 10):
+            raise ValueError(
+                f"ResponseConfig.gamma must be (low, high) with 0 < low < 1 < high < 10, got {self.gamma!r}"
+            )
+        _positive(self, "steps", integer=True)
+        _positive(self, "tolerance")
+        _below(self, "explains")
+        _below(self, "iou")
+        _positive(self, "agree_deg", "max_sigma")
 
 
 @dataclass(frozen=True)
@@ -279,6 +323,7 @@ class RefineConfig:
     score: ScoreConfig = field(default_factory=ScoreConfig)
     lighting: LightingConfig = field(default_factory=LightingConfig)
     background: BackgroundConfig = field(default_factory=BackgroundConfig)
+    response: ResponseConfig = field(default_factory=ResponseConfig)
     flips: FlipConfig = field(default_factory=FlipConfig)
     search: SearchConfig = field(default_factory=SearchConfig)
     polish: PolishConfig = field(default_factory=PolishConfig)
@@ -299,7 +344,7 @@ class RefineConfig:
         _positive(self, "max_range_reaches")
         for name, kind in (("edges", EdgeConfig), ("score", ScoreConfig), ("lighting", LightingConfig)):
             _nested(self, name, kind)
-        for name, kind in (("flips", FlipConfig), ("background", BackgroundConfig)):
+        for name, kind in (("flips", FlipConfig), ("background", BackgroundConfig), ("response", ResponseConfig)):
             _nested(self, name, kind)
         for name, kind in (("search", SearchConfig), ("polish", PolishConfig), ("converged", ConvergedConfig)):
             _nested(self, name, kind)

@@ -95,7 +95,9 @@ class Refinement:
     ``inliers`` (what its score is made of), ``tried`` the fallbacks that ran (``"flips"``, ``"search"``, in
     order), ``source`` where the answer came from (``"starts"`` or one of them), and ``lighting`` the camera-frame
     :class:`~jaxpose.render.Lighting` fitted to the image at the answer where the refiner estimated the lighting
-    (:class:`~jaxpose.refine.config.LightingConfig`; None otherwise)."""
+    (:class:`~jaxpose.refine.config.LightingConfig`; None otherwise), ``response`` the camera's curve the renders
+    were read through where the image was not read as drawn (a :class:`~jaxpose.refine.response.Response`,
+    :class:`~jaxpose.refine.config.ResponseConfig`; None otherwise)."""
 
     q: np.ndarray
     t: np.ndarray
@@ -108,6 +110,7 @@ class Refinement:
     tried: tuple = ()
     source: str = ""
     lighting: object = None  # the lighting fitted at the answer, where the refiner estimated it (a Lighting)
+    response: object = None  # the camera's response fitted to the image, where it was not the identity
 
     @classmethod
     def failed(cls, reason: str, k: int = 0) -> Refinement:

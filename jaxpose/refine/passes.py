@@ -50,6 +50,7 @@ class Fitter:
         self.model, self.camera, self.renderer, self.config = model, camera, renderer, config
         self.lighting = None  # one image's lighting (None: the renderer's own)
         self.relighting = None  # or a Relighting: each hypothesis lit as the image is best explained at it
+        self.response = None  # or a Response: the camera's curve every render is read through
         lo, hi = np.asarray(model.bounds, np.float64)
         self.centre = (lo + hi) / 2
         self.reach = float(np.linalg.norm(hi - lo) / 2)  # the model's half-diagonal about its centre (m)
@@ -63,6 +64,13 @@ class Fitter:
         other.lighting, other.relighting = lighting, relighting
         return other
 
+    def sensed(self, response) -> Fitter:
+        """This fitter reading every render through a camera's ``response`` (a
+        :class:`~jaxpose.refine.response.Response`; None: as drawn)."""
+        other = copy.copy(self)
+        other.response = response
+        return other
+
     def held(self, q: np.ndarray, t: np.ndarray) -> Fitter:
         """Where each hypothesis is relit: this fitter with the lighting fitted at pose ``q`` (4,), ``t`` (3,) held
         for every render (for finite differences, whose steps must not change the lighting); else this fitter."""
@@ -73,8 +81,10 @@ class Fitter:
     def render(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Poses ``q`` (K, 4), ``t`` (K, 3) rendered under this fitter's lighting (K, H, W) uint8."""
         if self.relighting is not None:
-            return self.relighting.render(self.renderer, q, t)
-        return self.renderer.render(q, t, lighting=self.lighting)
+            images = self.relighting.render(self.renderer, q, t)
+        else:
+            images = self.renderer.render(q, t, lighting=self.lighting)
+        return images if self.response is None else self.response.apply(images)
 
     def views(self, q: np.ndarray, t: np.ndarray, like: ImageEdges | None = None, edges: bool = True):
         """Render each pose and find its edges as the image ``like``'s were: the edges (one

@@ -240,7 +240,7 @@ class Refiner:
         obs = Observation.of(feats, self.config)
         rule = self.config.lighting
         if not rule.estimate and sun is None:
-            return self._refined(self.fitter, qs, ts, index, obs, starts)
+            return self._read(qs, ts, index, obs, starts)
         # the refiner's own lighting first: an image it explains (the starts' pass scoring `trust` or more, and a
         # converged answer after the pieces) needs no lighting of its own
         own = None
@@ -259,6 +259,65 @@ class Refiner:
         if own is None or out.converged or not np.all(np.isfinite(own.q)):
             return out
         return own if _geometry(own) > _geometry(out) else out
+
+    def _read(self, qs, ts, index, obs: Observation, starts: int) -> Refinement:
+        """:meth:`_refined` with the renderer's own lighting, and the camera's response fitted
+        (:class:`~jaxpose.refine.config.ResponseConfig`): at the starts' best fit, and where it is not the identity
+        the image is refined again from the same starts and that fit, every render read through it. Elsewhere the
+        starts' pass is reused, and the answers are those without the fit."""
+        if not self.config.response.estimate:
+            return self._refined(self.fitter, qs, ts, index, obs, starts)
+        hyps = staged_pass(self.fitter, qs, ts, obs, start=index)
+        response = self._response(hyps, obs.feats)
+        if response is None:
+            return self._refined(self.fitter, qs, ts, index, obs, starts, first=hyps)
+        best = hyps.best
+        qs, ts, index = np.vstack([qs, hyps.q[best]]), np.vstack([ts, hyps.t[best]]), np.append(index, -1)
+        out = self._refined(self.fitter.sensed(response), qs, ts, index, obs, starts)
+        if not np.all(np.isfinite(out.q)):
+            return dataclasses.replace(out, response=response)
+        # once more, the response fitted at that answer: a fixed point of pose and curve is what counts as converged
+        # (a curve fitted at a wrong pose makes that pose look right)
+        rule = self.config.response
+        hyps = staged_pass(self.fitter.sensed(response), out.q[None], out.t[None], obs, start=np.array([-1]))
+        again = self._response(hyps, obs.feats) or response
+        more = self._refined(
+            self.fitter.sensed(again), np.vstack([qs, out.q]), np.vstack([ts, out.t]), np.append(index, -1), obs, starts
+        )
+        final = dataclasses.replace(more if np.all(np.isfinite(more.q)) else out, response=again)
+        apart = _apart(final, [out])
+        if final.converged and apart > rule.agree_deg:
+            final = dataclasses.replace(
+                final,
+                converged=False,
+                reason=f"the camera's response was fitted: the answers under the curve fitted at the starts and at "
+                f"the answer lie {apart:.0f} deg apart",
+            )
+        return final
+
+    def _response(self, hyps: Hypotheses, feats: ImageEdges):
+        """The camera's response fitted at ``hyps``' best fit, or None where it is the identity, explains little
+        (:class:`~jaxpose.refine.config.ResponseConfig`) or the fit does not cover the target, under a noise heavier
+        than a camera's (``max_sigma``), and on a noise-free image: a camera's image has noise, and the score of a
+        noise-free one (its shading's normalised correlation) does not see an exposure, where a noisy image's
+        compares the intensities themselves (on one of the renderer's own 40 flight-like images a curve fitted at a
+        good fit moved the answer)."""
+        from scipy.ndimage import gaussian_filter
+
+        from jaxpose.refine.response import fit_response
+        from jaxpose.refine.sensor import observed
+
+        rule, best = self.config.response, hyps.best
+        if not 0 < feats.sigma <= rule.max_sigma or not (
+            np.all(np.isfinite(hyps.q[best])) and hyps.iou[best] >= rule.iou
+        ):
+            return None
+        render = self.fitter.render(hyps.q[best : best + 1], hyps.t[best : best + 1])[0] / 255.0
+        black = float(observed(np.array(0.0), feats.sigma))
+        response, left = fit_response(feats.smooth, gaussian_filter(render, feats.smoothing), black, rule)
+        if left > rule.explains or response.near_identity(rule.tolerance):
+            return None
+        return response
 
     def _cleared(self, img: np.ndarray, qs: np.ndarray, ts: np.ndarray, feats: ImageEdges) -> list:
         """Where the image's sky is not black (:mod:`~jaxpose.refine.background`): for each of

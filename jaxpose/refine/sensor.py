@@ -52,13 +52,14 @@ def noise_sigma(image: np.ndarray) -> float:
     are seldom zero), sigma is read from those pixels' 75th percentile; a noise-free render's background is all
     zeros and gives 0. Elsewhere (no black background) it is Immerkaer's estimator: the median absolute
     Laplacian-like difference over the pixels whose neighbours are all unclipped, robust to the target's edges."""
-    from scipy import ndimage
 
     f = np.asarray(image, np.float64)
-    zeros = ndimage.uniform_filter((f <= 0).astype(np.float64), 7, mode="nearest")
-    background = zeros >= 0.4
+    background = _clipped_black(f)
     if background.mean() >= 0.2:
         return _quantile_levels(f[background], 0.75) / 0.6745
+    filtered = _filtered_black(f)
+    if filtered is not None:
+        return filtered
     unclipped = (f > 0) & (f < 1)
     live = (
         unclipped[1:-1, 1:-1] & unclipped[:-2, 1:-1] & unclipped[2:, 1:-1] & unclipped[1:-1, :-2] & unclipped[1:-1, 2:]
@@ -68,6 +69,35 @@ def noise_sigma(image: np.ndarray) -> float:
     if vals.size == 0:
         return 0.0
     return float(np.median(np.abs(vals)) / 0.6745 / math.sqrt(20.0))
+
+
+#: Black space under a filtered noise (:func:`_filtered_black`): pixels whose 15 x 15 neighbourhood's mean stays below
+#: this level (a clipped noise of sigma 0.15 reads 0.06), at least ``BLACK_SHARE`` of the image, of which fewer than
+#: ``BLACK_ZEROS`` read exactly 0.
+BLACK_LEVEL, BLACK_SHARE, BLACK_ZEROS = 0.06, 0.2, 0.45
+
+
+def _clipped_black(f: np.ndarray) -> np.ndarray:
+    """Black space under a clipped white noise: the pixels whose 7 x 7 window is at least 40 % exact zeros."""
+    from scipy import ndimage
+
+    return ndimage.uniform_filter((f <= 0).astype(np.float64), 7, mode="nearest") >= 0.4
+
+
+def _filtered_black(f: np.ndarray) -> float | None:
+    """sigma of a noise that was filtered after it was clipped (JPEG: its blocks keep their mean and lose the
+    fine grain, so black space no longer reads 0 half of the time and neither the quantile nor Immerkaer's
+    differences see the noise): read from the mean of black space, which a clipped white noise puts at
+    sigma / sqrt(2 pi) and which such filters keep. Black space here: the pixels whose 15 x 15 neighbourhood is
+    dim on average (no target, no Earth), at least ``BLACK_SHARE`` of the image, with under ``BLACK_ZEROS`` of
+    them exactly 0 (else the image is the plain clipped noise that the quantile reads, or noise-free). None where
+    no such black space is seen."""
+    from scipy import ndimage
+
+    dim = ndimage.uniform_filter(f, 15, mode="nearest") < BLACK_LEVEL
+    if dim.mean() < BLACK_SHARE or np.mean(f[dim] <= 0) >= BLACK_ZEROS:
+        return None
+    return float(np.mean(f[dim]) * math.sqrt(2.0 * math.pi))
 
 
 def smoothing_for(sigma: float) -> float:
@@ -140,14 +170,21 @@ def noise_gain(image: np.ndarray, mask: np.ndarray, sigma: float, margin: int = 
     zero, a little low), which is 2-4 % of the noise power: where a dim target's whole signal is a few times the
     noise left after smoothing, that is enough to make a perfect fit look a tenth worse. Raw pixels, not smoothed
     ones: 40000 of them pin the variance to about a per cent, where smoothing would leave a few hundred
-    independent values. 1 where fewer than 2000 pixels qualify."""
+    independent values. 1 where fewer than 2000 pixels qualify, and 1 where the noise was filtered after it was
+    clipped (JPEG, :func:`_filtered_black`): the filter takes most of the grain out of flat black space (a third of
+    its power was left at JPEG quality 75) and less out of the target's detail, so black space no longer speaks for
+    the target, and the white noise that sigma gives is the nearer model there (a fit at the truth then leaves no
+    more than that noise)."""
     rows, cols = box(mask, margin)
     far = np.ones(image.shape, bool)
     far[rows, cols] = False
     predicted = float(observed_variance(np.array(0.0), sigma))
     if far.sum() < 2000 or predicted <= 0:
         return 1.0
-    return float(np.var(image[far])) / predicted
+    f = np.asarray(image, np.float64)
+    if _clipped_black(f).mean() < 0.2 and _filtered_black(f) is not None:
+        return 1.0
+    return float(np.var(f[far])) / predicted
 
 
 @functools.lru_cache(maxsize=16)
