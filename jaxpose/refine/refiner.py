@@ -205,19 +205,17 @@ class Refiner:
         best = max(outs, key=lambda o: (o.converged, o.score))
         apart, rule = _apart(best, outs), self.config.background
         if best.converged and rule.converged_score is not None and best.score < rule.converged_score:
-            best = dataclasses.replace(
+            best = _unconverged(
                 best,
-                converged=False,
-                reason=f"the sky behind the target is not black, and the fit to the target cut out of it scores "
+                f"the sky behind the target is not black, and the fit to the target cut out of it scores "
                 f"{best.score:.2f}, under {rule.converged_score:g}",
             )
         elif best.converged and apart > rule.agree_deg:
             # each cut is self-consistent: a piece of cloud taken for the target can be fitted well. Answers that
             # disagree say the cut, not the fit, is in doubt
-            best = dataclasses.replace(
+            best = _unconverged(
                 best,
-                converged=False,
-                reason=f"the sky behind the target is not black, and the target cut out of it two ways gives answers "
+                f"the sky behind the target is not black, and the target cut out of it two ways gives answers "
                 f"{apart:.0f} deg apart",
             )
         return best
@@ -287,11 +285,10 @@ class Refiner:
         final = dataclasses.replace(more if np.all(np.isfinite(more.q)) else out, response=again)
         apart = _apart(final, [out])
         if final.converged and apart > rule.agree_deg:
-            final = dataclasses.replace(
+            final = _unconverged(
                 final,
-                converged=False,
-                reason=f"the camera's response was fitted: the answers under the curve fitted at the starts and at "
-                f"the answer lie {apart:.0f} deg apart",
+                f"the camera's response was fitted: the answers under the curve fitted at the starts and at the "
+                f"answer lie {apart:.0f} deg apart",
             )
         return final
 
@@ -378,11 +375,10 @@ class Refiner:
         out = dataclasses.replace(out, lighting=fitter.relighting.at(self.renderer, out.q, out.t))
         rival = _rival(self.config, hyps, seen)
         if out.converged and rival is not None:
-            out = dataclasses.replace(
+            out = _unconverged(
                 out,
-                converged=False,
-                reason=f"ambiguous: an attitude {rival:.0f} deg away explains the image as well under a lighting of "
-                "its own (tell the refiner the sun, or the lighting)",
+                f"ambiguous: an attitude {rival:.0f} deg away explains the image as well under a lighting of its "
+                "own (tell the refiner the sun, or the lighting)",
             )
         return out
 
@@ -456,6 +452,11 @@ def _rival(config: RefineConfig, hyps: Hypotheses, seen: list) -> float | None:
             angles.extend(np.degrees(2 * np.arccos(dots)))
     far = [a for a in angles if a > rule.rival_deg]
     return min(far) if far else None
+
+
+def _unconverged(out: Refinement, reason: str) -> Refinement:
+    """``out`` not converged, for ``reason``."""
+    return dataclasses.replace(out, converged=False, reason=reason)
 
 
 def _apart(best: Refinement, outs: list) -> float:
