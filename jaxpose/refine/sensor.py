@@ -55,7 +55,7 @@ def noise_sigma(image: np.ndarray) -> float:
 
     f = np.asarray(image, np.float64)
     background = _clipped_black(f)
-    if background.mean() >= 0.2:
+    if background.mean() >= CLIPPED_SHARE:
         return _quantile_levels(f[background], 0.75) / 0.6745
     filtered = _filtered_black(f)
     if filtered is not None:
@@ -75,6 +75,9 @@ def noise_sigma(image: np.ndarray) -> float:
 #: this level (a clipped noise of sigma 0.15 reads 0.06), at least ``BLACK_SHARE`` of the image, of which fewer than
 #: ``BLACK_ZEROS`` read exactly 0.
 BLACK_LEVEL, BLACK_SHARE, BLACK_ZEROS = 0.06, 0.2, 0.45
+#: Black space under a clipped white noise (:func:`_clipped_black`) covering this share of the image or more is where
+#: sigma is read from the quantile.
+CLIPPED_SHARE = 0.2
 
 
 def _clipped_black(f: np.ndarray) -> np.ndarray:
@@ -182,7 +185,7 @@ def noise_gain(image: np.ndarray, mask: np.ndarray, sigma: float, margin: int = 
     if far.sum() < 2000 or predicted <= 0:
         return 1.0
     f = np.asarray(image, np.float64)
-    if _clipped_black(f).mean() < 0.2 and _filtered_black(f) is not None:
+    if _clipped_black(f).mean() < CLIPPED_SHARE and _filtered_black(f) is not None:  # noise_sigma's filtered case
         return 1.0
     return float(np.var(f[far])) / predicted
 
